@@ -1,0 +1,367 @@
+"""Linear-quadratic regulators: the Riccati recursions of this project.
+
+Sign convention (everywhere): ``u - u* = K (z - z*) + k``.
+
+* :func:`infinite_horizon_lqr` -- stationary gain from the discrete algebraic
+  Riccati equation (DARE), solved by the structure-preserving doubling
+  algorithm (quadratic convergence; exact to rounding even when the closed
+  loop is slow, where fixed-point iteration needs thousands of sweeps).
+* :func:`finite_horizon_lqr` -- the one time-varying, affine Riccati backward
+  pass of the code base.  The circle tracker below and ``ilqr`` both call it.
+* :func:`hover_controller`, :func:`circle_reference`,
+  :func:`tracking_controller` -- the controllers of parts 2 and 3.
+
+The finite-horizon problem (``n`` states, ``m`` controls, ``N`` steps) is::
+
+    minimize    sum_{n<N} [ 1/2 dz'Q_n dz + q_n'dz + 1/2 du'R_n du + r_n'du + du'M_n dz ]
+                + 1/2 dz_N'Q_N dz_N + q_N'dz_N
+    subject to  dz_{n+1} = A_n dz_n + B_n du_n + c_n,     dz_0 given.
+
+Its solution is ``du_n = K_n dz_n + k_n`` with the value function
+``V_n(dz) = 1/2 dz'P_n dz + p_n'dz + s_n``.  With ``P = P_{n+1}``,
+``p = p_{n+1}`` and ``g = p + P c_n``::
+
+    Qzz = Q_n + A'P A      Quz = M_n + B'P A     Quu = R_n + B'P B
+    Qz  = q_n + A'g        Qu  = r_n + B'g
+    K_n = -Quu^{-1} Quz    k_n = -Quu^{-1} Qu
+    P_n = Qzz + K'Quu K + K'Quz + Quz'K
+    p_n = Qz  + K'Quu k + K'Qu  + Quz'k
+    s_n = s_{n+1} + p'c_n + 1/2 c_n'P c_n + Qu'k + 1/2 k'Quu k
+
+(The source report writes the feedforward as ``k_n = -(R + B'PB)^{-1} B'P A``,
+a copy of ``K_n``; the correct feedforward above uses the linear terms
+``q, r, c`` propagated through ``p``.)
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+import quadrotor
+
+
+class NotPositiveDefiniteError(np.linalg.LinAlgError):
+    """``Quu`` (plus regularization) is not positive definite at ``step``."""
+
+    def __init__(self, step):
+        super().__init__(f"Quu is not positive definite at step {step}")
+        self.step = step
+
+
+# ---------------------------------------------------------------------------
+# argument checks
+# ---------------------------------------------------------------------------
+def _matrix(value, name, shape):
+    return quadrotor.as_array(value, name, shape)
+
+
+def _check_symmetric(M, name):
+    scale = max(1.0, np.abs(M).max())
+    if np.abs(M - np.swapaxes(M, -1, -2)).max() > 1e-10 * scale:
+        raise ValueError(f"{name} must be symmetric")
+
+
+def _check_psd(M, name, definite):
+    _check_symmetric(M, name)
+    eig = np.linalg.eigvalsh(M)
+    floor = -1e-12 * max(1.0, np.abs(eig).max())
+    if definite and not np.all(eig > 0):
+        raise ValueError(f"{name} must be symmetric positive definite (smallest eigenvalue {eig.min():.3g})")
+    if not definite and not np.all(eig >= floor):
+        raise ValueError(f"{name} must be symmetric positive semidefinite (smallest eigenvalue {eig.min():.3g})")
+
+
+def _check_stabilizable(A, B):
+    """PBH test: rank [A - lambda I, B] = n for every eigenvalue with |lambda| >= 1."""
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) >= 1.0 - 1e-12:
+            sv = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+            if sv[-1] <= 1e-10 * max(1.0, sv[0]):
+                raise ValueError(f"(A, B) is not stabilizable: the mode with eigenvalue {lam:.4g} is not controllable")
+
+
+# ---------------------------------------------------------------------------
+# infinite horizon
+# ---------------------------------------------------------------------------
+def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
+    """Stationary LQR gain of ``z+ = A z + B u`` with cost ``sum z'Q z + u'R u``.
+
+    Parameters
+    ----------
+    A : (n, n);  B : (n, m);  Q : (n, n) symmetric PSD;  R : (m, m) symmetric PD.
+
+    Returns
+    -------
+    K : (m, n)  gain of the law ``u = K z`` (``K = -(R + B'PB)^{-1} B'PA``).
+    P : (n, n)  stabilizing solution of ``P = Q + A'PA - A'PB (R + B'PB)^{-1} B'PA``.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, NaN, non-symmetric or indefinite weights, ``(A, B)`` not
+        stabilizable, or no stabilizing solution (e.g. an undamped mode that
+        ``Q`` does not see).
+
+    Notes
+    -----
+    Structure-preserving doubling: ``A_0 = A``, ``G_0 = B R^{-1} B'``,
+    ``H_0 = Q``, ``W = I + G_k H_k``::
+
+        A_{k+1} = A_k W^{-1} A_k
+        G_{k+1} = G_k + A_k W^{-1} G_k A_k'
+        H_{k+1} = H_k + A_k' H_k W^{-1} A_k   -> P
+
+    Each doubling step squares the closed-loop contraction, so about
+    ``log2(#fixed-point sweeps)`` steps suffice (11 at hover with Q = I, R = I).
+    """
+    A = _matrix(A, "A", (None, None))
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A must be square, got {A.shape}")
+    B = _matrix(B, "B", (n, None))
+    m = B.shape[1]
+    Q = _matrix(Q, "Q", (n, n))
+    R = _matrix(R, "R", (m, m))
+    _check_psd(Q, "Q", definite=False)
+    _check_psd(R, "R", definite=True)
+    _check_stabilizable(A, B)
+
+    eye = np.eye(n)
+    Ak = A
+    G = B @ np.linalg.solve(R, B.T)
+    H = Q.copy()
+    for _ in range(max_iterations):
+        V = np.linalg.solve(eye + G @ H, np.hstack([Ak, G]))
+        VA, VG = V[:, :n], V[:, n:]
+        H_next = H + Ak.T @ H @ VA
+        G = G + Ak @ VG @ Ak.T
+        Ak = Ak @ VA
+        H_next = 0.5 * (H_next + H_next.T)
+        G = 0.5 * (G + G.T)
+        change = np.abs(H_next - H).max()
+        H = H_next
+        if not np.all(np.isfinite(H)):
+            break
+        if change <= tol * np.abs(H).max():
+            break
+    P = H
+    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    if not np.all(np.isfinite(K)) or np.abs(np.linalg.eigvals(A + B @ K)).max() >= 1.0:
+        raise ValueError("no stabilizing solution of the Riccati equation: (A, B) stabilizable but a mode on "
+                         "the unit circle is not observed through Q")
+    return K, P
+
+
+# ---------------------------------------------------------------------------
+# finite horizon, time-varying, affine
+# ---------------------------------------------------------------------------
+class LQRSolution(NamedTuple):
+    """Result of :func:`finite_horizon_lqr` (shapes for ``N`` steps, ``n`` states, ``m`` controls).
+
+    ``K (N, m, n)``, ``k (N, m)``, ``P (N+1, n, n)``, ``p (N+1, n)``, ``s (N+1,)``;
+    ``expected = (d1, d2)``: a step ``du = alpha k + K dz`` changes the
+    quadratic model by ``alpha d1 + alpha**2 d2`` (``d1 = sum Qu'k``,
+    ``d2 = 1/2 sum k'Quu k``, unregularized ``Quu``).
+    """
+
+    K: np.ndarray
+    k: np.ndarray
+    P: np.ndarray
+    p: np.ndarray
+    s: np.ndarray
+    expected: tuple
+
+    def value(self, dz0):
+        """Optimal cost-to-go from ``dz0`` (exact when solved without regularization)."""
+        dz0 = np.asarray(dz0, dtype=float)
+        return float(0.5 * dz0 @ self.P[0] @ dz0 + self.p[0] @ dz0 + self.s[0])
+
+
+def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularization=0.0, check=True):
+    """Solve the time-varying affine LQ problem of the module docstring by one Riccati pass.
+
+    Parameters
+    ----------
+    A : (N, n, n);  B : (N, n, m)
+    Q : (N+1, n, n) state Hessians, ``Q[N]`` terminal;  R : (N, m, m)
+    q : (N+1, n), r : (N, m), M : (N, m, n), c : (N, n) -- optional, zero if omitted.
+    regularization : float >= 0
+        ``mu`` added to the diagonal of ``Quu`` (Levenberg-Marquardt damping).
+    check : bool
+        Validate shapes and finiteness (inner loops pass False).
+
+    Returns
+    -------
+    LQRSolution
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        ``Quu + mu I`` is not positive definite (Cholesky fails) at some step.
+    """
+    if check:
+        A = _matrix(A, "A", (None, None, None))
+        N, n = A.shape[0], A.shape[1]
+        if A.shape[2] != n:
+            raise ValueError(f"A must have shape (N, n, n), got {A.shape}")
+        B = _matrix(B, "B", (N, n, None))
+        m = B.shape[2]
+        Q = _matrix(Q, "Q", (N + 1, n, n))
+        R = _matrix(R, "R", (N, m, m))
+        q = None if q is None else _matrix(q, "q", (N + 1, n))
+        r = None if r is None else _matrix(r, "r", (N, m))
+        M = None if M is None else _matrix(M, "M", (N, m, n))
+        c = None if c is None else _matrix(c, "c", (N, n))
+        _check_symmetric(Q, "Q")
+        _check_symmetric(R, "R")
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValueError(f"regularization must be a non-negative number, got {regularization}")
+    N, n, m = B.shape
+    K = np.empty((N, m, n))
+    k = np.empty((N, m))
+    Ps = np.empty((N + 1, n, n))
+    ps = np.empty((N + 1, n))
+    ss = np.zeros(N + 1)
+    P = Q[N]
+    p = np.zeros(n) if q is None else q[N]
+    Ps[N], ps[N] = P, p
+    s = 0.0
+    d1 = d2 = 0.0
+    mu_eye = regularization * np.eye(m)
+    for i in range(N - 1, -1, -1):
+        Ai, Bi = A[i], B[i]
+        g = p if c is None else p + P @ c[i]
+        PA = P @ Ai
+        PB = P @ Bi
+        Qzz = Q[i] + Ai.T @ PA
+        Quz = Bi.T @ PA
+        Quu = R[i] + Bi.T @ PB
+        Qz = Ai.T @ g
+        Qu = Bi.T @ g
+        if q is not None:
+            Qz = Qz + q[i]
+        if r is not None:
+            Qu = Qu + r[i]
+        if M is not None:
+            Quz = Quz + M[i]
+        Quu_reg = Quu + mu_eye if regularization else Quu
+        try:
+            np.linalg.cholesky(Quu_reg)
+        except np.linalg.LinAlgError:
+            raise NotPositiveDefiniteError(i) from None
+        sol = np.linalg.solve(Quu_reg, np.column_stack([Quz, Qu]))
+        Ki, ki = -sol[:, :n], -sol[:, n]
+        KQuu = Ki.T @ Quu
+        P = Qzz + KQuu @ Ki + Ki.T @ Quz + Quz.T @ Ki
+        P = 0.5 * (P + P.T)
+        p = Qz + KQuu @ ki + Ki.T @ Qu + Quz.T @ ki
+        step1 = Qu @ ki
+        step2 = 0.5 * ki @ Quu @ ki
+        if c is not None:
+            s += ps[i + 1] @ c[i] + 0.5 * c[i] @ Ps[i + 1] @ c[i]
+        s += step1 + step2
+        d1 += step1
+        d2 += step2
+        K[i], k[i], Ps[i], ps[i], ss[i] = Ki, ki, P, p, s
+    return LQRSolution(K, k, Ps, ps, ss, (float(d1), float(d2)))
+
+
+# ---------------------------------------------------------------------------
+# part 2: hover
+# ---------------------------------------------------------------------------
+def hover_controller(x0=0.0, y0=0.0, Q=None, R=None):
+    """LQR controller ``u = U_HOVER + K (z - z*)`` holding ``z* = [x0, 0, y0, 0, 0, 0]`` at rest.
+
+    ``Q`` (6, 6) and ``R`` (2, 2) default to identities.  Returns
+    ``controller(z, i)`` for :func:`quadrotor.simulate`; the gain is
+    ``controller.K`` and the target ``controller.z_target``.
+    """
+    z_star = np.array([x0, 0.0, y0, 0.0, 0.0, 0.0], dtype=float)
+    quadrotor.as_array(z_star, "target (x0, y0)", (6,))
+    A, B = quadrotor.get_linearization(z_star, quadrotor.U_HOVER)
+    K, _ = infinite_horizon_lqr(A, B, np.eye(6) if Q is None else Q, np.eye(2) if R is None else R)
+    u_star = quadrotor.U_HOVER.copy()
+
+    def controller(z, i):
+        return u_star + K @ (z - z_star)
+
+    controller.K = K
+    controller.z_target = z_star
+    return controller
+
+
+# ---------------------------------------------------------------------------
+# part 3: circle tracking
+# ---------------------------------------------------------------------------
+CIRCLE_PERIOD = 10.0  # s per lap
+
+
+def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD):
+    """Circle around the origin, counter-clockwise from ``(radius, 0)``, theta held constant.
+
+    The reference controls are the hover thrusts ``U_HOVER`` (the operating
+    point of the course).  The reference is *not* dynamically feasible:
+    holding theta fixes the thrust direction, while the circle needs a
+    centripetal acceleration that turns with the robot's position (and at
+    theta != 0 a constant sideways push would need cancelling), so the
+    mismatch ``f(z_ref_n, u_ref_n) - z_ref_{n+1}`` is non-zero and the
+    tracking LQR carries it as the affine term ``c_n``.
+
+    Returns
+    -------
+    z_ref : (6, N+1);  u_ref : (2, N)
+    """
+    theta = float(quadrotor.as_array(theta, "theta", ()))
+    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 1:
+        raise ValueError(f"horizon_length must be a positive integer, got {horizon_length!r}")
+    w = 2.0 * np.pi / period
+    t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
+    cos, sin = np.cos(w * t), np.sin(w * t)
+    z_ref = np.vstack([radius * cos, -radius * w * sin, radius * sin, radius * w * cos,
+                       np.full_like(t, theta), np.zeros_like(t)])
+    u_ref = np.tile(quadrotor.U_HOVER[:, None], (1, horizon_length))
+    return z_ref, u_ref
+
+
+def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
+    """Time-varying LQR tracking ``z_ref``, linearized along ``(z_ref, u_ref)``.
+
+    Minimizes ``sum (z_n - zref_n)'Q (z_n - zref_n) + (u_n - uref_n)'R (u_n - uref_n)
+    + (z_N - zref_N)'Q_N (z_N - zref_N)`` for the dynamics linearized along the
+    reference, with the affine term ``c_n = f(zref_n, uref_n) - zref_{n+1}``
+    that makes an infeasible reference exact in the model.
+
+    Parameters
+    ----------
+    z_ref : (6, N+1);  u_ref : (2, N);  Q : (6, 6);  R : (2, 2);  Q_N : (6, 6), default Q.
+
+    Returns
+    -------
+    controller(z, i) = u_ref_i + K_i (z - z_ref_i) + k_i, valid for ``0 <= i < N``,
+    with attributes ``K (N, 2, 6)`` and ``k (N, 2)``.
+    """
+    z_ref = quadrotor.as_array(z_ref, "z_ref", (6, None))
+    N = z_ref.shape[1] - 1
+    u_ref = quadrotor.as_array(u_ref, "u_ref", (2, N))
+    Q = _matrix(Q, "Q", (6, 6))
+    R = _matrix(R, "R", (2, 2))
+    Q_N = Q if Q_N is None else _matrix(Q_N, "Q_N", (6, 6))
+    _check_psd(Q, "Q", definite=False)
+    _check_psd(Q_N, "Q_N", definite=False)
+    _check_psd(R, "R", definite=True)
+    A, B = quadrotor.get_linearization(z_ref[:, :N], u_ref)
+    c = np.array([quadrotor.step(z_ref[:, n], u_ref[:, n]) for n in range(N)]) - z_ref[:, 1:].T
+    Qs = np.concatenate([np.broadcast_to(2 * Q, (N, 6, 6)), (2 * Q_N)[None]])
+    sol = finite_horizon_lqr(A, B, Qs, np.broadcast_to(2 * R, (N, 2, 2)), c=c, check=False)
+    K, k = sol.K, sol.k
+    zr, ur = z_ref.T.copy(), u_ref.T.copy()
+
+    def controller(z, i):
+        if not 0 <= i < N:
+            raise ValueError(f"step {i} is outside the tracking horizon 0..{N - 1}")
+        return ur[i] + K[i] @ (z - zr[i]) + k[i]
+
+    controller.K, controller.k = K, k
+    return controller

@@ -1,0 +1,417 @@
+"""Planar (2D) quadrotor: model, simulation, linearization, plots and animation.
+
+Drop-in replacement for the course module of the same name: the constants,
+``get_next_state``, ``simulate`` and ``animate_robot`` keep their names and
+shapes, so course notebooks that ``import quadrotor`` run unchanged.
+
+Conventions (used by every module of this project)
+--------------------------------------------------
+* state   ``z = [x, vx, y, vy, theta, omega]``   (m, m/s, m, m/s, rad, rad/s)
+* control ``u = [u1, u2]``                         (N, thrust of each rotor)
+* a trajectory of states is ``(6, N+1)``, of controls ``(2, N)``, time ``(N+1,)``.
+* rotor 1 sits at ``+LENGTH`` along the body axis, rotor 2 at ``-LENGTH``, so
+  ``u1 > u2`` turns the robot counter-clockwise (theta grows).
+
+Continuous dynamics, discretized by one explicit Euler step of ``DELTA_T``::
+
+    m vx'    = -(u1 + u2) sin(theta)
+    m vy'    =  (u1 + u2) cos(theta) - m g
+    I omega' =  r (u1 - u2)
+
+    z_{n+1} = z_n + DELTA_T f(z_n, u_n)
+
+``get_linearization`` returns the exact Jacobians of that *discrete* step
+(``A = I + DELTA_T df/dz``, ``B = DELTA_T df/du``).  They are used to compute
+LQR gains only; simulations always integrate the nonlinear step (the source
+report rolled its trajectory out through ``A z + B u``, which is a different
+and wrong model away from the linearization point).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MASS = 0.6
+INERTIA = 0.15
+LENGTH = 0.2
+GRAVITY = 9.81
+DELTA_T = 0.01
+NUMBER_STATES = 6
+NUMBER_CONTROLS = 2
+
+#: Rotor thrusts that hold the robot at rest with theta = 0: ``[m g / 2, m g / 2]``.
+U_HOVER = np.full(NUMBER_CONTROLS, MASS * GRAVITY / 2.0)
+
+STATE_NAMES = ("x", "vx", "y", "vy", "theta", "omega")
+STATE_UNITS = ("m", "m/s", "m", "m/s", "rad", "rad/s")
+
+
+# ---------------------------------------------------------------------------
+# input checking
+# ---------------------------------------------------------------------------
+def as_array(value, name, shape):
+    """Return ``value`` as a finite float array of the given shape.
+
+    ``shape`` may contain ``None`` for a free dimension.  Raises ``ValueError``
+    naming ``name``, the expected and the found shape.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
+
+
+# ---------------------------------------------------------------------------
+# model
+# ---------------------------------------------------------------------------
+def step(z, u):
+    """One Euler step without input checking (for inner loops): ``z, u`` float arrays."""
+    thrust = (u[0] + u[1]) / MASS
+    s, c = math.sin(z[4]), math.cos(z[4])
+    return np.array(
+        (
+            z[0] + DELTA_T * z[1],
+            z[1] - DELTA_T * thrust * s,
+            z[2] + DELTA_T * z[3],
+            z[3] + DELTA_T * (thrust * c - GRAVITY),
+            z[4] + DELTA_T * z[5],
+            z[5] + DELTA_T * LENGTH * (u[0] - u[1]) / INERTIA,
+        )
+    )
+
+
+def get_next_state(z, u):
+    """Next state after one explicit Euler step of ``DELTA_T``.
+
+    Parameters
+    ----------
+    z : array_like, shape (6,)
+        Current state ``[x, vx, y, vy, theta, omega]``.
+    u : array_like, shape (2,)
+        Rotor thrusts ``[u1, u2]`` in newtons.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+    """
+    return step(as_array(z, "z", (NUMBER_STATES,)), as_array(u, "u", (NUMBER_CONTROLS,)))
+
+
+def get_linearization(z, u):
+    """Exact Jacobians of the discrete step ``z_{n+1} = z_n + DELTA_T f(z_n, u_n)``.
+
+    Parameters
+    ----------
+    z : array_like, shape (6,) or (6, N)
+    u : array_like, shape (2,) or (2, N)
+
+    Returns
+    -------
+    A : ndarray, shape (6, 6) or (N, 6, 6)
+        ``d z_{n+1} / d z_n``.
+    B : ndarray, shape (6, 2) or (N, 6, 2)
+        ``d z_{n+1} / d u_n``.
+    """
+    z = np.asarray(z, dtype=float)
+    single = z.ndim == 1
+    if single:
+        z = as_array(z, "z", (NUMBER_STATES,))[:, None]
+        u = as_array(u, "u", (NUMBER_CONTROLS,))[:, None]
+    else:
+        z = as_array(z, "z", (NUMBER_STATES, None))
+        u = as_array(u, "u", (NUMBER_CONTROLS, z.shape[1]))
+    A, B = _jacobians(z, u)
+    return (A[0], B[0]) if single else (A, B)
+
+
+def _jacobians(z, u):
+    """Batched Jacobians for ``z (6, N)``, ``u (2, N)`` without checks."""
+    n = z.shape[1]
+    s, c = np.sin(z[4]), np.cos(z[4])
+    thrust = (u[0] + u[1]) / MASS
+    A = np.broadcast_to(np.eye(NUMBER_STATES), (n, 6, 6)).copy()
+    A[:, 0, 1] = A[:, 2, 3] = A[:, 4, 5] = DELTA_T
+    A[:, 1, 4] = -DELTA_T * thrust * c
+    A[:, 3, 4] = -DELTA_T * thrust * s
+    B = np.zeros((n, NUMBER_STATES, NUMBER_CONTROLS))
+    B[:, 1, :] = (-DELTA_T / MASS * s)[:, None]
+    B[:, 3, :] = (DELTA_T / MASS * c)[:, None]
+    B[:, 5, 0] = DELTA_T * LENGTH / INERTIA
+    B[:, 5, 1] = -DELTA_T * LENGTH / INERTIA
+    return A, B
+
+
+def second_order_terms(z, u, lam):
+    """Dynamics curvature contracted with a costate, along a trajectory.
+
+    For ``F(z, u)`` the discrete step and ``lam (N, 6)`` one costate per step,
+    returns ``(Fzz, Fuz, Fuu)`` of shapes ``(N, 6, 6)``, ``(N, 2, 6)``,
+    ``(N, 2, 2)``: the Hessians of ``lam_n . F(z_n, u_n)``.  Only ``vx`` and
+    ``vy`` are nonlinear (in theta and in the total thrust):
+
+    ``d2 vx+/dtheta2 = dt T sin/m``, ``d2 vx+/dtheta du_i = -dt cos/m``,
+    ``d2 vy+/dtheta2 = -dt T cos/m``, ``d2 vy+/dtheta du_i = -dt sin/m``.
+    """
+    n = z.shape[1]
+    s, c = np.sin(z[4]), np.cos(z[4])
+    total = u[0] + u[1]
+    lx, ly = lam[:, 1], lam[:, 3]
+    Fzz = np.zeros((n, 6, 6))
+    Fzz[:, 4, 4] = DELTA_T / MASS * total * (lx * s - ly * c)
+    Fuz = np.zeros((n, 2, 6))
+    Fuz[:, :, 4] = (-DELTA_T / MASS * (lx * c + ly * s))[:, None]
+    return Fzz, Fuz, np.zeros((n, 2, 2))
+
+
+def rollout(z0, u):
+    """States ``(6, N+1)`` reached from ``z0`` under the open-loop controls ``u (2, N)``."""
+    z0 = as_array(z0, "z0", (NUMBER_STATES,))
+    u = as_array(u, "u", (NUMBER_CONTROLS, None))
+    z = np.empty((NUMBER_STATES, u.shape[1] + 1))
+    z[:, 0] = z0
+    for n in range(u.shape[1]):
+        z[:, n + 1] = step(z[:, n], u[:, n])
+    return z
+
+
+# ---------------------------------------------------------------------------
+# simulation
+# ---------------------------------------------------------------------------
+def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
+    """Simulate the closed loop ``u_i = controller(z_i, i)`` for ``horizon_length`` steps.
+
+    Parameters
+    ----------
+    z0 : array_like, shape (6,)
+        Initial state.
+    controller : callable ``controller(z, i) -> u``
+        Gets a copy of the state (mutating it does not change the log) and the
+        step index; returns two thrusts (a list or any array of two numbers).
+    horizon_length : int
+        Number of steps N.
+    disturbance : bool
+        As in the course module: after every step ``i`` with ``i % 100 == 0``,
+        independent uniform(-1, 1) pushes are added to vx, vy and omega of the
+        next state.
+    seed : None, int or numpy.random.Generator
+        Source of the pushes (``None``: fresh entropy).
+
+    Returns
+    -------
+    t : ndarray, shape (N+1,)   time in seconds, ``t[-1] == N * DELTA_T``
+    z : ndarray, shape (6, N+1) states
+    u : ndarray, shape (2, N)   controls
+
+    Raises
+    ------
+    ValueError
+        Bad ``z0``/``horizon_length``, or a controller output that is not two
+        finite numbers (the message names the step).
+    """
+    z0 = as_array(z0, "z0", (NUMBER_STATES,))
+    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 0:
+        raise ValueError(f"horizon_length must be a non-negative integer, got {horizon_length!r}")
+    if not callable(controller):
+        raise ValueError("controller must be callable as controller(z, i)")
+    rng = np.random.default_rng(seed) if disturbance else None
+    N = int(horizon_length)
+    t = np.linspace(0.0, N * DELTA_T, N + 1)
+    z = np.empty((NUMBER_STATES, N + 1))
+    u = np.empty((NUMBER_CONTROLS, N))
+    z[:, 0] = z0
+    for i in range(N):
+        ui = np.asarray(controller(z[:, i].copy(), i), dtype=float)
+        if ui.size != NUMBER_CONTROLS:
+            raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS}")
+        ui = ui.reshape(NUMBER_CONTROLS)
+        if not np.all(np.isfinite(ui)):
+            raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
+        u[:, i] = ui
+        z[:, i + 1] = step(z[:, i], ui)
+        if rng is not None and i % 100 == 0:
+            z[1::2, i + 1] += rng.uniform(-1.0, 1.0, 3)
+    return t, z, u
+
+
+# ---------------------------------------------------------------------------
+# plots
+# ---------------------------------------------------------------------------
+def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot"):
+    """Plot a simulation: x-y path, positions, angle and thrusts against time.
+
+    Parameters
+    ----------
+    t : (N+1,) time in s;  z : (6, N+1) states;  u : (2, N) controls.
+    z_ref : optional (6, N+1) or (6,) reference drawn dashed.
+    fig : optional matplotlib Figure to draw into (it is cleared).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    t = as_array(t, "t", (None,))
+    z = as_array(z, "z", (NUMBER_STATES, t.size))
+    u = as_array(u, "u", (NUMBER_CONTROLS, t.size - 1))
+    if fig is None:
+        fig = Figure(figsize=(11, 6.5), layout="constrained")
+    else:
+        fig.clear()
+    ax_xy, ax_pos, ax_th, ax_u = fig.subplots(2, 2).ravel()
+    ref = None if z_ref is None else np.broadcast_to(np.asarray(z_ref, float).reshape(6, -1), z.shape)
+
+    ax_xy.plot(z[0], z[2], label=label)
+    ax_xy.plot(z[0, 0], z[2, 0], "go", label="start")
+    ax_xy.plot(z[0, -1], z[2, -1], "rs", label="end")
+    if ref is not None:
+        ax_xy.plot(ref[0], ref[2], "k--", lw=1, label="reference")
+    ax_xy.set(xlabel="x [m]", ylabel="y [m]", title="path")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(fontsize="small")
+
+    for idx, style in ((0, "C0"), (2, "C1")):
+        ax_pos.plot(t, z[idx], style, label=STATE_NAMES[idx])
+        if ref is not None:
+            ax_pos.plot(t, ref[idx], style + "--", lw=1, label=STATE_NAMES[idx] + " ref")
+    ax_pos.set(xlabel="time [s]", ylabel="position [m]", title="position")
+    ax_pos.legend(fontsize="small")
+
+    ax_th.plot(t, z[4], "C2", label="theta")
+    if ref is not None:
+        ax_th.plot(t, ref[4], "C2--", lw=1, label="theta ref")
+    ax_th.set(xlabel="time [s]", ylabel="theta [rad]", title="orientation")
+    ax_th.legend(fontsize="small")
+
+    ax_u.plot(t[:-1], u[0], label="u1")
+    ax_u.plot(t[:-1], u[1], label="u2")
+    ax_u.axhline(0.0, color="k", lw=0.5)
+    ax_u.set(xlabel="time [s]", ylabel="thrust [N]", title="controls")
+    ax_u.legend(fontsize="small")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# animation
+# ---------------------------------------------------------------------------
+THRUST_SCALE = 0.06  # m of drawn thrust line per newton
+
+
+def _frame_plan(n_steps, dt, max_frames):
+    """Frame indices (at most ``max_frames``, evenly spaced) and the real-time interval in ms."""
+    count = max(2, min(int(max_frames), n_steps + 1))
+    frames = np.unique(np.linspace(0, n_steps, count).round().astype(int))
+    interval = 1000.0 * dt * n_steps / max(len(frames) - 1, 1)
+    return frames, max(interval, 1.0)
+
+
+def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60):
+    """Build (do not show) a matplotlib animation of a state trajectory.
+
+    Parameters
+    ----------
+    x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
+    max_frames : upper bound on the number of frames (evenly spaced in time,
+        played back in real time).
+
+    Returns
+    -------
+    matplotlib.animation.FuncAnimation
+        Its figure is not registered with pyplot, so no backend is needed and
+        Jupyter does not draw a stray static copy.
+    """
+    from matplotlib.animation import FuncAnimation
+    from matplotlib.figure import Figure
+
+    x = as_array(x, "x", (NUMBER_STATES, None))
+    u = as_array(u, "u", (NUMBER_CONTROLS, x.shape[1] - 1))
+    if not dt > 0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    n_steps = x.shape[1] - 1
+    frames, interval = _frame_plan(n_steps, dt, max_frames)
+    u_full = np.concatenate([u, u[:, -1:]], axis=1) if n_steps else np.zeros((2, 1))
+
+    fig = Figure(figsize=(size, size), dpi=dpi)
+    ax = fig.add_subplot()
+    fig.subplots_adjust(left=0.16, right=0.97, bottom=0.12, top=0.92)
+    margin = 0.6
+    lo = min(x[0].min(), x[2].min()) - margin
+    hi = max(x[0].max(), x[2].max()) + margin
+    cx, cy = (x[0].min() + x[0].max()) / 2, (x[2].min() + x[2].max()) / 2
+    half = max(hi - lo, 2.0) / 2
+    ax.set(xlim=(cx - half, cx + half), ylim=(cy - half, cy + half), xlabel="x [m]", ylabel="y [m]")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    (path,) = ax.plot([], [], color="0.6", lw=1)
+    (body,) = ax.plot([], [], "k-", lw=3, solid_capstyle="round")
+    (thrust1,) = ax.plot([], [], "r-", lw=2, label="u1")
+    (thrust2,) = ax.plot([], [], "b-", lw=2, label="u2")
+    ax.legend(loc="upper right", fontsize="small")
+    title = ax.set_title("")
+
+    def draw(n):
+        px, py, th = x[0, n], x[2, n], x[4, n]
+        ax_dir = np.array([math.cos(th), math.sin(th)]) * LENGTH
+        normal = np.array([-math.sin(th), math.cos(th)])
+        r1 = np.array([px, py]) + ax_dir
+        r2 = np.array([px, py]) - ax_dir
+        body.set_data([r2[0], r1[0]], [r2[1], r1[1]])
+        for line, rotor, thrust in ((thrust1, r1, u_full[0, n]), (thrust2, r2, u_full[1, n])):
+            tip = rotor + THRUST_SCALE * thrust * normal
+            line.set_data([rotor[0], tip[0]], [rotor[1], tip[1]])
+        path.set_data(x[0, : n + 1], x[2, : n + 1])
+        title.set_text(f"t = {n * dt:5.2f} s")
+        return path, body, thrust1, thrust2, title
+
+    return FuncAnimation(fig, draw, frames=frames, interval=interval, blit=False)
+
+
+def _in_notebook():
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and hasattr(shell, "kernel")
+
+
+def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80):
+    """Animate a trajectory: in Jupyter it is shown once, inline, as JavaScript.
+
+    Parameters
+    ----------
+    x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
+    filename : optional path; ``*.gif`` is written with Pillow, ``*.html`` as a
+        stand-alone page.  Nothing needs ffmpeg.
+    max_frames : upper bound on the number of frames.
+
+    Returns
+    -------
+    None inside Jupyter (the animation is displayed, so a call on the last
+    line of a cell does not display it twice); the ``FuncAnimation`` elsewhere.
+    """
+    anim = make_animation(x, u, dt, max_frames=max_frames)
+    if filename is not None:
+        from matplotlib.animation import PillowWriter
+
+        fps = max(1, round(1000.0 / _frame_plan(np.shape(x)[1] - 1, dt, max_frames)[1]))
+        if str(filename).lower().endswith(".gif"):
+            anim.save(filename, writer=PillowWriter(fps=fps))
+        else:
+            with open(filename, "w", encoding="utf-8") as fh:
+                fh.write(anim.to_jshtml(fps=fps))
+    if _in_notebook():
+        from IPython.display import HTML, display
+
+        display(HTML(anim.to_jshtml()))
+        return None
+    return anim
