@@ -30,10 +30,10 @@ Stopping rules (``result.reason`` says which):
 * ``"maximum iterations reached"``.
 
 The Hessian of the dynamics is dropped (Gauss-Newton), as in the course: it
-keeps ``Quu`` positive definite far from the optimum.  ``hessian="exact"``
-adds the second-order terms of the dynamics, contracted with the adjoint
-(costate) of the current trajectory, which gives Newton's quadratic
-convergence near the optimum.
+keeps ``Quu`` positive definite far from the optimum.  (Adding the dynamics'
+curvature, ``quadrotor.second_order_terms``, contracted with the adjoint was
+tried: from the hover guess it needs more iterations, not fewer, on both
+benchmark problems, so there is one step computation only.)
 
 Control bounds (``u_min``, ``u_max``) are handled as in control-limited DDP
 (Tassa, Mansard & Todorov 2014): each backward step solves a small box QP for
@@ -68,16 +68,13 @@ class Model:
 
     step(z (n,), u (m,)) -> (n,)                    next state, no input checks
     linearize(z (n, N), u (m, N)) -> A (N, n, n), B (N, n, m)
-    second_order(z (n, N), u (m, N), lam (N, n)) -> (Fzz (N,n,n), Fuz (N,m,n), Fuu (N,m,m))
-        Hessians of ``lam_n . F(z_n, u_n)``; only needed for ``hessian="exact"``.
     """
 
     step: Callable
     linearize: Callable
-    second_order: Optional[Callable] = None
 
 
-QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization, quadrotor.second_order_terms)
+QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization)
 
 
 def linear_model(A, B):
@@ -89,12 +86,7 @@ def linear_model(A, B):
         N = z.shape[1]
         return np.broadcast_to(A, (N,) + A.shape), np.broadcast_to(B, (N,) + B.shape)
 
-    def second_order(z, u, lam):
-        N = z.shape[1]
-        n, m = B.shape
-        return np.zeros((N, n, n)), np.zeros((N, m, n)), np.zeros((N, m, m))
-
-    return Model(lambda z, u: A @ z + B @ u, linearize, second_order)
+    return Model(lambda z, u: A @ z + B @ u, linearize)
 
 
 # ---------------------------------------------------------------------------
@@ -365,7 +357,7 @@ def _adjoint(A, q):
 
 
 def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10, verbose=False,
-          u_min=None, u_max=None, hessian="gauss-newton"):
+          u_min=None, u_max=None):
     """Minimize ``cost`` over the controls by iterative LQR (see the module docstring).
 
     Parameters
@@ -378,7 +370,6 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     tolerance : float, relative cost change (and expected reduction) to stop at.
     verbose : bool, print one table row per iteration.
     u_min, u_max : None, scalar or (m,), control bounds (control-limited DDP).
-    hessian : "gauss-newton" (default) or "exact" (adds the dynamics' curvature).
 
     Returns
     -------
@@ -397,10 +388,6 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         raise ValueError(f"max_iterations must be a non-negative integer, got {max_iterations!r}")
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
-    if hessian not in ("gauss-newton", "exact"):
-        raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
-    if hessian == "exact" and model.second_order is None:
-        raise ValueError("hessian='exact' needs a model with second_order")
     lo, hi = _bounds(u_min, u_max, m)
     if lo is not None:
         U = np.clip(U, lo, hi)
@@ -417,19 +404,13 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         A, B = model.linearize(Z[:-1].T, U.T)
         qz = 2 * np.einsum("nij,nj->ni", Qc, Z - zr)
         ru = 2 * np.einsum("nij,nj->ni", Rc, U - ur)
-        Qh, Rh, M = 2 * Qc, 2 * Rc, None
-        if hessian == "exact":
-            lam = _adjoint(A, qz)
-            Fzz, Fuz, Fuu = model.second_order(Z[:-1].T, U.T, lam[1:])
-            Qh = Qh.copy()
-            Qh[:-1] += Fzz
-            Rh = Rh + Fuu
-            M = Fuz
+        k_lo = k_hi = None
+        if lo is not None:
+            k_lo, k_hi = lo - U, hi - U
         while True:
             try:
-                if lo is None:
-                    return lqr.finite_horizon_lqr(A, B, Qh, Rh, q=qz, r=ru, M=M, regularization=reg.mu, check=False)
-                return _boxed_backward(A, B, Qh, Rh, qz, ru, M, reg.mu, U, lo, hi)
+                return lqr.finite_horizon_lqr(A, B, 2 * Qc, 2 * Rc, q=qz, r=ru, regularization=reg.mu,
+                                              k_lower=k_lo, k_upper=k_hi, check=False)
             except lqr.NotPositiveDefiniteError:
                 if not reg.increase():
                     return None
@@ -496,8 +477,3 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
                       lo, hi, elapsed, history)
 
 
-# ---------------------------------------------------------------------------
-# control limits: box-constrained backward pass
-# ---------------------------------------------------------------------------
-def _boxed_backward(A, B, Q, R, q, r, M, mu, U, lo, hi):
-    raise NotImplementedError("control bounds")

@@ -28,6 +28,12 @@ Its solution is ``du_n = K_n dz_n + k_n`` with the value function
     p_n = Qz  + K'Quu k + K'Qu  + Quz'k
     s_n = s_{n+1} + p'c_n + 1/2 c_n'P c_n + Qu'k + 1/2 k'Quu k
 
+The implementation runs this recursion on the homogeneous state ``[dz; 1]``,
+for which the affine problem is a plain LQ problem: one stacked step
+``G = S_n + W_n' Ph_{n+1} W_n``, ``[K_n k_n] = -Guu^{-1} Gu.``,
+``Ph_n = X' G X`` with ``X = [I; K_n k_n]`` yields all of the above
+(``Ph = [[P, p], [p', 2 s]]``).
+
 (The source report writes the feedforward as ``k_n = -(R + B'PB)^{-1} B'P A``,
 a copy of ``K_n``; the correct feedforward above uses the linear terms
 ``q, r, c`` propagated through ``p``.)
@@ -37,6 +43,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs
 
 import quadrotor
 
@@ -126,31 +133,33 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     R = _matrix(R, "R", (m, m))
     _check_psd(Q, "Q", definite=False)
     _check_psd(R, "R", definite=True)
-    _check_stabilizable(A, B)
-
     eye = np.eye(n)
     Ak = A
     G = B @ np.linalg.solve(R, B.T)
     H = Q.copy()
-    for _ in range(max_iterations):
-        V = np.linalg.solve(eye + G @ H, np.hstack([Ak, G]))
-        VA, VG = V[:, :n], V[:, n:]
-        H_next = H + Ak.T @ H @ VA
-        G = G + Ak @ VG @ Ak.T
-        Ak = Ak @ VA
-        H_next = 0.5 * (H_next + H_next.T)
-        G = 0.5 * (G + G.T)
-        change = np.abs(H_next - H).max()
-        H = H_next
-        if not np.all(np.isfinite(H)):
-            break
-        if change <= tol * np.abs(H).max():
-            break
-    P = H
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    if not np.all(np.isfinite(K)) or np.abs(np.linalg.eigvals(A + B @ K)).max() >= 1.0:
-        raise ValueError("no stabilizing solution of the Riccati equation: (A, B) stabilizable but a mode on "
-                         "the unit circle is not observed through Q")
+    with np.errstate(all="ignore"):
+        try:
+            for _ in range(max_iterations):
+                V = np.linalg.solve(eye + G @ H, np.hstack([Ak, G]))
+                VA, VG = V[:, :n], V[:, n:]
+                H_next = H + Ak.T @ H @ VA
+                G = G + Ak @ VG @ Ak.T
+                Ak = Ak @ VA
+                H_next = 0.5 * (H_next + H_next.T)
+                G = 0.5 * (G + G.T)
+                change = np.abs(H_next - H).max()
+                H = H_next
+                if not (change > tol * np.abs(H).max()):  # converged, or NaN: checked below
+                    break
+            P = H
+            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+            stable = bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
+        except np.linalg.LinAlgError:
+            stable = False
+    if not stable:
+        _check_stabilizable(A, B)
+        raise ValueError("no stabilizing solution of the Riccati equation: (A, B) is stabilizable but a mode "
+                         "on the unit circle is not observed through Q")
     return K, P
 
 
@@ -179,7 +188,47 @@ class LQRSolution(NamedTuple):
         return float(0.5 * dz0 @ self.P[0] @ dz0 + self.p[0] @ dz0 + self.s[0])
 
 
-def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularization=0.0, check=True):
+def box_qp(H, g, lower, upper, max_iterations=50, tol=1e-13):
+    """Minimize ``1/2 x'H x + g'x`` subject to ``lower <= x <= upper`` by projected Newton.
+
+    ``H (m, m)`` symmetric positive definite, ``g, lower, upper (m,)`` with
+    ``lower <= 0 <= upper`` (the start ``x = 0`` is feasible).  Each iteration
+    fixes the variables at a bound whose gradient pushes outwards, takes a
+    Newton step on the others and projects it with an Armijo backtracking
+    search (Bertsekas 1982; Tassa, Mansard & Todorov 2014).
+
+    Returns ``(x, free)``: the minimizer and a boolean mask of the variables
+    not clamped at a bound.
+    """
+    x = np.clip(np.zeros_like(g), lower, upper)
+    for _ in range(max_iterations):
+        grad = g + H @ x
+        clamped = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
+        free = ~clamped
+        if not free.any():
+            return x, free
+        factor, info = _potrf(H[np.ix_(free, free)], lower=1, clean=0)
+        if info:
+            raise np.linalg.LinAlgError("H is not positive definite on the free variables")
+        dx = np.zeros_like(x)
+        dx[free] = -_potrs(factor, grad[free], lower=1)[0]
+        if np.abs(dx).max() <= tol * max(1.0, np.abs(x).max()):
+            return x, free
+        value = 0.5 * x @ H @ x + g @ x
+        slope = grad @ dx
+        step = 1.0
+        while True:
+            trial = np.clip(x + step * dx, lower, upper)
+            if 0.5 * trial @ H @ trial + g @ trial <= value + 0.1 * step * slope or step < 1e-12:
+                break
+            step *= 0.5
+        x = trial
+    grad = g + H @ x
+    return x, ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
+
+
+def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularization=0.0,
+                       k_lower=None, k_upper=None, check=True):
     """Solve the time-varying affine LQ problem of the module docstring by one Riccati pass.
 
     Parameters
@@ -189,6 +238,11 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
     q : (N+1, n), r : (N, m), M : (N, m, n), c : (N, n) -- optional, zero if omitted.
     regularization : float >= 0
         ``mu`` added to the diagonal of ``Quu`` (Levenberg-Marquardt damping).
+    k_lower, k_upper : (N, m), optional
+        Box on the feedforward, ``k_lower <= k_n <= k_upper`` (control-limited
+        DDP): ``k_n`` solves the box QP of ``Quu, Qu`` (:func:`box_qp`) and the
+        rows of ``K_n`` of clamped controls are zero.  Needs both, with
+        ``k_lower <= 0 <= k_upper``.
     check : bool
         Validate shapes and finiteness (inner loops pass False).
 
@@ -218,54 +272,72 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
         _check_symmetric(R, "R")
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValueError(f"regularization must be a non-negative number, got {regularization}")
+        if (k_lower is None) != (k_upper is None):
+            raise ValueError("k_lower and k_upper must be given together")
+        if k_lower is not None:
+            k_lower = np.asarray(k_lower, dtype=float)
+            k_upper = np.asarray(k_upper, dtype=float)
+            if k_lower.shape != (N, m) or k_upper.shape != (N, m):
+                raise ValueError(f"k_lower and k_upper must have shape ({N}, {m})")
+            if np.any(k_lower > 0) or np.any(k_upper < 0) or np.isnan(k_lower).any() or np.isnan(k_upper).any():
+                raise ValueError("k_lower <= 0 <= k_upper must hold (the nominal controls within their bounds)")
     N, n, m = B.shape
-    K = np.empty((N, m, n))
-    k = np.empty((N, m))
-    Ps = np.empty((N + 1, n, n))
-    ps = np.empty((N + 1, n))
-    ss = np.zeros(N + 1)
-    P = Q[N]
-    p = np.zeros(n) if q is None else q[N]
-    Ps[N], ps[N] = P, p
-    s = 0.0
-    d1 = d2 = 0.0
+    # Homogeneous form: with the state [dz; 1] the affine problem is a plain
+    # LQ problem, V_n = 1/2 [dz; 1]'Ph_n [dz; 1] with Ph = [[P, p], [p', 2 s]],
+    # and one stacked Riccati step computes K, k, P, p and s together.
+    a = n + 1
+    W = np.zeros((N, a, a + m))
+    W[:, :n, :n] = A
+    if c is not None:
+        W[:, :n, n] = c
+    W[:, n, n] = 1.0
+    W[:, :n, a:] = B
+    S = np.zeros((N, a + m, a + m))
+    S[:, :n, :n] = Q[:N]
+    S[:, a:, a:] = R
+    if q is not None:
+        S[:, :n, n] = S[:, n, :n] = q[:N]
+    if r is not None:
+        S[:, a:, n] = S[:, n, a:] = r
+    if M is not None:
+        S[:, a:, :n] = M
+        S[:, :n, a:] = np.swapaxes(M, 1, 2)
+    Ph = np.zeros((N + 1, a, a))
+    Ph[N, :n, :n] = Q[N]
+    if q is not None:
+        Ph[N, :n, n] = Ph[N, n, :n] = q[N]
+    Kh = np.empty((N, m, a))
+    X = np.zeros((a + m, a))
+    X[:a] = np.eye(a)
     mu_eye = regularization * np.eye(m)
+    d1 = d2 = 0.0
+    P = Ph[N]
     for i in range(N - 1, -1, -1):
-        Ai, Bi = A[i], B[i]
-        g = p if c is None else p + P @ c[i]
-        PA = P @ Ai
-        PB = P @ Bi
-        Qzz = Q[i] + Ai.T @ PA
-        Quz = Bi.T @ PA
-        Quu = R[i] + Bi.T @ PB
-        Qz = Ai.T @ g
-        Qu = Bi.T @ g
-        if q is not None:
-            Qz = Qz + q[i]
-        if r is not None:
-            Qu = Qu + r[i]
-        if M is not None:
-            Quz = Quz + M[i]
-        Quu_reg = Quu + mu_eye if regularization else Quu
-        try:
-            np.linalg.cholesky(Quu_reg)
-        except np.linalg.LinAlgError:
-            raise NotPositiveDefiniteError(i) from None
-        sol = np.linalg.solve(Quu_reg, np.column_stack([Quz, Qu]))
-        Ki, ki = -sol[:, :n], -sol[:, n]
-        KQuu = Ki.T @ Quu
-        P = Qzz + KQuu @ Ki + Ki.T @ Quz + Quz.T @ Ki
+        Wi = W[i]
+        G = S[i] + Wi.T @ (P @ Wi)
+        Guu = G[a:, a:]
+        Guu_reg = Guu + mu_eye if regularization else Guu
+        factor, info = _potrf(Guu_reg, lower=1, clean=0)
+        if info:
+            raise NotPositiveDefiniteError(i)
+        Ki = _potrs(factor, -G[a:, :a], lower=1)[0]
+        if k_lower is not None and not (np.all(Ki[:, n] >= k_lower[i]) and np.all(Ki[:, n] <= k_upper[i])):
+            Ki = np.zeros((m, a))
+            Ki[:, n], free = box_qp(Guu_reg, G[a:, n], k_lower[i], k_upper[i])
+            if free.all():
+                Ki[:, :n] = _potrs(factor, -G[a:, :n], lower=1)[0]
+            elif free.any():
+                sub, _ = _potrf(Guu_reg[np.ix_(free, free)], lower=1, clean=0)
+                Ki[free, :n] = _potrs(sub, -G[a:, :n][free], lower=1)[0]
+        X[a:] = Ki
+        P = X.T @ G @ X
         P = 0.5 * (P + P.T)
-        p = Qz + KQuu @ ki + Ki.T @ Qu + Quz.T @ ki
-        step1 = Qu @ ki
-        step2 = 0.5 * ki @ Quu @ ki
-        if c is not None:
-            s += ps[i + 1] @ c[i] + 0.5 * c[i] @ Ps[i + 1] @ c[i]
-        s += step1 + step2
-        d1 += step1
-        d2 += step2
-        K[i], k[i], Ps[i], ps[i], ss[i] = Ki, ki, P, p, s
-    return LQRSolution(K, k, Ps, ps, ss, (float(d1), float(d2)))
+        ki = Ki[:, n]
+        d1 += G[a:, n] @ ki
+        d2 += 0.5 * ki @ Guu @ ki
+        Ph[i], Kh[i] = P, Ki
+    return LQRSolution(Kh[:, :, :n], Kh[:, :, n], Ph[:, :n, :n], Ph[:, :n, n], 0.5 * Ph[:, n, n],
+                       (float(d1), float(d2)))
 
 
 # ---------------------------------------------------------------------------
