@@ -413,6 +413,30 @@ def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
     -------
     controller(z, i) = u_ref_i + K_i (z - z_ref_i) + k_i, valid for ``0 <= i < N``,
     with attributes ``K (N, 2, 6)`` and ``k (N, 2)``.
+
+    Notes
+    -----
+    Measured on :func:`circle_reference` (one lap, 10 s, from the reference's
+    start) with ``Q = diag(100, 10, 100, 10, 1, 1)``, ``R = 0.1 I``; RMS over
+    the lap, disturbance values the mean over seeds 0-9:
+
+    ============  ===========  =============  ==============
+    theta         disturbance  RMS position   RMS theta error
+    ============  ===========  =============  ==============
+    0             no           0.004 m        0.029 rad
+    0             yes          0.12 m         0.13 rad
+    pi/4          no           0.16 m         0.78 rad
+    pi/4          yes          0.23 m         0.77 rad
+    ============  ===========  =============  ==============
+
+    Theta cannot follow a constant reference on a circle: the horizontal
+    acceleration is ``-(u1 + u2) sin(theta) / m``, and the circle needs one
+    that varies as ``-w^2 cos(w t)``, so theta must vary with it.  At
+    ``theta = pi/4`` the controller gives up the angle (the robot flies
+    nearly level, ~0.78 rad from the reference) to keep the position.  With
+    weak velocity weights (``Q = diag(100, 1, 100, 1, 1, 1)``) the pi/4
+    tracker even diverges under pushes: its gains come from a linearization
+    at 45 degrees while the robot flies level.
     """
     z_ref = quadrotor.as_array(z_ref, "z_ref", (6, None))
     N = z_ref.shape[1] - 1
