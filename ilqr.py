@@ -107,6 +107,13 @@ class QuadraticApproximation(NamedTuple):
     R: np.ndarray
 
 
+def _numbers(value, name):
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+
+
 class QuadraticCost:
     """``J = sum_{n<N} dz_n'Q_n dz_n + du_n'R_n du_n + dz_N'Q_N dz_N`` with
     ``dz = z - z_ref``, ``du = u - u_ref`` (no factor 1/2).
@@ -123,8 +130,8 @@ class QuadraticCost:
     """
 
     def __init__(self, z_ref, Q, u_ref, R):
-        z_ref = np.asarray(z_ref, dtype=float)
-        u_ref = np.asarray(u_ref, dtype=float)
+        z_ref = _numbers(z_ref, "z_ref")
+        u_ref = _numbers(u_ref, "u_ref")
         n = z_ref.shape[0] if z_ref.ndim else 0
         m = u_ref.shape[0] if u_ref.ndim else 0
         horizons = {}
@@ -142,7 +149,7 @@ class QuadraticCost:
 
     @staticmethod
     def _arg(value, name, shapes, horizons, axis, extra):
-        arr = np.asarray(value, dtype=float)
+        arr = _numbers(value, name)
         for shape in shapes:
             if arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape)):
                 arr = quadrotor.as_array(arr, name, shape)
@@ -414,6 +421,8 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
 
     def backward(reg):
         A, B = model.linearize(Z[:-1].T, U.T)
+        if not (np.isfinite(A).all() and np.isfinite(B).all()):
+            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
         qz = 2 * np.einsum("nij,nj->ni", Qc, Z - zr)
         ru = 2 * np.einsum("nij,nj->ni", Rc, U - ur)
         k_lo = k_hi = None
@@ -428,6 +437,8 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
                     return None
 
     J = total(Z, U)
+    if not np.isfinite(J):
+        raise ValueError("the cost of the rollout of u_init is not finite: give a better initial guess")
     costs = [J]
     history = []
     reg = _Regularization()
@@ -447,6 +458,8 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         d1, d2 = sol.expected
         if -(d1 + d2) < tolerance * max(J, 1.0) and reg.mu == 0.0:
             reason, converged = "expected reduction below tolerance", True
+            if verbose:
+                print(f"{iteration:>4} {J:14.6f} {'-':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
             break
         accepted = False
         for alpha in _ALPHAS:
