@@ -397,6 +397,41 @@ def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIO
     return z_ref, u_ref
 
 
+def flat_circle_reference(horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD):
+    """Dynamically feasible circle from the planar quadrotor's differential flatness.
+
+    ``(x, y)`` are flat outputs: the thrust vector must supply the required
+    acceleration, ``(u1 + u2) (-sin theta, cos theta) = m (x'', y'' + g)``, so
+
+    * ``theta = atan2(-x'', y'' + g)``, ``u1 + u2 = m |(x'', y'' + g)|``,
+    * ``omega = theta'``, ``u1 - u2 = I theta'' / r``,
+
+    with the derivatives of ``x = radius cos(w t)``, ``y = radius sin(w t)``
+    taken analytically (up to the fourth, for ``theta''``).  The reference
+    satisfies the continuous dynamics exactly and the Euler step up to
+    ``O(DELTA_T^2)`` per step.  Same layout as :func:`circle_reference`.
+    """
+    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 1:
+        raise ValueError(f"horizon_length must be a positive integer, got {horizon_length!r}")
+    w = 2.0 * np.pi / period
+    t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
+    cos, sin = np.cos(w * t), np.sin(w * t)
+    # numerator and denominator of tan(theta) and their first two time derivatives
+    num, num1, num2 = radius * w**2 * cos, -radius * w**3 * sin, -radius * w**4 * cos
+    den = quadrotor.GRAVITY - radius * w**2 * sin
+    den1, den2 = -radius * w**3 * cos, radius * w**4 * sin
+    norm2 = num**2 + den**2
+    theta = np.arctan2(num, den)
+    cross = num1 * den - num * den1
+    omega = cross / norm2
+    alpha = ((num2 * den - num * den2) * norm2 - cross * 2 * (num * num1 + den * den1)) / norm2**2
+    thrust = quadrotor.MASS * np.sqrt(norm2)
+    torque_split = quadrotor.INERTIA * alpha / quadrotor.LENGTH
+    z_ref = np.vstack([radius * cos, -radius * w * sin, radius * sin, radius * w * cos, theta, omega])
+    u_ref = np.vstack([(thrust + torque_split) / 2, (thrust - torque_split) / 2])[:, :-1]
+    return z_ref, u_ref
+
+
 def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
     """Time-varying LQR tracking ``z_ref``, linearized along ``(z_ref, u_ref)``.
 
