@@ -281,6 +281,17 @@ def flip_cost():
 # ---------------------------------------------------------------------------
 # solver
 # ---------------------------------------------------------------------------
+class IterationRecord(NamedTuple):
+    """One row of the verbose table: ``alpha == 0`` marks a rejected step."""
+
+    iteration: int
+    cost: float
+    actual: float
+    expected: float
+    alpha: float
+    regularization: float
+
+
 @dataclass
 class ILQRResult:
     """Outcome of :func:`solve`.
@@ -289,6 +300,8 @@ class ILQRResult:
     last backward pass, taken around ``(z, u)``;  cost: J(z, u);  costs: J
     after the initial rollout and after every accepted iteration;
     iterations: backward passes done;  converged, reason: why it stopped.
+    cost_iterations: the iteration number of each entry of ``costs``.
+    history: one :class:`IterationRecord` per backward pass that reached the line search.
     """
 
     z: np.ndarray
@@ -304,6 +317,10 @@ class ILQRResult:
     u_max: Optional[np.ndarray] = None
     solve_time: float = 0.0
     history: list = field(default_factory=list, repr=False)
+
+    @property
+    def cost_iterations(self):
+        return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
 
     def policy(self, z, i):
         """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
@@ -473,7 +490,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
                 accepted = True
                 break
         if not accepted:
-            history.append((iteration, J, 0.0, -(d1 + d2), 0.0, reg.mu))
+            history.append(IterationRecord(iteration, J, 0.0, -(d1 + d2), 0.0, reg.mu))
             if verbose:
                 print(f"{iteration:>4} {J:14.6f} {'rejected':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
             if not reg.increase():
@@ -483,7 +500,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         Z, U, J_old, J = Zn, Un, J, Jn
         at_current = False
         costs.append(J)
-        history.append((iteration, J, actual, expected, alpha, reg.mu))
+        history.append(IterationRecord(iteration, J, actual, expected, alpha, reg.mu))
         if verbose:
             print(f"{iteration:>4} {J:14.6f} {actual:11.3e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
         reg.decrease()

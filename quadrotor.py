@@ -243,13 +243,14 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
 # ---------------------------------------------------------------------------
 # plots
 # ---------------------------------------------------------------------------
-def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot"):
+def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", waypoints=None):
     """Plot a simulation: x-y path, positions, angle and thrusts against time.
 
     Parameters
     ----------
     t : (N+1,) time in s;  z : (6, N+1) states;  u : (2, N) controls.
     z_ref : optional (6, N+1) or (6,) reference drawn dashed.
+    waypoints : optional sequence of (x, y) marked with stars on the path.
     fig : optional matplotlib Figure to draw into (it is cleared).
 
     Returns
@@ -273,6 +274,9 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot"):
     ax_xy.plot(z[0, -1], z[2, -1], "rs", label="end")
     if ref is not None:
         ax_xy.plot(ref[0], ref[2], "k--", lw=1, label="reference")
+    if waypoints is not None:
+        wp = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+        ax_xy.plot(wp[:, 0], wp[:, 1], "k*", ms=12, label="waypoints")
     ax_xy.set(xlabel="x [m]", ylabel="y [m]", title="path")
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.legend(fontsize="small")
@@ -297,6 +301,45 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot"):
     ax_u.legend(fontsize="small")
     if title:
         fig.suptitle(title)
+    return fig
+
+
+def plot_tracking_errors(runs, fig=None):
+    """Position and angle errors against time for several runs.
+
+    ``runs`` maps a label to ``(t, z, z_ref)`` with ``t (N+1,)``,
+    ``z, z_ref (6, N+1)``.  Returns the Figure.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 3.6), layout="constrained") if fig is None else fig
+    fig.clear()
+    ax_pos, ax_th = fig.subplots(1, 2)
+    for label, (t, z, z_ref) in runs.items():
+        ax_pos.plot(t, np.hypot(z[0] - z_ref[0], z[2] - z_ref[2]), label=label)
+        ax_th.plot(t, z[4] - z_ref[4], label=label)
+    ax_pos.set(xlabel="time [s]", ylabel="position error [m]", title="distance to the reference point")
+    ax_th.set(xlabel="time [s]", ylabel="theta - theta_ref [rad]", title="angle error")
+    ax_pos.legend(fontsize="small")
+    return fig
+
+
+def plot_costs(costs, iterations=None, title="cost against iteration", fig=None):
+    """Semilog plot of ``J - J_final`` against iteration (the last point, zero, is left out).
+
+    ``costs`` : J after the initial guess and after every accepted step;
+    ``iterations`` : the iteration number of each entry (default 0, 1, 2, ...).
+    """
+    from matplotlib.figure import Figure
+
+    costs = np.asarray(costs, dtype=float)
+    its = np.arange(costs.size) if iterations is None else np.asarray(iterations)
+    fig = Figure(figsize=(6, 3.4), layout="constrained") if fig is None else fig
+    fig.clear()
+    ax = fig.add_subplot()
+    ax.semilogy(its[:-1], costs[:-1] - costs[-1], ".-")
+    ax.set(xlabel="iteration", ylabel="J - J_final (cost units)", title=title)
+    ax.grid(True, which="both", alpha=0.3)
     return fig
 
 

@@ -1,0 +1,75 @@
+"""The course notebook: committed clean, and runs top to bottom in a fresh kernel.
+
+The execution test starts a real ``python3`` kernel (seconds to a minute), so it
+is marked ``slow``; deselect it with ``-m "not slow"``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK = REPO_ROOT / "project1.ipynb"
+MAX_EXECUTED_BYTES = 25 * 1024 * 1024
+CELL_TIMEOUT = 300  # s
+
+
+def test_committed_notebook_has_no_outputs():
+    nb = json.loads(NOTEBOOK.read_text(encoding="utf-8"))
+    dirty = [
+        i
+        for i, cell in enumerate(nb["cells"])
+        if cell["cell_type"] == "code" and (cell.get("outputs") or cell.get("execution_count") is not None)
+    ]
+    assert not dirty, f"code cells {dirty} carry outputs or execution counts; clear them before committing"
+
+
+# Only the kernel plumbing in *this* process is exempt from filterwarnings=error:
+# depending on versions, jupyter_client (datetime.utcnow), zmq (event-loop policy)
+# and jupyter_core (platformdirs migration) emit DeprecationWarnings while talking
+# to the kernel (none do with the current pins).  Warnings raised *inside the
+# kernel*, by the notebook's own code, are caught below as stderr outputs.
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning:jupyter_client")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning:zmq")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning:jupyter_core")
+def test_notebook_executes_cleanly():
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    client = nbclient.NotebookClient(
+        nb,
+        kernel_name="python3",
+        timeout=CELL_TIMEOUT,
+        resources={"metadata": {"path": str(REPO_ROOT)}},
+    )
+    started = time.perf_counter()
+    client.execute()  # raises CellExecutionError on the first failing cell
+    wall = time.perf_counter() - started
+
+    stderr, figures_as_text, images = [], [], {}
+    for i, cell in enumerate(nb.cells):
+        for out in cell.get("outputs", []):
+            if out.output_type == "stream" and out.name == "stderr":
+                stderr.append((i, out.text))
+            data = out.get("data", {})
+            if str(data.get("text/plain", "")).startswith("<Figure") and "image/png" not in data:
+                figures_as_text.append(i)
+            if "image/png" in data:
+                digest = hashlib.sha1(data["image/png"].encode()).hexdigest()
+                images.setdefault(digest, []).append(i)
+
+    size = len(nbformat.writes(nb).encode("utf-8"))
+    print(f"\nproject1.ipynb executed in {wall:.1f} s; executed size {size / 1e6:.2f} MB; "
+          f"{sum(map(len, images.values()))} images")
+
+    assert not stderr, "stderr output (warnings?) in cells:\n" + "\n".join(f"[{i}] {t}" for i, t in stderr)
+    assert not figures_as_text, f"figures shown as text only (no image formatter) in cells {figures_as_text}"
+    duplicates = [cells for cells in images.values() if len(cells) > 1]
+    assert not duplicates, f"the same image is shown more than once, in cells {duplicates}"
+    assert size < MAX_EXECUTED_BYTES, f"executed notebook is {size / 1e6:.1f} MB"
