@@ -133,6 +133,29 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     R = _matrix(R, "R", (m, m))
     _check_psd(Q, "Q", definite=False)
     _check_psd(R, "R", definite=True)
+    P, converged = _doubling(A, B, Q, R, tol, max_iterations)
+    K, stable = _gain(A, B, R, P)
+    if not stable:
+        _check_stabilizable(A, B)
+        # Q does not see an unstable mode: the doubling then converges to a
+        # non-stabilizing solution.  Start from the stabilizing gain of a
+        # slightly heavier Q and refine on the true Q by Newton-Kleinman.
+        bump = 1e-6 * max(1.0, np.abs(Q).max())
+        P, converged = _doubling(A, B, Q + bump * np.eye(n), R, tol, max_iterations)
+        K, stable = _gain(A, B, R, P)
+        if stable:
+            P, K, stable = _newton_kleinman(A, B, Q, R, K, tol, max_iterations)
+    if not converged:
+        raise ValueError(f"the Riccati iteration did not converge in {max_iterations} doubling steps")
+    if not stable:
+        raise ValueError("no stabilizing solution of the Riccati equation: (A, B) is stabilizable but a mode "
+                         "on the unit circle is not observed through Q")
+    return K, P
+
+
+def _doubling(A, B, Q, R, tol, max_iterations):
+    """Structure-preserving doubling; returns ``(P, converged)`` (NaN or LinAlgError: not converged)."""
+    n = A.shape[0]
     eye = np.eye(n)
     Ak = A
     G = B @ np.linalg.solve(R, B.T)
@@ -149,18 +172,44 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
                 G = 0.5 * (G + G.T)
                 change = np.abs(H_next - H).max()
                 H = H_next
-                if not (change > tol * np.abs(H).max()):  # converged, or NaN: checked below
-                    break
-            P = H
-            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-            stable = bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
+                if change <= tol * np.abs(H).max():
+                    return H, True
+                if not np.isfinite(change):
+                    return H, False
         except np.linalg.LinAlgError:
-            stable = False
-    if not stable:
-        _check_stabilizable(A, B)
-        raise ValueError("no stabilizing solution of the Riccati equation: (A, B) is stabilizable but a mode "
-                         "on the unit circle is not observed through Q")
-    return K, P
+            return H, False
+    return H, False
+
+
+def _gain(A, B, R, P):
+    """``K = -(R + B'PB)^{-1} B'PA`` and whether ``A + B K`` is stable."""
+    with np.errstate(all="ignore"):
+        try:
+            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        except np.linalg.LinAlgError:
+            return None, False
+        stable = bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
+    return K, stable
+
+
+def _newton_kleinman(A, B, Q, R, K, tol, max_iterations):
+    """Newton's method on the DARE from a stabilizing ``K``: each step solves the
+    Lyapunov equation ``P = Acl'P Acl + Q + K'RK`` (as a Kronecker system)."""
+    n = A.shape[0]
+    P = np.zeros((n, n))
+    for _ in range(max_iterations):
+        Acl = A + B @ K
+        rhs = (Q + K.T @ R @ K).ravel()
+        P_next = np.linalg.solve(np.eye(n * n) - np.kron(Acl.T, Acl.T), rhs).reshape(n, n)
+        P_next = 0.5 * (P_next + P_next.T)
+        done = np.abs(P_next - P).max() <= 1e-13 * np.abs(P_next).max()  # relative: P -> 0 is marginal
+        P = P_next
+        K, stable = _gain(A, B, R, P)
+        if not stable:
+            return P, K, False
+        if done:
+            return P, K, True
+    return P, K, False  # no quadratic convergence: the solution is not stabilizing
 
 
 # ---------------------------------------------------------------------------

@@ -267,7 +267,13 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", wa
     else:
         fig.clear()
     ax_xy, ax_pos, ax_th, ax_u = fig.subplots(2, 2).ravel()
-    ref = None if z_ref is None else np.broadcast_to(np.asarray(z_ref, float).reshape(6, -1), z.shape)
+    ref = None
+    if z_ref is not None:
+        z_ref = np.asarray(z_ref, dtype=float)
+        ref = as_array(z_ref[:, None] if z_ref.ndim == 1 else z_ref, "z_ref", (NUMBER_STATES, None))
+        if ref.shape[1] not in (1, z.shape[1]):
+            raise ValueError(f"z_ref must have shape (6,) or (6, {z.shape[1]}), got {z_ref.shape}")
+        ref = np.broadcast_to(ref, z.shape)
 
     ax_xy.plot(z[0], z[2], label=label)
     ax_xy.plot(z[0, 0], z[2, 0], "go", label="start")
@@ -351,7 +357,9 @@ THRUST_SCALE = 0.06  # m of drawn thrust line per newton
 
 def _frame_plan(n_steps, dt, max_frames):
     """Frame indices (at most ``max_frames``, evenly spaced) and the real-time interval in ms."""
-    count = max(2, min(int(max_frames), n_steps + 1))
+    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
+        raise ValueError(f"max_frames must be a positive integer, got {max_frames!r}")
+    count = min(int(max_frames), n_steps + 1)
     frames = np.unique(np.linspace(0, n_steps, count).round().astype(int))
     interval = 1000.0 * dt * n_steps / max(len(frames) - 1, 1)
     return frames, max(interval, 1.0)
