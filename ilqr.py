@@ -53,6 +53,7 @@ from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
+import kkt
 import lqr
 import quadrotor
 
@@ -68,13 +69,18 @@ class Model:
 
     step(z (n,), u (m,)) -> (n,)                    next state, no input checks
     linearize(z (n, N), u (m, N)) -> A (N, n, n), B (N, n, m)
+    step_batch(z (n, N), u (m, N)) -> (n, N)        all steps at once (for ``method="sqp"``)
+    second_order(z (n, N), u (m, N), lam (N, n)) -> Fzz (N, n, n), Fuz (N, m, n), Fuu (N, m, m)
+        Hessians of ``lam_n . F(z_n, u_n)`` (for ``method="sqp"``)
     """
 
     step: Callable
     linearize: Callable
+    step_batch: Optional[Callable] = None
+    second_order: Optional[Callable] = None
 
 
-QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization)
+QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization, quadrotor.next_states, quadrotor.second_order_terms)
 
 
 def linear_model(A, B):
@@ -86,7 +92,15 @@ def linear_model(A, B):
         N = z.shape[1]
         return np.broadcast_to(A, (N,) + A.shape), np.broadcast_to(B, (N,) + B.shape)
 
-    return Model(lambda z, u: A @ z + B @ u, linearize)
+    def second_order(z, u, lam):
+        N = z.shape[1]
+        n, m = B.shape
+        return np.zeros((N, n, n)), np.zeros((N, m, n)), np.zeros((N, m, m))
+
+    def step(z, u):
+        return A @ z + B @ u
+
+    return Model(step, linearize, step, second_order)
 
 
 # ---------------------------------------------------------------------------
@@ -185,6 +199,38 @@ class QuadraticCost:
         dz, Q, du, R = self._deviations(z, u)
         return self._total(dz, Q, du, R)
 
+    def window(self, start, stop):
+        """The cost restricted to the steps ``start..stop``, re-indexed from 0 (for MPC).
+
+        ``z_ref``/``Q`` are taken at ``start..stop`` inclusive and ``u_ref``/``R``
+        at ``start..stop-1``, so the window has ``stop - start`` steps and its
+        terminal weight is ``Q[stop]``: the running weight of step ``stop``
+        (a receding-horizon window ends with whatever the full cost asks at that
+        step), the true terminal weight ``Q_N`` when ``stop == N``.  So
+        ``window(0, N)`` is the same cost, and for ``start < s < stop``
+        ``window(start, stop) = window(start, s) + window(s, stop) - (the state
+        term at s)``.  Constant arguments stay constant (they do not fix a
+        horizon); if all are constant, any ``0 <= start < stop`` is allowed.
+
+        Raises ``ValueError`` naming ``start`` or ``stop`` unless they are
+        integers with ``0 <= start < stop <= N``.
+        """
+        for name, value in (("start", start), ("stop", stop)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        start, stop = int(start), int(stop)
+        if start < 0:
+            raise ValueError(f"start must be >= 0, got {start}")
+        if stop <= start:
+            raise ValueError(f"stop must be greater than start ({start}), got {stop}")
+        if self.horizon_length is not None and stop > self.horizon_length:
+            raise ValueError(f"stop must be <= the cost's horizon_length {self.horizon_length}, got {stop}")
+        z_ref = self.z_ref[:, start:stop + 1] if self.z_ref.ndim == 2 else self.z_ref
+        Q = self.Q[start:stop + 1] if self.Q.ndim == 3 else self.Q
+        u_ref = self.u_ref[:, start:stop] if self.u_ref.ndim == 2 else self.u_ref
+        R = self.R[start:stop] if self.R.ndim == 3 else self.R
+        return QuadraticCost(z_ref, Q, u_ref, R)
+
     @staticmethod
     def _total(dz, Q, du, R):
         return float(np.einsum("ni,nij,nj->", dz, Q, dz) + np.einsum("ni,nij,nj->", du, R, du))
@@ -217,6 +263,34 @@ class QuadraticCost:
 def hover_guess(horizon_length):
     """Initial guess ``u (2, N)``: hover thrust at every step."""
     return np.tile(quadrotor.U_HOVER[:, None], (1, horizon_length))
+
+
+def state_guess(cost, z0, horizon_length):
+    """States ``(n, N+1)`` interpolated through the cost's waypoints, for multiple shooting.
+
+    The knots are ``z0`` at n = 0, ``z_ref`` at every step whose weight
+    ``trace(Q_n)`` exceeds ten times the median (the waypoints; ``N`` always
+    counts as one).  Positions and angles (even state indices: x, y, theta)
+    are interpolated linearly in time between the knots; velocities (odd
+    indices) are their forward differences (the last one repeated), so the
+    guess is consistent in its kinematics and only its dynamics are off.  Made for the quadrotor's state
+    layout; for other models pass ``z_init`` to :func:`solve`.
+    """
+    N = horizon_length
+    zr, Q, _, _ = cost.expanded(N)
+    weight = np.einsum("nii->n", Q)
+    knots = np.concatenate([[0], np.nonzero(weight[1:N] > 10 * np.median(weight))[0] + 1, [N]])
+    values = zr[knots]
+    values[0] = z0
+    Z = np.empty((N + 1, cost.n))
+    steps = np.arange(N + 1)
+    for j in range(0, cost.n, 2):
+        Z[:, j] = np.interp(steps, knots, values[:, j])
+        if j + 1 < cost.n:
+            Z[:-1, j + 1] = np.diff(Z[:, j]) / quadrotor.DELTA_T
+            Z[-1, j + 1] = Z[-2, j + 1]
+    Z[0] = z0
+    return Z.T
 
 
 # ---------------------------------------------------------------------------
@@ -299,7 +373,9 @@ class ILQRResult:
     z (n, N+1), u (m, N): the trajectory;  K (N, m, n), k (N, m): gains of the
     last backward pass, taken around ``(z, u)``;  cost: J(z, u);  costs: J
     after the initial rollout and after every accepted iteration;
-    iterations: backward passes done;  converged, reason: why it stopped.
+    iterations: backward passes (or Newton steps) done;  converged, reason: why it stopped;
+    method: ``"ilqr"`` or ``"sqp"``.  (With ``"sqp"`` the iterates are not
+    dynamically consistent until convergence, so ``costs`` need not decrease.)
     cost_iterations: the iteration number of each entry of ``costs``.
     history: one :class:`IterationRecord` per backward pass that reached the line search.
     """
@@ -317,16 +393,20 @@ class ILQRResult:
     u_max: Optional[np.ndarray] = None
     solve_time: float = 0.0
     history: list = field(default_factory=list, repr=False)
+    method: str = "ilqr"
 
     @property
     def cost_iterations(self):
         return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
 
+    def __post_init__(self):
+        self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # time-major rows for the policy
+
     def policy(self, z, i):
         """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
-        u = self.u[:, i] + self.K[i] @ (np.asarray(z, dtype=float) - self.z[:, i])
+        u = self._ut[i] + self.K[i] @ (np.asarray(z, dtype=float) - self._zt[i])
         if self.u_min is not None:
-            u = np.clip(u, self.u_min, self.u_max)
+            u = np.minimum(np.maximum(u, self.u_min), self.u_max)
         return u
 
 
@@ -336,19 +416,32 @@ _ALPHAS = tuple(0.5**j for j in range(7))  # 1 ... 1/64, all >= 0.01
 
 
 class _Regularization:
-    """Tassa's schedule: compounding growth by 1.6, shrink after success, floor 1e-6 (below: 0)."""
+    """Levenberg-Marquardt damping ``mu``.
 
-    def __init__(self, mu=0.0):
+    Default: Tassa's schedule for iLQR, compounding growth by 1.6, shrink after
+    success, floor 1e-6 (below: 0).  ``compounding=False`` multiplies and
+    divides by ``factor`` (SQP: a failed Cholesky factorization costs a whole
+    banded factorization, so ``mu`` jumps by decades).
+    """
+
+    def __init__(self, mu=0.0, factor=_MU_FACTOR, floor=_MU_MIN, compounding=True):
         self.mu, self.delta = mu, 1.0
+        self.factor, self.floor, self.compounding = factor, floor, compounding
 
     def increase(self):
-        self.delta = max(self.delta * _MU_FACTOR, _MU_FACTOR)
-        self.mu = max(self.mu * self.delta, _MU_MIN)
+        if self.compounding:
+            self.delta = max(self.delta * self.factor, self.factor)
+        else:
+            self.delta = self.factor
+        self.mu = max(self.mu * self.delta, self.floor)
         return self.mu <= _MU_MAX
 
     def decrease(self):
-        self.delta = min(self.delta / _MU_FACTOR, 1 / _MU_FACTOR)
-        self.mu = self.mu * self.delta if self.mu * self.delta > _MU_MIN else 0.0
+        if self.compounding:
+            self.delta = min(self.delta / self.factor, 1 / self.factor)
+        else:
+            self.delta = 1 / self.factor
+        self.mu = self.mu * self.delta if self.mu * self.delta > self.floor else 0.0
 
 
 def _bounds(u_min, u_max, m):
@@ -358,6 +451,8 @@ def _bounds(u_min, u_max, m):
     hi = np.broadcast_to(np.asarray(np.inf if u_max is None else u_max, dtype=float), (m,)).copy()
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo >= hi):
         raise ValueError(f"u_min must be below u_max elementwise, got u_min={lo}, u_max={hi}")
+    if np.all(lo == -np.inf) and np.all(hi == np.inf):
+        return None, None
     return lo, hi
 
 
@@ -392,24 +487,77 @@ def _adjoint(A, q):
     return lam
 
 
+class _Problem:
+    """What both step computations share: the data, the cost, the Riccati pass, the stopping rules."""
+
+    def __init__(self, z0, cost, N, model, lo, hi, tolerance, verbose):
+        self.z0, self.model, self.lo, self.hi = z0, model, lo, hi
+        self.zr, self.Q, self.ur, self.R = cost.expanded(N)
+        self.N, self.n, self.m = N, cost.n, cost.m
+        self.tolerance, self.verbose = tolerance, verbose
+
+    def total(self, Z, U):
+        return QuadraticCost._total(Z - self.zr, self.Q, U - self.ur, self.R)
+
+    def gradients(self, Z, U):
+        return (2 * np.einsum("nij,nj->ni", self.Q, Z - self.zr), 2 * np.einsum("nij,nj->ni", self.R, U - self.ur))
+
+    def linearize(self, Z, U):
+        A, B = self.model.linearize(Z[:-1].T, U.T)
+        if not (np.isfinite(A).all() and np.isfinite(B).all()):
+            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
+        return A, B
+
+    def backward(self, Z, U, reg):
+        """The Riccati pass of :func:`lqr.finite_horizon_lqr` around ``(Z, U)``; None if ``mu`` explodes."""
+        A, B = self.linearize(Z, U)
+        qz, ru = self.gradients(Z, U)
+        k_lo = k_hi = None
+        if self.lo is not None:
+            k_lo, k_hi = self.lo - U, self.hi - U
+        while True:
+            try:
+                return lqr.finite_horizon_lqr(A, B, 2 * self.Q, 2 * self.R, q=qz, r=ru, regularization=reg.mu,
+                                              k_lower=k_lo, k_upper=k_hi, check=False)
+            except lqr.NotPositiveDefiniteError:
+                if not reg.increase():
+                    return None
+
+    def small(self, change, J):
+        """The shared stopping test: a change below ``tolerance`` relative to J."""
+        return change < self.tolerance * max(J, 1.0)
+
+    def row(self, *cells):
+        if self.verbose:
+            print(" ".join(cells))
+
+
 def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10, verbose=False,
-          u_min=None, u_max=None):
-    """Minimize ``cost`` over the controls by iterative LQR (see the module docstring).
+          u_min=None, u_max=None, method="auto", z_init=None):
+    """Minimize ``cost`` over the controls (see the module docstring).
 
     Parameters
     ----------
     z0 : (n,) initial state.
-    u_init : (m, N) initial guess (e.g. :func:`hover_guess`).
+    u_init : (m, N) initial guess of the controls (e.g. :func:`hover_guess`).
     cost : QuadraticCost
-    model : Model, default the quadrotor's Euler step and its exact Jacobians.
-    max_iterations : int, backward passes at most.
+    model : Model, default the quadrotor's Euler step and its exact derivatives.
+    max_iterations : int, iterations (backward passes or Newton steps) at most.
     tolerance : float, relative cost change (and expected reduction) to stop at.
     verbose : bool, print one table row per iteration.
-    u_min, u_max : None, scalar or (m,), control bounds (control-limited DDP).
+    u_min, u_max : None, scalar or (m,), control bounds (control-limited DDP, ``method="ilqr"``).
+    method : ``"ilqr"`` (the course's algorithm), ``"sqp"`` (the same Newton problem by
+        multiple shooting, one banded solve per step) or ``"auto"`` (default: ``"sqp"``
+        when the problem has no bounds and the model provides ``step_batch`` and
+        ``second_order``, else ``"ilqr"``).
+    z_init : (n, N+1), optional state guess for ``"sqp"``; default :func:`state_guess`
+        (through the cost's waypoints).  ``"ilqr"`` always starts from the rollout of ``u_init``.
 
     Returns
     -------
     ILQRResult
+        For both methods ``z`` is the rollout of ``u`` from ``z0`` and ``K, k`` come from one
+        Riccati pass around it, so ``policy`` behaves the same.
     """
     if not isinstance(cost, QuadraticCost):
         raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
@@ -419,71 +567,82 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     N = U.shape[0]
     if N < 1:
         raise ValueError("u_init must have at least one step")
-    zr, Qc, ur, Rc = cost.expanded(N)
+    cost.expanded(N)
     if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 0):
         raise ValueError(f"max_iterations must be a non-negative integer, got {max_iterations!r}")
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
     lo, hi = _bounds(u_min, u_max, m)
+    sqp_ready = model.step_batch is not None and model.second_order is not None
+    if method not in ("auto", "ilqr", "sqp"):
+        raise ValueError(f"method must be 'auto', 'ilqr' or 'sqp', got {method!r}")
+    if method == "auto":
+        method = "sqp" if lo is None and sqp_ready else "ilqr"
+    elif method == "sqp" and (lo is not None or not sqp_ready):
+        raise ValueError("method 'sqp' needs a problem without bounds and a model with step_batch and second_order")
     if lo is not None:
         U = np.clip(U, lo, hi)
+    problem = _Problem(z0, cost, N, model, lo, hi, tolerance, verbose)
 
     started = time.perf_counter()
-    Z, U = _forward(model.step, z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+    if method == "sqp":
+        Z = state_guess(cost, z0, N).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
+        Z = Z.copy()
+        Z[0] = z0
+        U, costs, history, iteration, converged, reason = _sqp(problem, Z, U, max_iterations)
+        Z, U = _forward(model.step, z0, Z, U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+        if Z is None:
+            raise ValueError("the rollout of the solution overflows")
+        sol = None
+    else:
+        Z, U, costs, history, iteration, converged, reason, sol = _ilqr(problem, U, max_iterations)
+    J = problem.total(Z, U)
+    if sol is None:
+        sol = problem.backward(Z, U, _Regularization())
+    elapsed = time.perf_counter() - started
+    if verbose:
+        print(f"stopped after {iteration} iterations ({elapsed:.3f} s): {reason}; J = {J:.6f}")
+    K = np.zeros((N, m, n)) if sol is None else sol.K
+    k = np.zeros((N, m)) if sol is None else sol.k
+    return ILQRResult(Z.T.copy(), U.T.copy(), K, k, J, costs, iteration, converged, reason,
+                      lo, hi, elapsed, history, method)
+
+
+def _ilqr(problem, U, max_iterations):
+    """iLQR iterations from the rollout of ``U``: returns the trajectory, the history and why it stopped."""
+    N, n, m = problem.N, problem.n, problem.m
+    step, lo, hi = problem.model.step, problem.lo, problem.hi
+    Z, U = _forward(step, problem.z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
     if Z is None:
         raise ValueError("the rollout of u_init overflows: give a better initial guess")
-
-    def total(Zt, Ut):
-        return QuadraticCost._total(Zt - zr, Qc, Ut - ur, Rc)
-
-    def backward(reg):
-        A, B = model.linearize(Z[:-1].T, U.T)
-        if not (np.isfinite(A).all() and np.isfinite(B).all()):
-            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
-        qz = 2 * np.einsum("nij,nj->ni", Qc, Z - zr)
-        ru = 2 * np.einsum("nij,nj->ni", Rc, U - ur)
-        k_lo = k_hi = None
-        if lo is not None:
-            k_lo, k_hi = lo - U, hi - U
-        while True:
-            try:
-                return lqr.finite_horizon_lqr(A, B, 2 * Qc, 2 * Rc, q=qz, r=ru, regularization=reg.mu,
-                                              k_lower=k_lo, k_upper=k_hi, check=False)
-            except lqr.NotPositiveDefiniteError:
-                if not reg.increase():
-                    return None
-
-    J = total(Z, U)
+    J = problem.total(Z, U)
     if not np.isfinite(J):
         raise ValueError("the cost of the rollout of u_init is not finite: give a better initial guess")
-    costs = [J]
-    history = []
+    costs, history = [J], []
     reg = _Regularization()
     reason, converged = "maximum iterations reached", False
-    if verbose:
-        print(f"{'iter':>4} {'cost':>14} {'actual':>11} {'expected':>11} {'alpha':>8} {'reg':>8}")
-        print(f"{0:>4} {J:14.6f}")
+    problem.row(f"{'iter':>4} {'cost':>14} {'actual':>11} {'expected':>11} {'alpha':>8} {'reg':>8}")
+    problem.row(f"{0:>4} {J:14.6f}")
     sol, at_current = None, False
     iteration = 0
     while iteration < max_iterations:
         iteration += 1
-        sol = backward(reg)
+        sol = problem.backward(Z, U, reg)
         at_current = True
         if sol is None:
             reason = "regularization above 1e10"
             break
         d1, d2 = sol.expected
-        if -(d1 + d2) < tolerance * max(J, 1.0) and reg.mu == 0.0:
+        if problem.small(-(d1 + d2), J) and reg.mu == 0.0:
             reason, converged = "expected reduction below tolerance", True
-            if verbose:
-                print(f"{iteration:>4} {J:14.6f} {'-':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
+            problem.row(f"{iteration:>4} {J:14.6f} {'-':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
             break
         accepted = False
         for alpha in _ALPHAS:
-            Zn, Un = _forward(model.step, z0, Z, U, sol.K, sol.k, alpha, lo, hi)
+            Zn, Un = _forward(step, problem.z0, Z, U, sol.K, sol.k, alpha, lo, hi)
             if Zn is None:
                 continue
-            Jn = total(Zn, Un)
+            Jn = problem.total(Zn, Un)
             expected = -(alpha * d1 + alpha**2 * d2)
             actual = J - Jn
             if actual > 0 and actual >= _ACCEPT * expected:
@@ -491,31 +650,583 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
                 break
         if not accepted:
             history.append(IterationRecord(iteration, J, 0.0, -(d1 + d2), 0.0, reg.mu))
-            if verbose:
-                print(f"{iteration:>4} {J:14.6f} {'rejected':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
+            problem.row(f"{iteration:>4} {J:14.6f} {'rejected':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.mu:8.1e}")
             if not reg.increase():
                 reason = "regularization above 1e10"
                 break
             continue
-        Z, U, J_old, J = Zn, Un, J, Jn
+        Z, U, J = Zn, Un, Jn
         at_current = False
         costs.append(J)
         history.append(IterationRecord(iteration, J, actual, expected, alpha, reg.mu))
-        if verbose:
-            print(f"{iteration:>4} {J:14.6f} {actual:11.3e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
+        problem.row(f"{iteration:>4} {J:14.6f} {actual:11.3e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
         reg.decrease()
-        if actual < tolerance * max(J, 1.0):
+        if problem.small(actual, J):
             reason, converged = "cost change below tolerance", True
             break
-    if not at_current:
-        reg_final = _Regularization(reg.mu)
-        sol = backward(reg_final) or sol
-    elapsed = time.perf_counter() - started
-    if verbose:
-        print(f"stopped after {iteration} iterations ({elapsed:.2f} s): {reason}; J = {J:.6f}")
-    K = np.zeros((N, m, n)) if sol is None else sol.K
-    k = np.zeros((N, m)) if sol is None else sol.k
-    return ILQRResult(Z.T.copy(), U.T.copy(), K, k, J, costs, iteration, converged, reason,
-                      lo, hi, elapsed, history)
+    return Z, U, costs, history, iteration, converged, reason, (sol if at_current else None)
 
 
+_FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged multiple-shooting iterate
+
+
+def _sqp(problem, Z, U, max_iterations):
+    """Newton iterations on the multiple-shooting problem (states and controls both unknowns).
+
+    Each step solves the QP of the Lagrangian's exact Hessian (cost Hessian plus
+    the dynamics' curvature weighted by the multipliers) with the linearized
+    defects ``c_n = F(z_n, u_n) - z_{n+1}`` as one banded system
+    (:class:`kkt.BandedKKT`); a failed Cholesky factorization means the
+    curvature is not positive on the constraints' null space and raises the
+    regularization ``mu`` (Tassa's schedule, as in iLQR).  Globalization:
+    backtracking (alpha = 1, 1/2, ... >= 0.01) on the augmented-Lagrangian merit
+    ``J + lam'c + rho/2 |c|^2``, ``rho`` raised so that the step is a descent
+    direction; a change within rounding (1e-12 relative) counts as no increase,
+    since near the solution the merit is flat while J and ``lam'c`` trade places.  Converged when the defects are below ``1e-9`` and the predicted
+    or the actual cost change is below ``tolerance`` (relative).
+    """
+    N, n, m = problem.N, problem.n, problem.m
+    model = problem.model
+    system = kkt.BandedKKT(N, n, m)
+    width = 2 * n + m
+    jac = np.zeros((N, n, width))
+    jac[:, :, n + m:] = -np.eye(n)
+    hess_cost = np.zeros((N, width, width))
+    hess_cost[:, :n, :n] = 2 * problem.Q[:N]
+    hess_cost[:, n:n + m, n:n + m] = 2 * problem.R
+    hess_cost[-1, n + m:, n + m:] += 2 * problem.Q[N]
+
+    def defects(Zt, Ut):
+        with np.errstate(all="ignore"):
+            return model.step_batch(Zt[:-1].T, Ut.T).T - Zt[1:]
+
+    c = defects(Z, U)
+    J = problem.total(Z, U)
+    if not (np.isfinite(J) and np.isfinite(c).all()):
+        raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
+    lam = np.zeros((N, n))
+    rho = 1.0
+    reg = _Regularization(factor=10.0, floor=1e-4, compounding=False)
+    costs, history = [J], []
+    reason, converged = "maximum iterations reached", False
+    problem.row(f"{'iter':>4} {'cost':>14} {'defect':>9} {'expected':>11} {'alpha':>8} {'reg':>8}")
+    problem.row(f"{0:>4} {J:14.6f} {np.abs(c).max():9.2e}")
+    iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        A, B = problem.linearize(Z, U)
+        jac[:, :, :n], jac[:, :, n:n + m] = A, B
+        qz, ru = problem.gradients(Z, U)
+        grad = np.zeros((N, width))
+        grad[:, :n], grad[:, n:n + m] = qz[:N], ru
+        grad[-1, n + m:] += qz[N]
+        Fzz, Fuz, Fuu = model.second_order(Z[:-1].T, U.T, lam)
+        hess = hess_cost.copy()
+        hess[:, :n, :n] += Fzz
+        hess[:, n:n + m, :n] += Fuz
+        hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
+        hess[:, n:n + m, n:n + m] += Fuu
+        system.set_problem(hess, jac)
+        while True:
+            try:
+                system.factorize(reg.mu)
+                break
+            except np.linalg.LinAlgError:
+                if not reg.increase():
+                    break
+        if reg.mu > _MU_MAX:
+            reason = "regularization above 1e10"
+            break
+        # far from feasibility an inexact Newton step is as good: one refinement sweep
+        w, lam_qp = system.step(grad, c, refinements=1 if np.abs(c).max() > 1e-3 else None)
+        dZ, dU = system.split(w)
+        local = system.local(w)
+        g_dw = float(np.sum(grad * local))
+        curvature = float(np.sum(local * (hess @ local[:, :, None])[:, :, 0]))
+        expected = -(g_dw + 0.5 * curvature)
+        infeasibility = np.abs(c).max()
+        if infeasibility < _FEASIBLE and problem.small(abs(expected), J) and problem.small(abs(g_dw), J):
+            reason, converged = "expected reduction below tolerance", True
+            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {expected:11.3e} {'-':>8} {reg.mu:8.1e}")
+            break
+        dlam = lam_qp - lam
+        c2 = float(np.sum(c * c))
+        slope = g_dw - float(np.sum(lam * c)) + float(np.sum(c * dlam))
+        target = -0.5 * max(curvature, 0.0)
+        if c2 > 0 and slope - rho * c2 > target:
+            rho = max(2 * rho, (slope - target) / c2)
+        slope -= rho * c2
+        merit = J + float(np.sum(lam * c)) + 0.5 * rho * c2
+        noise = 1e-12 * max(1.0, abs(merit))  # near the solution the merit is flat to rounding
+        accepted = False
+        for alpha in _ALPHAS:
+            Zn, Un, ln = Z + alpha * dZ, U + alpha * dU, lam + alpha * dlam
+            cn = defects(Zn, Un)
+            Jn = problem.total(Zn, Un)
+            if not (np.isfinite(Jn) and np.isfinite(cn).all()):
+                continue
+            if Jn + float(np.sum(ln * cn)) + 0.5 * rho * float(np.sum(cn * cn)) <= merit + _ACCEPT * alpha * slope + noise:
+                accepted = True
+                break
+        if not accepted:
+            history.append(IterationRecord(iteration, J, 0.0, expected, 0.0, reg.mu))
+            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {expected:11.3e} {'rejected':>8} {reg.mu:8.1e}")
+            if not reg.increase():
+                reason = "regularization above 1e10"
+                break
+            continue
+        Z, U, lam, c, J_old, J = Zn, Un, ln, cn, J, Jn
+        costs.append(J)
+        history.append(IterationRecord(iteration, J, J_old - J, expected, alpha, reg.mu))
+        problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
+        reg.decrease()
+        if np.abs(c).max() < _FEASIBLE and problem.small(abs(J_old - J), J) and alpha == 1.0:
+            reason, converged = "cost change below tolerance", True
+            break
+    return U, costs, history, iteration, converged, reason
+
+
+# ---------------------------------------------------------------------------
+# receding-horizon control
+# ---------------------------------------------------------------------------
+def _count(value, name, minimum):
+    """``value`` as an int ``>= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def shift_controls(u, steps, length, fill=None):
+    """Warm start of a re-plan: the controls ``u (m, L)`` advanced by ``steps``, as ``(m, length)``.
+
+    Returns ``u[:, steps:steps + length]``, padded at the tail with ``fill``
+    (default ``quadrotor.U_HOVER``) where the old plan runs out.  Hover is the
+    neutral guess: the robot's own equilibrium thrust, the same guess the
+    offline solve starts from, and no random values enter the loop.
+    """
+    u = quadrotor.as_array(u, "u", (None, None))
+    steps = _count(steps, "steps", 0)
+    length = _count(length, "length", 1)
+    fill = quadrotor.U_HOVER if fill is None else fill
+    fill = quadrotor.as_array(fill, "fill", (u.shape[0],))
+    out = np.empty((u.shape[0], length))
+    kept = u[:, steps:steps + length]
+    out[:, :kept.shape[1]] = kept
+    out[:, kept.shape[1]:] = fill[:, None]
+    return out
+
+
+def _closed_loop_guess(step, z, plan, steps, length, lo, hi):
+    """Controls ``(m, length)`` and states ``(n, length+1)`` of the previous plan's feedback law
+    run from the measured state ``z``.
+
+    ``u_n = u_{steps+n} + K_{steps+n} (z_n - z_{steps+n})`` along the model,
+    past the end of the plan hover thrust without feedback (the controls of
+    :func:`shift_controls`, gains padded with zeros), clamped to ``lo, hi``.
+    Replaying the shifted controls open loop from a pushed state drifts away
+    within a second or two (Part 4 of the notebook: hundreds of metres over
+    10 s), a start iLQR cannot repair in one or two iterations; the feedback
+    rollout is the trajectory the fixed-gain policy would fly from here, so
+    the re-plan starts from the fixed-gain behaviour and can only improve on
+    it (iLQR accepts descent steps only).  Falls back to the open-loop shift
+    if the rollout overflows.
+    """
+    U = shift_controls(plan.u, steps, length).T
+    kept = max(0, min(length, plan.u.shape[1] - steps))
+    Zp, Kp = plan.z[:, steps:steps + kept].T, plan.K[steps:steps + kept]
+    Z = np.empty((length + 1, np.size(z)))
+    Z[0] = x = np.array(z, dtype=float)
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            for n in range(length):
+                un = U[n] + Kp[n] @ (x - Zp[n]) if n < kept else U[n]
+                if lo is not None:
+                    un = np.minimum(np.maximum(un, lo), hi)
+                U[n] = un
+                Z[n + 1] = x = step(x, un)
+        except (FloatingPointError, OverflowError, ValueError):
+            Z[:] = np.nan
+    if not (np.isfinite(U).all() and np.isfinite(Z).all()):
+        return shift_controls(plan.u, steps, length), None
+    return U.T.copy(), Z.T.copy()
+
+
+class MPCController:
+    """Receding-horizon iLQR controller ``controller(z, i) -> u`` for :func:`quadrotor.simulate`.
+
+    Built by :func:`mpc_controller` (see there for the parameters).  State
+    kept per instance, nothing shared between instances:
+
+    * ``plan``: the last :class:`ILQRResult` (indices relative to ``plan_start``);
+    * ``plan_start``: the step of the cost at which it was solved;
+    * ``solve_times``: seconds spent in every call (re-plan or not), in call order;
+    * ``replan_steps``: the steps at which a solve ran; ``iterations``: its backward passes.
+
+    ``reset()`` forgets the plan and the timings (to start another run).
+    """
+
+    def __init__(self, cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options):
+        self.cost = cost
+        self.horizon = horizon
+        self.replan_every = replan_every
+        self.max_iterations = max_iterations
+        self.first_iterations = first_iterations
+        self.u_init = None if u_init is None else u_init.copy()
+        self.solve_options = dict(solve_options)
+        self.first_method = self.solve_options.pop("method", None)
+        self.replan_method = "ilqr" if self.first_method is None else self.first_method
+        self._model = self.solve_options.get("model", QUADROTOR)
+        self._lo, self._hi = _bounds(self.solve_options.get("u_min"), self.solve_options.get("u_max"), cost.m)
+        self.reset()
+
+    def reset(self):
+        """Forget the plan and the statistics."""
+        self.plan = None
+        self.plan_start = None
+        self.solve_times = []
+        self.replan_steps = []
+        self.iterations = []
+
+    def _stop(self, i):
+        N = self.cost.horizon_length
+        if self.horizon is None:
+            return N
+        return i + self.horizon if N is None else min(i + self.horizon, N)
+
+    def __call__(self, z, i):
+        started = time.perf_counter()
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise ValueError(f"i must be an integer step index, got {i!r}")
+        i = int(i)
+        N = self.cost.horizon_length
+        if i < 0 or (N is not None and i >= N):
+            raise ValueError(f"i = {i} is outside the cost's horizon 0..{'inf' if N is None else N - 1}")
+        z = quadrotor.as_array(z, "z", (self.cost.n,))
+        if self.plan is not None and i < self.plan_start:
+            raise ValueError(f"i = {i} is before the current plan's start {self.plan_start}: a controller "
+                             "follows one run forward in time; call reset() or build a new one with mpc_controller")
+        if self.plan is None:
+            stop = self._stop(i)
+            if self.u_init is None:
+                guess, states = hover_guess(stop - i), None
+            else:
+                guess = shift_controls(self.u_init, i, stop - i)
+                states = _rollout(self._model.step, z, guess)
+            self._solve(z, i, stop, guess, states, self.first_iterations, self.first_method)
+        elif i - self.plan_start >= self.replan_every:
+            stop = self._stop(i)
+            guess, states = _closed_loop_guess(self._model.step, z, self.plan, i - self.plan_start, stop - i,
+                                               self._lo, self._hi)
+            self._solve(z, i, stop, guess, states, self.max_iterations, self.replan_method)
+        u = self.plan.policy(z, i - self.plan_start)
+        self.solve_times.append(time.perf_counter() - started)
+        return u
+
+    def _solve(self, z, i, stop, guess, states, iterations, method):
+        options = dict(self.solve_options, max_iterations=iterations, z_init=states)
+        if method is not None:
+            options["method"] = method
+        self.plan = solve(z, guess, self.cost.window(i, stop), **options)
+        self.plan_start = i
+        self.replan_steps.append(i)
+        self.iterations.append(self.plan.iterations)
+
+
+def _rollout(step, z0, u):
+    """States ``(n, L+1)`` of the controls ``u (m, L)`` from ``z0``; None if they overflow."""
+    Z = np.empty((u.shape[1] + 1, np.size(z0)))
+    Z[0] = x = np.array(z0, dtype=float)
+    with np.errstate(all="ignore"):
+        for n in range(u.shape[1]):
+            Z[n + 1] = x = step(x, u[:, n])
+    return Z.T.copy() if np.isfinite(Z).all() else None
+
+
+def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,
+                   **solve_options):
+    """A fresh receding-horizon (MPC) iLQR controller ``controller(z, i)`` for :func:`quadrotor.simulate`.
+
+    ``i`` indexes the cost's (time-varying) reference.  The controller
+
+    1. on its first call, at step ``i``, solves the window ``[i, stop)`` of
+       ``cost`` (:meth:`QuadraticCost.window`) from the measured ``z``,
+       starting from ``u_init`` (advanced to step ``i``, padded with hover)
+       or, without it, from the hover guess, with up to ``first_iterations``
+       iterations (default: to convergence);
+    2. every ``replan_every`` steps re-solves the window ``[i, stop)`` from
+       the measured state with at most ``max_iterations`` iLQR iterations,
+       warm-started by the previous plan shifted by the elapsed steps (run
+       with its feedback gains from the measured state, the tail padded with
+       hover thrust: :func:`shift_controls`, :func:`_closed_loop_guess`);
+    3. at every step applies the current plan's feedback law
+       ``u_n + K_n (z - z_n)`` (clamped to ``u_min``/``u_max`` if given).
+
+    ``stop = min(i + horizon, N)``; ``horizon=None`` means to the end of the
+    cost (shrinking horizon).  The flip needs the latter, or a horizon that
+    reaches the waypoint and the final state: a window's terminal weight is
+    the cost's running weight at ``stop``, which for the flip does not look
+    at the position at all, so a short window cannot see where to go.
+
+    Why few iterations per re-plan: the previous plan is already optimal
+    except for what the pushes changed since, so one Gauss-Newton step from
+    the shifted plan recovers most of the improvement (a re-plan is then the
+    feedback rollout of the warm start, the solver's own rollout of it, two
+    backward passes -- the step, and the gains around the new plan -- and a
+    line search: ~50 us per step of the window in Python), while
+    ``replan_every > 1`` spreads that cost over several control steps, during
+    which the plan's own gains correct the error.
+
+    Solver: re-plans use ``method="ilqr"`` (its rollout is the feedback warm
+    start, and each accepted step lowers the cost, so a capped re-plan is
+    never worse than flying the old gains); the first solve uses
+    :func:`solve`'s default method, from the rollout of ``u_init`` if given.
+    A ``method`` in ``solve_options`` applies to every solve.
+
+    Parameters
+    ----------
+    cost : QuadraticCost.  With only constant arguments (no horizon) ``horizon`` is required.
+    horizon : None or int >= 1, steps per window.
+    replan_every : int >= 1, control steps between re-plans (at most ``horizon``).
+    max_iterations : int >= 0, iLQR iterations per re-plan (0: re-linearize only,
+        i.e. new gains around the feedback rollout of the old plan).
+    u_init : None or (m, L), controls indexed like the cost (e.g. an offline
+        solution), the first warm start; missing steps are hover.
+    first_iterations : int >= 0, iterations of the first solve.
+    **solve_options : passed to :func:`solve` (``model``, ``tolerance``, ``u_min``, ``u_max``, ...).
+
+    Returns
+    -------
+    MPCController, with ``solve_times``, ``replan_steps``, ``iterations``, ``plan``.
+
+    Raises
+    ------
+    ValueError
+        Bad ``cost``, ``horizon``, ``replan_every``, ``max_iterations``,
+        ``first_iterations``, ``u_init`` or bounds, or ``z0``/``z_init`` among
+        the solve options; when called, ``i`` outside ``0..N-1`` (or before
+        the current plan).
+    """
+    if not isinstance(cost, QuadraticCost):
+        raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
+    if horizon is None:
+        if cost.horizon_length is None:
+            raise ValueError("horizon must be given for a cost without a horizon (all arguments constant)")
+    else:
+        horizon = _count(horizon, "horizon", 1)
+    replan_every = _count(replan_every, "replan_every", 1)
+    if horizon is not None and replan_every > horizon:
+        raise ValueError(f"replan_every ({replan_every}) must not exceed horizon ({horizon}): "
+                         "the plan would run out between re-plans")
+    max_iterations = _count(max_iterations, "max_iterations", 0)
+    first_iterations = _count(first_iterations, "first_iterations", 0)
+    for key in ("z0", "z_init"):
+        if key in solve_options:
+            raise ValueError(f"{key} is not a solve option of mpc_controller (the controller sets it)")
+    if u_init is not None:
+        u_init = quadrotor.as_array(u_init, "u_init", (cost.m, None))
+    _bounds(solve_options.get("u_min"), solve_options.get("u_max"), cost.m)  # fail early
+    return MPCController(cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options)
+
+
+# ---------------------------------------------------------------------------
+# robustness study
+# ---------------------------------------------------------------------------
+class SuccessCheck(NamedTuple):
+    """A success criterion at one step of a run.
+
+    ``step``: index into the simulated states;  ``target (6,)``;  the run
+    passes when the distance in (x, y) is at most ``position_tol`` (m),
+    ``|theta - theta_target|`` at most ``angle_tol`` (rad, not wrapped: the
+    flip must end at 2 pi, turned once) and, unless ``velocity_tol`` is None,
+    each of ``|vx - vx_target|``, ``|vy - vy_target|`` (m/s) and
+    ``|omega - omega_target|`` (rad/s) at most ``velocity_tol``.
+    """
+
+    name: str
+    step: int
+    target: np.ndarray
+    position_tol: float
+    angle_tol: float
+    velocity_tol: Optional[float] = None
+
+
+def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_tol=0.1):
+    """Success checks of a benchmark task, read from its cost.
+
+    One check ``"waypoint"`` (``"waypoint <n>"`` if several) per waypoint step
+    (default: the spec's ``n_waypoint``, 500) against ``z_ref[:, n]``, on
+    position and angle only (the tasks put no weight on the velocities
+    there), and ``"final"`` at ``N`` against ``z_ref[:, N]``, on position,
+    angle and velocities.  Tolerances default to 10 cm, 0.1 rad, 0.1 m/s and rad/s.
+    """
+    if not isinstance(cost, QuadraticCost) or cost.horizon_length is None or cost.z_ref.ndim != 2:
+        raise ValueError("cost must be a QuadraticCost with a time-varying z_ref (a task with a horizon)")
+    N = cost.horizon_length
+    waypoints = [load_spec()["n_waypoint"]] if waypoints is None else list(waypoints)
+    for n in waypoints:
+        if _count(n, "waypoints", 0) >= N:
+            raise ValueError(f"waypoints must lie in 0..{N - 1}, got {n}")
+    for name, tol in (("position_tol", position_tol), ("angle_tol", angle_tol), ("velocity_tol", velocity_tol)):
+        if not (isinstance(tol, (int, float, np.floating, np.integer)) and not isinstance(tol, bool)
+                and np.isfinite(tol) and tol > 0):
+            raise ValueError(f"{name} must be a positive number, got {tol!r}")
+    checks = [SuccessCheck("waypoint" if len(waypoints) == 1 else f"waypoint {n}", int(n),
+                           cost.z_ref[:, n].copy(), float(position_tol), float(angle_tol), None)
+              for n in waypoints]
+    checks.append(SuccessCheck("final", N, cost.z_ref[:, N].copy(), float(position_tol), float(angle_tol),
+                               float(velocity_tol)))
+    return checks
+
+
+def _statistics(values):
+    """``median``, ``p90`` (numpy's default linear interpolation) and ``max`` of a sample."""
+    values = np.asarray(values, dtype=float)
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90)),
+            "max": float(values.max())}
+
+
+@dataclass
+class RobustnessResult:
+    """Outcome of :func:`robustness_study`; arrays have one entry per seed.
+
+    ``success``: every check passed;  ``passed[name]``: that check passed;
+    ``errors[name]``: dict of ``position`` (m), ``angle`` (rad) and, where
+    checked, ``velocity`` (largest of the three, m/s or rad/s) errors;
+    ``step_times``: seconds per control step, every call of every run
+    (``(seeds, N)``);  ``u_min``/``u_max``: the smallest and largest thrust
+    of each run (N);  ``replans``: re-plans per run (None for a controller
+    without ``replan_steps``);  ``trajectories``: ``(t, z, u)`` of every run
+    if the study kept them, else None.
+    """
+
+    seeds: list
+    checks: list
+    success: np.ndarray
+    passed: dict
+    errors: dict
+    step_times: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    replans: Optional[np.ndarray] = None
+    trajectories: Optional[list] = field(default=None, repr=False)
+
+    @property
+    def success_rate(self):
+        return float(np.mean(self.success))
+
+    @property
+    def error_statistics(self):
+        """``{check: {metric: {"median", "p90", "max"}}}``."""
+        return {name: {metric: _statistics(v) for metric, v in errs.items()} for name, errs in self.errors.items()}
+
+    @property
+    def mean_step_time(self):
+        """Seconds per control step: all time spent in the controller / all control steps."""
+        return float(self.step_times.mean())
+
+    @property
+    def worst_step_time(self):
+        """Seconds of the slowest single controller call."""
+        return float(self.step_times.max())
+
+    def summary(self):
+        """JSON-ready dict of the rates, error statistics and timings (ms)."""
+        out = {
+            "seeds": len(self.seeds),
+            "success_rate": self.success_rate,
+            "passed": {name: float(np.mean(p)) for name, p in self.passed.items()},
+            "failed_seeds": [int(s) for s, ok in zip(self.seeds, self.success) if not ok],
+            "errors": self.error_statistics,
+            "mean_ms_per_step": 1e3 * self.mean_step_time,
+            "worst_ms_per_call": 1e3 * self.worst_step_time,
+            "thrust_range_N": [float(self.u_min.min()), float(self.u_max.max())],
+        }
+        if self.replans is not None:
+            out["mean_replans_per_run"] = float(np.mean(self.replans))
+        return out
+
+
+def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=None, disturbance=True,
+                     keep_trajectories=False):
+    """Run a controller over many disturbance seeds and score it against ``checks``.
+
+    For each seed ``s``: ``quadrotor.simulate(z0, make_controller(), N,
+    disturbance=disturbance, seed=s)`` with a fresh controller (a stateful
+    MPC controller must not carry one run's plan into the next), every call
+    timed; then each :class:`SuccessCheck` is evaluated on the states.
+
+    Parameters
+    ----------
+    make_controller : callable ``() -> controller(z, i)``.
+    seeds : iterable of ints (at least one).
+    checks : list of :class:`SuccessCheck` (e.g. :func:`task_checks`).
+    z0 : (6,), default the origin at rest.
+    horizon_length : int, default the largest check step.
+    disturbance : bool, passed to ``simulate`` (False: every seed gives the same run).
+    keep_trajectories : bool, keep ``(t, z, u)`` of every run in ``result.trajectories``.
+
+    Returns
+    -------
+    RobustnessResult
+    """
+    if not callable(make_controller):
+        raise ValueError("make_controller must be callable as make_controller() -> controller(z, i)")
+    seeds = list(seeds)
+    if not seeds:
+        raise ValueError("seeds must contain at least one seed")
+    checks = list(checks)
+    if not checks or not all(isinstance(c, SuccessCheck) for c in checks):
+        raise ValueError("checks must be a non-empty list of SuccessCheck")
+    z0 = np.zeros(quadrotor.NUMBER_STATES) if z0 is None else quadrotor.as_array(z0, "z0", (quadrotor.NUMBER_STATES,))
+    for c in checks:
+        _count(c.step, f"step of check {c.name!r}", 0)
+    N = _count(max(c.step for c in checks) if horizon_length is None else horizon_length, "horizon_length", 1)
+    if any(not 0 <= c.step <= N for c in checks):
+        raise ValueError(f"every check step must lie in 0..horizon_length ({N})")
+    if len({c.name for c in checks}) != len(checks):
+        raise ValueError("check names must be distinct")
+    checks = [c._replace(target=quadrotor.as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
+              for c in checks]
+
+    errors = {c.name: {"position": [], "angle": []} | ({} if c.velocity_tol is None else {"velocity": []})
+              for c in checks}
+    passed = {c.name: [] for c in checks}
+    times, lows, highs, replans, trajectories = [], [], [], [], []
+    for seed in seeds:
+        controller = make_controller()
+        if not callable(controller):
+            raise ValueError("make_controller() must return a callable controller(z, i)")
+        run_times = []
+
+        def timed(z, i, controller=controller, run_times=run_times):
+            started = time.perf_counter()
+            u = controller(z, i)
+            run_times.append(time.perf_counter() - started)
+            return u
+
+        t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed)
+        if keep_trajectories:
+            trajectories.append((t, z, u))
+        times.append(run_times)
+        lows.append(u.min())
+        highs.append(u.max())
+        steps = getattr(controller, "replan_steps", None)
+        replans.append(None if steps is None else len(steps))
+        for c in checks:
+            zn = z[:, c.step]
+            e_pos = math.hypot(zn[0] - c.target[0], zn[2] - c.target[2])
+            e_ang = abs(zn[4] - c.target[4])
+            ok = e_pos <= c.position_tol and e_ang <= c.angle_tol
+            errors[c.name]["position"].append(e_pos)
+            errors[c.name]["angle"].append(e_ang)
+            if c.velocity_tol is not None:
+                e_vel = float(np.abs(zn[1::2] - c.target[1::2]).max())
+                errors[c.name]["velocity"].append(e_vel)
+                ok = ok and e_vel <= c.velocity_tol
+            passed[c.name].append(ok)
+    passed = {name: np.array(p, dtype=bool) for name, p in passed.items()}
+    success = np.logical_and.reduce([passed[c.name] for c in checks])
+    errors = {name: {k: np.array(v) for k, v in errs.items()} for name, errs in errors.items()}
+    return RobustnessResult(seeds, checks, success, passed, errors, np.array(times), np.array(lows),
+                            np.array(highs), None if None in replans else np.array(replans),
+                            trajectories if keep_trajectories else None)

@@ -43,7 +43,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs
+from scipy.linalg.lapack import dgesv as _gesv, dpotrf as _potrf, dpotrs as _potrs
 
 import quadrotor
 
@@ -71,12 +71,20 @@ def _check_symmetric(M, name):
 
 def _check_psd(M, name, definite):
     _check_symmetric(M, name)
+    if M.ndim == 2:
+        if _potrf(M, lower=1, clean=0)[1] == 0:  # Cholesky succeeds: positive definite
+            return
+    else:
+        try:
+            np.linalg.cholesky(M)
+            return
+        except np.linalg.LinAlgError:
+            pass
     eig = np.linalg.eigvalsh(M)
     floor = -1e-12 * max(1.0, np.abs(eig).max())
-    if definite and not np.all(eig > 0):
-        raise ValueError(f"{name} must be symmetric positive definite (smallest eigenvalue {eig.min():.3g})")
-    if not definite and not np.all(eig >= floor):
-        raise ValueError(f"{name} must be symmetric positive semidefinite (smallest eigenvalue {eig.min():.3g})")
+    if definite or not np.all(eig >= floor):
+        kind = "definite" if definite else "semidefinite"
+        raise ValueError(f"{name} must be symmetric positive {kind} (smallest eigenvalue {eig.min():.3g})")
 
 
 def _check_stabilizable(A, B):
@@ -133,18 +141,22 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     R = _matrix(R, "R", (m, m))
     _check_psd(Q, "Q", definite=False)
     _check_psd(R, "R", definite=True)
-    P, converged = _doubling(A, B, Q, R, tol, max_iterations)
-    K, stable = _gain(A, B, R, P)
+    P, converged, stable = _doubling(A, B, Q, R, tol, max_iterations)
+    K = _gain(A, B, R, P) if converged else None
+    if converged and not stable:
+        stable = _is_stable(A, B, K)  # A_k decays slowly: decide by the eigenvalues
     if not stable:
         _check_stabilizable(A, B)
         # Q does not see an unstable mode: the doubling then converges to a
-        # non-stabilizing solution.  Start from the stabilizing gain of a
-        # slightly heavier Q and refine on the true Q by Newton-Kleinman.
+        # non-stabilizing solution (or diverges).  Start from the stabilizing gain
+        # of a slightly heavier Q and refine on the true Q by Newton-Kleinman.
         bump = 1e-6 * max(1.0, np.abs(Q).max())
-        P, converged = _doubling(A, B, Q + bump * np.eye(n), R, tol, max_iterations)
-        K, stable = _gain(A, B, R, P)
-        if stable:
-            P, K, stable = _newton_kleinman(A, B, Q, R, K, tol, max_iterations)
+        P, converged, _ = _doubling(A, B, Q + bump * np.eye(n), R, tol, max_iterations)
+        if converged:
+            K = _gain(A, B, R, P)
+            stable = _is_stable(A, B, K)
+            if stable:
+                P, K, stable = _newton_kleinman(A, B, Q, R, K, tol, max_iterations)
     if not converged:
         raise ValueError(f"the Riccati iteration did not converge in {max_iterations} doubling steps")
     if not stable:
@@ -154,42 +166,49 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
 
 
 def _doubling(A, B, Q, R, tol, max_iterations):
-    """Structure-preserving doubling; returns ``(P, converged)`` (NaN or LinAlgError: not converged)."""
+    """Structure-preserving doubling.
+
+    Returns ``(P, converged, stable)``.  ``A_k`` behaves like the closed loop
+    raised to the power ``2^k``, so at convergence it has vanished exactly
+    when the solution is stabilizing (and not when ``Q`` misses a mode that
+    does not decay): that is the stability test, without an eigenvalue solve.
+    """
     n = A.shape[0]
     eye = np.eye(n)
     Ak = A
     G = B @ np.linalg.solve(R, B.T)
     H = Q.copy()
+    converged = False
     with np.errstate(all="ignore"):
-        try:
-            for _ in range(max_iterations):
-                V = np.linalg.solve(eye + G @ H, np.hstack([Ak, G]))
-                VA, VG = V[:, :n], V[:, n:]
-                H_next = H + Ak.T @ H @ VA
-                G = G + Ak @ VG @ Ak.T
-                Ak = Ak @ VA
-                H_next = 0.5 * (H_next + H_next.T)
-                G = 0.5 * (G + G.T)
-                change = np.abs(H_next - H).max()
-                H = H_next
-                if change <= tol * np.abs(H).max():
-                    return H, True
-                if not np.isfinite(change):
-                    return H, False
-        except np.linalg.LinAlgError:
-            return H, False
-    return H, False
+        for _ in range(max_iterations):
+            _, _, V, info = _gesv(eye + G @ H, np.concatenate([Ak, G], axis=1))
+            if info:
+                break
+            VA, VG = V[:, :n], V[:, n:]
+            H_next = H + (Ak.T @ H) @ VA
+            G = G + (Ak @ VG) @ Ak.T
+            Ak = Ak @ VA
+            change = np.abs(H_next - H).max()
+            H = H_next
+            if change <= tol * np.abs(H).max():
+                converged = True
+                break
+            if not np.isfinite(change):
+                break
+    P = 0.5 * (H + H.T)
+    stable = converged and np.abs(Ak).max() <= 1e-8 * max(1.0, np.abs(A).max())
+    return P, converged, stable
 
 
 def _gain(A, B, R, P):
-    """``K = -(R + B'PB)^{-1} B'PA`` and whether ``A + B K`` is stable."""
+    """``K = -(R + B'PB)^{-1} B'PA``."""
+    BP = B.T @ P
+    return -np.linalg.solve(R + BP @ B, BP @ A)
+
+
+def _is_stable(A, B, K):
     with np.errstate(all="ignore"):
-        try:
-            K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        except np.linalg.LinAlgError:
-            return None, False
-        stable = bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
-    return K, stable
+        return bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
 
 
 def _newton_kleinman(A, B, Q, R, K, tol, max_iterations):
@@ -204,8 +223,8 @@ def _newton_kleinman(A, B, Q, R, K, tol, max_iterations):
         P_next = 0.5 * (P_next + P_next.T)
         done = np.abs(P_next - P).max() <= 1e-13 * np.abs(P_next).max()  # relative: P -> 0 is marginal
         P = P_next
-        K, stable = _gain(A, B, R, P)
-        if not stable:
+        K = _gain(A, B, R, P)
+        if not _is_stable(A, B, K):
             return P, K, False
         if done:
             return P, K, True
@@ -356,37 +375,38 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
     if q is not None:
         Ph[N, :n, n] = Ph[N, n, :n] = q[N]
     Kh = np.empty((N, m, a))
+    Gu = np.empty((N, m, a + m))  # the control rows of G, for the expected reduction
+    Wt = np.ascontiguousarray(np.swapaxes(W, 1, 2))
     X = np.zeros((a + m, a))
     X[:a] = np.eye(a)
     mu_eye = regularization * np.eye(m)
-    d1 = d2 = 0.0
     P = Ph[N]
     for i in range(N - 1, -1, -1):
-        Wi = W[i]
-        G = S[i] + Wi.T @ (P @ Wi)
-        Guu = G[a:, a:]
-        Guu_reg = Guu + mu_eye if regularization else Guu
-        factor, info = _potrf(Guu_reg, lower=1, clean=0)
+        G = S[i] + Wt[i] @ (P @ W[i])
+        Gu[i] = G[a:]
+        Guu = G[a:, a:] + mu_eye if regularization else G[a:, a:]
+        factor, info = _potrf(Guu, lower=1, clean=0)
         if info:
             raise NotPositiveDefiniteError(i)
-        Ki = _potrs(factor, -G[a:, :a], lower=1)[0]
+        Ki = _potrs(factor, G[a:, :a], lower=1)[0]
+        np.negative(Ki, out=Ki)
         if k_lower is not None and not (np.all(Ki[:, n] >= k_lower[i]) and np.all(Ki[:, n] <= k_upper[i])):
             Ki = np.zeros((m, a))
-            Ki[:, n], free = box_qp(Guu_reg, G[a:, n], k_lower[i], k_upper[i])
+            Ki[:, n], free = box_qp(Guu, G[a:, n], k_lower[i], k_upper[i])
             if free.all():
                 Ki[:, :n] = _potrs(factor, -G[a:, :n], lower=1)[0]
             elif free.any():
-                sub, _ = _potrf(Guu_reg[np.ix_(free, free)], lower=1, clean=0)
+                sub, _ = _potrf(Guu[np.ix_(free, free)], lower=1, clean=0)
                 Ki[free, :n] = _potrs(sub, -G[a:, :n][free], lower=1)[0]
         X[a:] = Ki
-        P = X.T @ G @ X
-        P = 0.5 * (P + P.T)
-        ki = Ki[:, n]
-        d1 += G[a:, n] @ ki
-        d2 += 0.5 * ki @ Guu @ ki
+        P = X.T @ (G @ X)
+        P += P.T
+        P *= 0.5
         Ph[i], Kh[i] = P, Ki
-    return LQRSolution(Kh[:, :, :n], Kh[:, :, n], Ph[:, :n, :n], Ph[:, :n, n], 0.5 * Ph[:, n, n],
-                       (float(d1), float(d2)))
+    k = Kh[:, :, n]
+    d1 = float(np.einsum("ni,ni->", Gu[:, :, n], k))
+    d2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Gu[:, :, a:], k))
+    return LQRSolution(Kh[:, :, :n], k, Ph[:, :n, :n], Ph[:, :n, n], 0.5 * Ph[:, n, n], (d1, d2))
 
 
 # ---------------------------------------------------------------------------

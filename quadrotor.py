@@ -72,19 +72,28 @@ def as_array(value, name, shape):
 # model
 # ---------------------------------------------------------------------------
 def step(z, u):
-    """One Euler step without input checking (for inner loops): ``z, u`` float arrays."""
-    thrust = (u[0] + u[1]) / MASS
-    s, c = math.sin(z[4]), math.cos(z[4])
+    """One Euler step without input checking (for inner loops): ``z (6,)``, ``u (2,)`` float arrays."""
+    x, vx, y, vy, theta, omega = z.tolist()
+    u1, u2 = u.tolist()
+    thrust = (u1 + u2) / MASS
     return np.array(
         (
-            z[0] + DELTA_T * z[1],
-            z[1] - DELTA_T * thrust * s,
-            z[2] + DELTA_T * z[3],
-            z[3] + DELTA_T * (thrust * c - GRAVITY),
-            z[4] + DELTA_T * z[5],
-            z[5] + DELTA_T * LENGTH * (u[0] - u[1]) / INERTIA,
+            x + DELTA_T * vx,
+            vx - DELTA_T * thrust * math.sin(theta),
+            y + DELTA_T * vy,
+            vy + DELTA_T * (thrust * math.cos(theta) - GRAVITY),
+            theta + DELTA_T * omega,
+            omega + DELTA_T * LENGTH * (u1 - u2) / INERTIA,
         )
     )
+
+
+def next_states(z, u):
+    """Euler steps of a whole trajectory at once: ``z (6, N)``, ``u (2, N)`` -> ``(6, N)``, no checks."""
+    thrust = (u[0] + u[1]) / MASS
+    nxt = z + DELTA_T * np.array([z[1], -thrust * np.sin(z[4]), z[3], thrust * np.cos(z[4]) - GRAVITY, z[5],
+                                  LENGTH * (u[0] - u[1]) / INERTIA])
+    return nxt
 
 
 def get_next_state(z, u):
@@ -223,21 +232,22 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
     rng = np.random.default_rng(seed) if disturbance else None
     N = int(horizon_length)
     t = np.linspace(0.0, N * DELTA_T, N + 1)
-    z = np.empty((NUMBER_STATES, N + 1))
-    u = np.empty((NUMBER_CONTROLS, N))
-    z[:, 0] = z0
+    z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
+    u = np.empty((N, NUMBER_CONTROLS))
+    z[0] = z0
     for i in range(N):
-        ui = np.asarray(controller(z[:, i].copy(), i), dtype=float)
+        ui = np.asarray(controller(z[i].copy(), i), dtype=float)
         if ui.size != NUMBER_CONTROLS:
             raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS}")
         ui = ui.reshape(NUMBER_CONTROLS)
-        if not np.all(np.isfinite(ui)):
+        u1, u2 = ui.tolist()
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
-        u[:, i] = ui
-        z[:, i + 1] = step(z[:, i], ui)
+        u[i] = ui
+        z[i + 1] = step(z[i], ui)
         if rng is not None and i % 100 == 0:
-            z[1::2, i + 1] += rng.uniform(-1.0, 1.0, 3)
-    return t, z, u
+            z[i + 1, 1::2] += rng.uniform(-1.0, 1.0, 3)
+    return t, z.T.copy(), u.T.copy()
 
 
 # ---------------------------------------------------------------------------

@@ -5,11 +5,14 @@ Run from the repository root (CasADi is a benchmark-only dependency):
     pip install -r benchmarks/requirements.txt
     python benchmarks/benchmark.py [--runs 5] [--bounds]
 
-Both solvers get the identical problem: the Euler model, the cost of
-``ilqr.cost_from_spec`` (no factor 1/2), ``z0 = 0`` and the hover guess.
-Timed runs are interleaved after one warm-up each; the table gives medians,
-min-max, the ratio to IPOPT measured in the same run, and the gap to the best
-J found by either solver.  ``--bounds`` solves with ``0 <= u <= 10`` N.
+All solvers get the identical problem: the Euler model, the cost of
+``ilqr.cost_from_spec`` (no factor 1/2), ``z0 = 0``.  Ours is called with
+the hover guess and default options (it builds its state guess through the
+waypoints itself, ``ilqr.state_guess``); IPOPT runs twice, from the hover
+guess and from that same state guess.  Every J is the cost of a rollout of
+the returned controls.  Timed runs are interleaved after one warm-up each;
+the table gives medians, min-max, the ratio to the faster IPOPT start measured
+in the same run, and the gap to the best J found.  ``--bounds`` solves with ``0 <= u <= 10`` N.
 Also times the DARE against ``scipy.linalg.solve_discrete_are`` and a 10 s
 closed-loop ``simulate`` with the iLQR policy.
 """
@@ -30,8 +33,13 @@ import lqr  # noqa: E402
 import quadrotor  # noqa: E402
 
 
-def casadi_solver(name, spec, u_min=None, u_max=None):
-    """Multiple-shooting NLP of problem ``name`` for IPOPT (exact Hessian); returns ``solve()``."""
+def casadi_solver(name, spec, u_min=None, u_max=None, state_guess=False):
+    """Multiple-shooting NLP of problem ``name`` for IPOPT (exact Hessian); returns ``solve()``.
+
+    ``state_guess=True`` starts IPOPT from the states of ``ilqr.state_guess``
+    (through the waypoints), the guess our SQP builds for itself; else from
+    the hover guess (z = 0).
+    """
     import casadi as ca
 
     cost = ilqr.cost_from_spec(name, spec)
@@ -56,7 +64,8 @@ def casadi_solver(name, spec, u_min=None, u_max=None):
     if u_min is not None:
         lbx[nz:] = u_min
         ubx[nz:] = u_max
-    x0 = np.concatenate([np.zeros(nz), np.tile(quadrotor.U_HOVER, N)])
+    z_guess = ilqr.state_guess(cost, np.zeros(6), N) if state_guess else np.zeros((6, N + 1))
+    x0 = np.concatenate([z_guess.T.ravel(), np.tile(quadrotor.U_HOVER, N)])
 
     def solve():
         sol = nlp(x0=x0, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
@@ -70,12 +79,13 @@ def casadi_solver(name, spec, u_min=None, u_max=None):
     return solve
 
 
-def ilqr_solver(name, spec, u_min=None, u_max=None):
+def ilqr_solver(name, spec, u_min=None, u_max=None, method="auto"):
+    """Our ``ilqr.solve`` from the hover guess (default options unless ``method`` is given)."""
     cost = ilqr.cost_from_spec(name, spec)
     guess = ilqr.hover_guess(spec["N"])
 
     def solve():
-        res = ilqr.solve(np.zeros(6), guess, cost, u_min=u_min, u_max=u_max)
+        res = ilqr.solve(np.zeros(6), guess, cost, u_min=u_min, u_max=u_max, method=method)
         return cost.total(quadrotor.rollout(np.zeros(6), res.u), res.u), res.iterations, res.converged
 
     return solve
@@ -97,12 +107,17 @@ def main():
     bounds = (0.0, 10.0) if args.bounds else (None, None)
     print(f"problems of ocp_spec.json, N = {spec['N']}, z0 = 0, hover guess, bounds = {bounds}, "
           f"{args.runs} timed runs each after a warm-up, interleaved")
-    header = f"{'problem':<9} {'solver':<14} {'iters':>5} {'J':>12} {'gap to best':>11} {'median s':>9} {'min-max s':>15} {'ratio':>6}"
+    header = (f"{'problem':<9} {'solver':<22} {'iters':>5} {'J':>12} {'gap to best':>11} {'median s':>9} "
+              f"{'min-max s':>15} {'ratio':>6}")
     print(header)
+    print("ratio: median time over the median of the faster CasADi+IPOPT start, same run")
     for name in args.problems:
-        solvers = {"ilqr": ilqr_solver(name, spec, *bounds)}
+        solvers = {"ilqr.solve (default)": ilqr_solver(name, spec, *bounds)}
+        if not args.bounds:
+            solvers["ilqr.solve method=ilqr"] = ilqr_solver(name, spec, method="ilqr")
         try:
-            solvers["casadi+ipopt"] = casadi_solver(name, spec, *bounds)
+            solvers["ipopt, hover guess"] = casadi_solver(name, spec, *bounds)
+            solvers["ipopt, state guess"] = casadi_solver(name, spec, *bounds, state_guess=True)
         except ImportError:
             print("(casadi not installed: pip install -r benchmarks/requirements.txt)")
         times = {k: [] for k in solvers}
@@ -114,12 +129,13 @@ def main():
                 dt, results[key] = timed(fn)
                 times[key].append(dt)
         best = min(res[0] for res in results.values())
-        ref = statistics.median(times["casadi+ipopt"]) if "casadi+ipopt" in times else float("nan")
+        ipopt = [statistics.median(times[k]) for k in times if k.startswith("ipopt")]
+        ref = min(ipopt) if ipopt else float("nan")
         for key in solvers:
             J, iters, ok = results[key]
             med = statistics.median(times[key])
             flag = "" if ok else " (not converged)"
-            print(f"{name:<9} {key:<14} {iters:>5} {J:12.6f} {(J - best) / best:11.1e} {med:9.3f} "
+            print(f"{name:<9} {key:<22} {iters:>5} {J:12.6f} {(J - best) / best:11.1e} {med:9.3f} "
                   f"{min(times[key]):7.3f}-{max(times[key]):<7.3f} {med / ref:6.2f}{flag}")
 
     A, B = quadrotor.get_linearization(np.zeros(6), quadrotor.U_HOVER)
@@ -136,7 +152,7 @@ def main():
           f"K relative difference {np.abs(K - Ks).max() / np.abs(Ks).max():.1e}")
 
     res = ilqr.solve(np.zeros(6), ilqr.hover_guess(spec["N"]), ilqr.flip_cost())
-    sims = [timed(lambda: quadrotor.simulate(np.zeros(6), res.policy, spec["N"]))[0] for _ in range(args.runs)]
+    sims = [timed(lambda: quadrotor.simulate(np.zeros(6), res.policy, spec["N"]))[0] for _ in range(5 * args.runs)]
     print(f"closed-loop simulate, 10 s with the flip policy: median {statistics.median(sims) * 1e3:.1f} ms")
 
 

@@ -11,6 +11,7 @@ module (fixtures ``vertical`` and ``flip``) and only read afterwards.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -28,6 +29,10 @@ N_BENCH = 1000
 N_WP = 500
 Z0 = np.zeros(6)
 SPEC_FILE = Path(__file__).resolve().parents[1] / "ocp_spec.json"
+
+# These tests are about the course's algorithm (Riccati backward pass, line search
+# on the rollout, monotone cost); tests/test_sqp.py covers the default method.
+solve = functools.partial(ilqr.solve, method="ilqr")
 
 # ---------------------------------------------------------------------------
 # helpers (independent of ilqr)
@@ -103,7 +108,7 @@ def converged_reasons():
 # ---------------------------------------------------------------------------
 def _solve_task(name):
     cost = ilqr.cost_from_spec(name)
-    result = ilqr.solve(Z0, ilqr.hover_guess(N_BENCH), cost)
+    result = solve(Z0, ilqr.hover_guess(N_BENCH), cost)
     return SimpleNamespace(name=name, cost=cost, result=result)
 
 
@@ -404,7 +409,7 @@ class TestRolloutGradient:
         alpha -> rollout(u + alpha k + K dz) at alpha = 0 is d1 = sum Qu'k < 0."""
         z0, u, cost = problem
         N = self.N
-        result = ilqr.solve(z0, u, cost, max_iterations=0)
+        result = solve(z0, u, cost, max_iterations=0)
         assert result.iterations == 0 and not result.converged
         assert result.reason == "maximum iterations reached"
         z = quadrotor.rollout(z0, u)
@@ -480,7 +485,7 @@ class TestLinearQuadratic:
     def test_one_iteration_reaches_the_dense_optimum(self, lq):
         z_opt, u_opt, J_opt = self.dense_optimum(lq)
         cost = ilqr.QuadraticCost(lq.z_ref, lq.Q, lq.u_ref, lq.R)
-        result = ilqr.solve(lq.z0, lq.u_init, cost, model=ilqr.linear_model(lq.A, lq.B))
+        result = solve(lq.z0, lq.u_init, cost, model=ilqr.linear_model(lq.A, lq.B))
         J_init = reference_cost(self._linear_rollout(lq, lq.u_init), lq.u_init, lq.z_ref, lq.Q, lq.u_ref, lq.R)
         assert result.costs[0] == pytest.approx(J_init, rel=1e-10)
         assert J_init > 2 * J_opt  # the initial guess is far from the optimum
@@ -705,7 +710,7 @@ class TestPolicy:
 # ===========================================================================
 @pytest.mark.slow
 def test_verbose_prints_header_and_one_row_per_iteration(vertical, capsys):
-    result = ilqr.solve(Z0, ilqr.hover_guess(N_BENCH), vertical.cost, verbose=True)
+    result = solve(Z0, ilqr.hover_guess(N_BENCH), vertical.cost, verbose=True)
     out = capsys.readouterr().out
     # verbose does not change the computation
     assert result.costs == vertical.result.costs
@@ -727,7 +732,7 @@ def test_verbose_prints_header_and_one_row_per_iteration(vertical, capsys):
 
 
 def test_verbose_false_prints_nothing(capsys):
-    ilqr.solve(Z0, ilqr.hover_guess(50), short_task(50))
+    solve(Z0, ilqr.hover_guess(50), short_task(50))
     assert capsys.readouterr().out == ""
 
 
@@ -738,7 +743,7 @@ def test_verbose_run_with_rejected_steps(capsys):
     def step(z, u):
         return np.full(6, np.nan) if np.abs(u).max() > 6.0 else quadrotor.step(z, u)
 
-    result = ilqr.solve(Z0, ilqr.hover_guess(N), short_task(N), model=ilqr.Model(step, quadrotor.get_linearization),
+    result = solve(Z0, ilqr.hover_guess(N), short_task(N), model=ilqr.Model(step, quadrotor.get_linearization),
                         verbose=True)
     out = capsys.readouterr().out
     assert "cost" in out.splitlines()[0].lower()
@@ -769,10 +774,10 @@ def test_model_returning_nan_for_large_controls(bad):
         return np.full(6, bad) if np.abs(u).max() > limit else quadrotor.step(z, u)
 
     cost = short_task(N)
-    free = ilqr.solve(Z0, ilqr.hover_guess(N), cost)
+    free = solve(Z0, ilqr.hover_guess(N), cost)
     assert np.abs(free.u).max() > limit  # the limit matters
     try:
-        result = ilqr.solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(step, quadrotor.get_linearization))
+        result = solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(step, quadrotor.get_linearization))
     except ValueError:
         return
     _check_finite_result(result, cost, step)
@@ -795,7 +800,7 @@ def test_model_with_nan_jacobian_does_not_return_nan_gains():
 
     cost = short_task(N)
     try:
-        result = ilqr.solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(quadrotor.step, linearize))
+        result = solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(quadrotor.step, linearize))
     except ValueError:
         return
     _check_finite_result(result, cost, quadrotor.step)
@@ -818,7 +823,7 @@ def test_overflowing_initial_guess_raises(u_value, model):
     cost = ilqr.QuadraticCost(np.zeros(6), np.eye(6), quadrotor.U_HOVER, 0.1 * np.eye(2))
     kwargs = {} if model is None else {"model": model}
     with pytest.raises(ValueError, match="u_init"):
-        ilqr.solve(np.ones(6), np.full((2, N), u_value), cost, **kwargs)
+        solve(np.ones(6), np.full((2, N), u_value), cost, **kwargs)
 
 
 _GOOD = dict(z0=np.zeros(6), u_init=ilqr.hover_guess(20))
@@ -849,12 +854,12 @@ def test_bad_solve_arguments_raise_naming_the_argument(override, name):
     args = dict(_GOOD, cost=short_task(20))
     args.update(override)
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
-        ilqr.solve(**args)
+        solve(**args)
 
 
 def test_solve_rejects_a_cost_for_another_horizon():
     with pytest.raises(ValueError, match="horizon_length"):
-        ilqr.solve(np.zeros(6), ilqr.hover_guess(21), short_task(20))
+        solve(np.zeros(6), ilqr.hover_guess(21), short_task(20))
 
 
 def test_solve_does_not_modify_its_inputs():
@@ -862,7 +867,7 @@ def test_solve_does_not_modify_its_inputs():
     z0 = 0.1 * rng.standard_normal(6)
     u_init = ilqr.hover_guess(40) + 0.1 * rng.standard_normal((2, 40))
     z0_copy, u_copy = z0.copy(), u_init.copy()
-    ilqr.solve(z0, u_init, short_task(40), max_iterations=3)
+    solve(z0, u_init, short_task(40), max_iterations=3)
     np.testing.assert_array_equal(z0, z0_copy)
     np.testing.assert_array_equal(u_init, u_copy)
 
@@ -879,7 +884,7 @@ def test_docstring_lists_the_stopping_reasons():
 
 def test_max_iterations_one_does_not_converge():
     N = 100
-    result = ilqr.solve(Z0, ilqr.hover_guess(N), short_task(N), max_iterations=1)
+    result = solve(Z0, ilqr.hover_guess(N), short_task(N), max_iterations=1)
     assert result.converged is False
     assert result.reason == "maximum iterations reached"
     assert result.iterations == 1
@@ -898,8 +903,8 @@ def test_converged_flag_matches_the_reason():
     def step(z, u):
         return np.full(6, np.nan) if np.abs(u).max() > 6.0 else quadrotor.step(z, u)
 
-    results = [ilqr.solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(step, quadrotor.get_linearization))]
-    results += [ilqr.solve(Z0, ilqr.hover_guess(N), cost, tolerance=tol, max_iterations=it)
+    results = [solve(Z0, ilqr.hover_guess(N), cost, model=ilqr.Model(step, quadrotor.get_linearization))]
+    results += [solve(Z0, ilqr.hover_guess(N), cost, tolerance=tol, max_iterations=it)
                 for tol, it in ((1e-2, 500), (1e-12, 500), (1e-10, 3))]
     seen = set()
     for r in results:
@@ -912,13 +917,13 @@ def test_converged_flag_matches_the_reason():
 def test_converged_reason_is_a_converged_reason():
     N = 100
     cost = short_task(N)
-    result = ilqr.solve(Z0, ilqr.hover_guess(N), cost)
+    result = solve(Z0, ilqr.hover_guess(N), cost)
     converged, _ = converged_reasons()
     assert result.converged is True
     assert result.reason in converged
     assert result.iterations < 500
     # a looser tolerance stops earlier, at a cost no better
-    loose = ilqr.solve(Z0, ilqr.hover_guess(N), cost, tolerance=1e-3)
+    loose = solve(Z0, ilqr.hover_guess(N), cost, tolerance=1e-3)
     assert loose.converged and loose.reason in converged
     assert loose.iterations <= result.iterations
     assert loose.cost >= result.cost - 1e-9

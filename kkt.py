@@ -1,0 +1,157 @@
+"""The Newton step of a multiple-shooting optimal control problem as one banded solve.
+
+Unknowns, stacked stage by stage (``n`` states, ``m`` controls, ``N`` steps)::
+
+    w = [dz_0, du_0, dz_1, du_1, ..., du_{N-1}, dz_N]       (size n + N (n + m))
+
+QP (the SQP subproblem; ``H`` is the Hessian of the Lagrangian)::
+
+    minimize    sum_n 1/2 [dz_n; du_n]' H_n [dz_n; du_n] + g_n'[dz_n; du_n] + 1/2 dz_N'H_N dz_N + g_N'dz_N
+    subject to  A_n dz_n + B_n du_n - dz_{n+1} + c_n = 0,    dz_0 = 0.
+
+Written ``min 1/2 w'H w + g'w s.t. C w + c = 0``, its KKT system
+``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` is symmetric but indefinite.  The
+regularized system ``[[H, C'], [C, -eps I]]`` eliminates ``lam = (C w + c) / eps``
+and leaves ``M w = -g - C'c / eps`` with ``M = H + C'C / eps``: banded (each
+stage couples ``dz_n, du_n, dz_{n+1}``, ``2n + m`` consecutive unknowns) and
+positive definite exactly when ``H`` is positive definite on the null space
+of ``C`` (for small ``eps``), so a banded Cholesky factorization both solves
+the step and tests the curvature.  Iterative refinement on the exact KKT
+system removes the ``O(eps)`` error.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_solve_banded, cholesky_banded
+
+
+class BandedKKT:
+    """Assemble and solve the KKT system above for a fixed ``(N, n, m)``.
+
+    Parameters
+    ----------
+    N, n, m : horizon, states, controls.
+    eps : constraint regularization relative to the largest Hessian entry.
+    refinements : at most this many iterative refinement sweeps on the exact KKT
+        system (fewer once the residual is below 1e-12 of the right-hand side).
+    """
+
+    def __init__(self, N, n, m, eps=1e-7, refinements=3):
+        self.N, self.n, self.m = N, n, m
+        self.eps, self.refinements = eps, refinements
+        self.stride = n + m
+        self.width = 2 * n + m
+        self.size = n + N * self.stride
+        a, b = np.tril_indices(self.width)
+        # Lower band storage ab[i - j, j] = M[i, j], filled by flat index.  Every lower
+        # entry of stage n's local matrix goes in, except its (dz_{n+1}, dz_{n+1}) block,
+        # which is first added to stage n+1's (dz, dz) block (the last stage keeps it).
+        own = ~((a >= self.stride) & (b >= self.stride))
+        local_flat = a * self.width + b
+        cols = self.stride * np.arange(N)[:, None] + b
+        band_flat = (a - b) * self.size + cols
+        self._gather_own = local_flat[own]
+        self._gather_last = local_flat
+        self._scatter_own = band_flat[:-1, own].ravel()
+        self._scatter_last = band_flat[-1]
+
+    # -- gather / scatter between the global vector and the stage-local vectors --
+    def local(self, x):
+        """``(N, 2n + m)`` stage-local views ``[dz_n, du_n, dz_{n+1}]`` of a global vector."""
+        X = np.zeros((self.N + 1, self.stride))
+        X.ravel()[: self.size] = x
+        return np.concatenate([X[:-1], X[1:, : self.n]], axis=1)
+
+    def assemble(self, y_local):
+        """Global vector from stage-local contributions ``(N, 2n + m)`` (overlaps summed)."""
+        Y = np.zeros((self.N + 1, self.stride))
+        Y[:-1] += y_local[:, : self.stride]
+        Y[1:, : self.n] += y_local[:, self.stride:]
+        return Y.ravel()[: self.size]
+
+    def split(self, w):
+        """``(dz (N+1, n), du (N, m))`` from a global vector."""
+        W = np.zeros((self.N + 1, self.stride))
+        W.ravel()[: self.size] = w
+        return W[:, : self.n], W[:-1, self.n:]
+
+    # -- the step --
+    def set_problem(self, H, J):
+        """Store the stage-local Lagrangian Hessians ``H (N, 2n+m, 2n+m)`` (the terminal block in
+        the last stage) and constraint Jacobians ``J (N, n, 2n+m)`` = ``[A_n, B_n, -I]``, and
+        assemble the banded matrix ``M = H + C'C / eps``."""
+        n, N = self.n, self.N
+        self._H, self._J, self._Jt = H, J, np.swapaxes(J, 1, 2)
+        self._inv_eps = max(1.0, np.abs(H).max()) / self.eps
+        Mloc = self._Jt @ J
+        Mloc *= self._inv_eps
+        Mloc += H
+        Mloc[1:, :n, :n] += Mloc[:-1, self.stride:, self.stride:]
+        flat = Mloc.reshape(N, -1)
+        ab = np.zeros((self.width, self.size))
+        band = ab.reshape(-1)
+        band[self._scatter_own] = flat[:-1, self._gather_own].ravel()
+        band[self._scatter_last] = flat[-1, self._gather_last]
+        ab[:, :n] = 0.0  # dz_0 = 0: decouple it
+        ab[0, :n] = 1.0
+        self._band = ab
+
+    def factorize(self, regularization=0.0):
+        """Cholesky factorization of ``M + delta I``.
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            ``H + delta I`` is not positive definite on the null space of ``C``.
+        """
+        ab = self._band
+        if regularization:
+            ab = ab.copy()
+            ab[0, self.n:] += regularization
+        self._factor = cholesky_banded(ab, lower=True, check_finite=False)
+        self._mu = regularization
+
+    def step(self, g, c, refinements=None):
+        """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` for the stored,
+        factorized problem, cost gradients ``g (N, 2n+m)`` (terminal in the last stage) and
+        defects ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps,
+        default the constructor's)."""
+        n, H, J, Jt, inv_eps, mu = self.n, self._H, self._J, self._Jt, self._inv_eps, self._mu
+
+        def apply_H(x):
+            return self.assemble((H @ self.local(x)[:, :, None])[:, :, 0])
+
+        def apply_C(x):
+            return (J @ self.local(x)[:, :, None])[:, :, 0]
+
+        def apply_Ct(lam):
+            return self.assemble((Jt @ lam[:, :, None])[:, :, 0])
+
+        def precondition(r1, r2):
+            """Apply the inverse of the regularized KKT matrix to the residual (r1, r2)."""
+            rhs = r1 + inv_eps * apply_Ct(r2)
+            rhs[:n] = 0.0
+            w = cho_solve_banded((self._factor, True), rhs, check_finite=False)
+            return w, inv_eps * (apply_C(w) - r2)
+
+        g_global = self.assemble(g)
+        w, lam = precondition(-g_global, -c)
+        size1 = np.abs(g_global).max() + 1e-300
+        size2 = np.abs(c).max() + 1e-300
+        for _ in range(self.refinements if refinements is None else refinements):
+            r1 = -g_global - apply_H(w) - apply_Ct(lam)
+            if mu:
+                r1 -= mu * w
+            r1[:n] = 0.0
+            r2 = -c - apply_C(w)
+            if np.abs(r1).max() <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
+                break
+            dw, dlam = precondition(r1, r2)
+            w, lam = w + dw, lam + dlam
+        return w, lam
+
+    def solve(self, H, J, g, c, regularization=0.0):
+        """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
+        self.set_problem(H, J)
+        self.factorize(regularization)
+        return self.step(g, c)

@@ -1,0 +1,190 @@
+"""The default step computation: multiple-shooting SQP with one banded KKT solve per step."""
+import numpy as np
+import pytest
+
+import ilqr
+import kkt
+import lqr
+import quadrotor
+
+N_BENCH = 1000
+Z0 = np.zeros(6)
+BEST = {"vertical": 512.993116103, "flip": 3197.306570818}  # IPOPT and converged iLQR agree
+
+
+def random_stage_problem(rng, N, n, m, definite=True):
+    width = 2 * n + m
+    H = np.zeros((N, width, width))
+    for i in range(N):
+        X = rng.normal(size=(n + m, n + m))
+        H[i, : n + m, : n + m] = X @ X.T + (0.1 if definite else -0.5) * np.eye(n + m)
+    X = rng.normal(size=(n, n))
+    H[-1, n + m:, n + m:] = X @ X.T
+    J = np.zeros((N, n, width))
+    J[:, :, :n] = rng.normal(size=(N, n, n))
+    J[:, :, n: n + m] = rng.normal(size=(N, n, m))
+    J[:, :, n + m:] = -np.eye(n)
+    return H, J, rng.normal(size=(N, width)), rng.normal(size=(N, n))
+
+
+def dense_kkt(system, H, J, g, c, regularization=0.0):
+    """The same QP as one dense KKT system (dz_0 eliminated)."""
+    N, n, m = system.N, system.n, system.m
+    size, width, stride = system.size, 2 * n + m, n + m
+    Hd, Cd, gd = np.zeros((size, size)), np.zeros((N * n, size)), np.zeros(size)
+    for i in range(N):
+        idx = np.arange(i * stride, i * stride + width)
+        Hd[np.ix_(idx, idx)] += H[i]
+        Cd[i * n:(i + 1) * n, idx] = J[i]
+        gd[idx] += g[i]
+    keep = np.arange(n, size)
+    Hk = Hd[np.ix_(keep, keep)] + regularization * np.eye(keep.size)
+    Ck = Cd[:, keep]
+    K = np.block([[Hk, Ck.T], [Ck, np.zeros((N * n, N * n))]])
+    sol = np.linalg.solve(K, np.concatenate([-gd[keep], -c.ravel()]))
+    w = np.zeros(size)
+    w[keep] = sol[: keep.size]
+    return w, sol[keep.size:].reshape(N, n)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_banded_kkt_matches_dense_kkt(seed):
+    rng = np.random.default_rng(seed)
+    N, n, m = int(rng.integers(1, 7)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
+    system = kkt.BandedKKT(N, n, m)
+    H, J, g, c = random_stage_problem(rng, N, n, m)
+    mu = 0.0 if seed % 2 else 0.3
+    w, lam = system.solve(H, J, g, c, regularization=mu)
+    w_ref, lam_ref = dense_kkt(system, H, J, g, c, regularization=mu)
+    np.testing.assert_allclose(w, w_ref, atol=1e-9)
+    np.testing.assert_allclose(lam, lam_ref, atol=1e-8)
+    dz, du = system.split(w)
+    np.testing.assert_array_equal(dz[0], 0.0)
+    assert dz.shape == (N + 1, n) and du.shape == (N, m)
+
+
+def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
+    # H indefinite in the full space but positive on the null space of C: still a minimum.
+    N, n, m = 1, 1, 1
+    system = kkt.BandedKKT(N, n, m)
+    H = np.zeros((1, 3, 3))
+    H[0, 1, 1], H[0, 2, 2] = 1.0, 1.0      # du, dz_1
+    H[0, 0, 0] = -5.0                      # dz_0 is fixed: its curvature is irrelevant
+    J = np.array([[[1.0, 1.0, -1.0]]])     # dz_1 = dz_0 + du + c
+    w, lam = system.solve(H, J, np.zeros((1, 3)), np.array([[1.0]]))
+    dz, du = system.split(w)
+    # minimize 1/2 du^2 + 1/2 dz1^2 with dz1 = du + 1: du = -1/2
+    np.testing.assert_allclose([du[0, 0], dz[1, 0]], [-0.5, 0.5], atol=1e-12)
+
+
+def test_banded_kkt_rejects_negative_curvature_on_the_constraints():
+    rng = np.random.default_rng(3)
+    system = kkt.BandedKKT(4, 2, 1)
+    H, J, g, c = random_stage_problem(rng, 4, 2, 1, definite=False)
+    H[:, 2, 2] = -10.0  # the control direction is free of the constraints' null space restriction
+    with pytest.raises(np.linalg.LinAlgError):
+        system.solve(H, J, g, c)
+
+
+@pytest.fixture(scope="module", params=["vertical", "flip"])
+def task(request):
+    cost = ilqr.cost_from_spec(request.param)
+    return request.param, cost, ilqr.solve(Z0, ilqr.hover_guess(N_BENCH), cost)
+
+
+def test_default_method_is_sqp_and_reaches_the_best_known_optimum(task):
+    name, cost, res = task
+    assert res.method == "sqp"
+    assert res.converged, res.reason
+    assert res.cost == pytest.approx(BEST[name], rel=1e-9)
+    assert res.iterations < 40  # measured: 8 (vertical), 17 (flip)
+
+
+def test_sqp_solution_is_a_rollout_with_gains_from_one_riccati_pass(task):
+    name, cost, res = task
+    np.testing.assert_array_equal(res.z, quadrotor.rollout(Z0, res.u))
+    assert res.cost == cost.total(res.z, res.u)
+    A, B = quadrotor.get_linearization(res.z[:, :-1], res.u)
+    approx = cost.quadratic_approximation(res.z, res.u)
+    ref = lqr.finite_horizon_lqr(A, B, approx.Q, approx.R, q=approx.q, r=approx.r)
+    np.testing.assert_allclose(res.K, ref.K, rtol=1e-12, atol=1e-12)
+    assert np.abs(res.k).max() < 1e-5  # stationary: no feedforward left
+    _, z, _ = quadrotor.simulate(Z0, res.policy, N_BENCH)
+    np.testing.assert_allclose(z, res.z, atol=1e-9)
+
+
+def test_sqp_meets_the_waypoints(task):
+    name, cost, res = task
+    for n in (500, N_BENCH):
+        target = cost.z_ref[:, n]
+        assert np.hypot(res.z[0, n] - target[0], res.z[2, n] - target[2]) < 0.05
+        assert abs(res.z[4, n] - target[4]) < 0.05
+
+
+def test_sqp_and_ilqr_agree():
+    cost = ilqr.vertical_pose_cost()
+    a = ilqr.solve(Z0, ilqr.hover_guess(N_BENCH), cost, method="sqp")
+    b = ilqr.solve(Z0, ilqr.hover_guess(N_BENCH), cost, method="ilqr")
+    assert b.method == "ilqr"
+    assert a.cost <= b.cost + 1e-9 and a.cost == pytest.approx(b.cost, rel=1e-9)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-3)
+
+
+def test_sqp_on_a_linear_system_is_exact_in_one_step():
+    rng = np.random.default_rng(0)
+    n, m, N = 4, 2, 30
+    A = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    B = rng.normal(size=(n, m))
+    cost = ilqr.QuadraticCost(rng.normal(size=n), np.eye(n), rng.normal(size=m), 0.5 * np.eye(m))
+    z0 = rng.normal(size=n)
+    # dense oracle: z = Phi z0 + Gamma u, minimize over u
+    Phi = np.zeros(((N + 1) * n, n))
+    Gam = np.zeros(((N + 1) * n, N * m))
+    Phi[:n] = np.eye(n)
+    for k in range(N):
+        Phi[(k + 1) * n:(k + 2) * n] = A @ Phi[k * n:(k + 1) * n]
+        Gam[(k + 1) * n:(k + 2) * n] = A @ Gam[k * n:(k + 1) * n]
+        Gam[(k + 1) * n:(k + 2) * n, k * m:(k + 1) * m] = B
+    zr, ur = np.tile(cost.z_ref, N + 1), np.tile(cost.u_ref, N)
+    lhs = Gam.T @ Gam + 0.5 * np.eye(N * m)
+    u_opt = np.linalg.solve(lhs, Gam.T @ (zr - Phi @ z0) + 0.5 * ur)
+    res = ilqr.solve(z0, np.zeros((m, N)), cost, model=ilqr.linear_model(A, B), method="sqp")
+    assert res.converged and res.iterations <= 2
+    np.testing.assert_allclose(res.u.T.ravel(), u_opt, rtol=1e-8, atol=1e-9)
+    z_opt = (Phi @ z0 + Gam @ u_opt).reshape(N + 1, n).T
+    assert res.costs[1] == pytest.approx(cost.total(z_opt, u_opt.reshape(N, m).T), rel=1e-10)
+
+
+def test_warm_start_from_the_solution_stops_at_once(task):
+    name, cost, res = task
+    again = ilqr.solve(Z0, res.u, cost, z_init=res.z)
+    assert again.converged and again.iterations <= 2
+    assert again.cost == pytest.approx(res.cost, rel=1e-12)
+
+
+def test_state_guess_passes_through_the_waypoints():
+    cost = ilqr.flip_cost()
+    Z = ilqr.state_guess(cost, Z0, N_BENCH)
+    assert Z.shape == (6, N_BENCH + 1)
+    np.testing.assert_array_equal(Z[:, 0], Z0)
+    np.testing.assert_allclose(Z[[0, 2, 4], 500], [1.5, 3.0, np.pi])
+    np.testing.assert_allclose(Z[[0, 2, 4], N_BENCH], [3.0, 0.0, 2 * np.pi])
+    np.testing.assert_allclose(np.diff(Z[0, 1:]) / quadrotor.DELTA_T, Z[1, 1:-1])
+    np.testing.assert_allclose(Z[4, 250], np.pi / 2)  # linear in time between the knots
+
+
+def test_method_selection_and_errors(capsys):
+    cost = ilqr.QuadraticCost(np.array([1.0, 0, 0.5, 0, 0, 0]), np.eye(6), quadrotor.U_HOVER, np.eye(2))
+    bounded = ilqr.solve(Z0, ilqr.hover_guess(50), cost, u_min=0.0, u_max=10.0)
+    assert bounded.method == "ilqr"
+    plain_model = ilqr.Model(quadrotor.step, quadrotor.get_linearization)
+    assert ilqr.solve(Z0, ilqr.hover_guess(50), cost, model=plain_model).method == "ilqr"
+    with pytest.raises(ValueError, match="method 'sqp' needs"):
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="sqp", u_min=0.0)
+    with pytest.raises(ValueError, match="method must be"):
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="newton")
+    with pytest.raises(ValueError, match="z_init"):
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, z_init=np.zeros((6, 50)))
+    res = ilqr.solve(Z0, ilqr.hover_guess(50), cost, verbose=True)
+    out = capsys.readouterr().out
+    assert "defect" in out.splitlines()[0] and res.reason in out
