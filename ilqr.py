@@ -678,12 +678,17 @@ def _sqp(problem, Z, U, max_iterations):
     defects ``c_n = F(z_n, u_n) - z_{n+1}`` as one banded system
     (:class:`kkt.BandedKKT`); a failed Cholesky factorization means the
     curvature is not positive on the constraints' null space and raises the
-    regularization ``mu`` (Tassa's schedule, as in iLQR).  Globalization:
-    backtracking (alpha = 1, 1/2, ... >= 0.01) on the augmented-Lagrangian merit
-    ``J + lam'c + rho/2 |c|^2``, ``rho`` raised so that the step is a descent
-    direction; a change within rounding (1e-12 relative) counts as no increase,
-    since near the solution the merit is flat while J and ``lam'c`` trade places.  Converged when the defects are below ``1e-9`` and the predicted
-    or the actual cost change is below ``tolerance`` (relative).
+    regularization ``mu`` (by decades from 1e-4: each retry costs a
+    factorization).  Globalization: backtracking (alpha = 1, 1/2, ... >= 0.01)
+    on the augmented-Lagrangian merit ``J + lam'c + rho/2 |c|^2``, ``rho``
+    raised so that the step is a descent direction; a change within rounding
+    (1e-12 relative) counts as no increase, since near the solution the merit
+    is flat while J and ``lam'c`` trade places.
+
+    Converged when the defects are below ``1e-9`` and either the predicted
+    change is below ``tolerance`` (relative) or a full unregularized Newton
+    step changed J by less than ``sqrt(tolerance)`` (relative; Newton's
+    quadratic convergence makes the next change smaller than ``tolerance``).
     """
     N, n, m = problem.N, problem.n, problem.m
     model = problem.model
@@ -779,8 +784,11 @@ def _sqp(problem, Z, U, max_iterations):
         costs.append(J)
         history.append(IterationRecord(iteration, J, J_old - J, expected, alpha, reg.mu))
         problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
+        newton = alpha == 1.0 and reg.mu == 0.0 and np.abs(c).max() < _FEASIBLE
         reg.decrease()
-        if np.abs(c).max() < _FEASIBLE and problem.small(abs(J_old - J), J) and alpha == 1.0:
+        # A full, unregularized step converges quadratically: after a relative change
+        # delta the next one is of order delta^2, so delta below sqrt(tolerance) is enough.
+        if newton and (abs(J_old - J) / max(J, 1.0)) ** 2 < problem.tolerance:
             reason, converged = "cost change below tolerance", True
             break
     return U, costs, history, iteration, converged, reason

@@ -117,37 +117,40 @@ class BandedKKT:
         defects ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps,
         default the constructor's)."""
         n, H, J, Jt, inv_eps, mu = self.n, self._H, self._J, self._Jt, self._inv_eps, self._mu
+        factor = (self._factor, True)
 
-        def apply_H(x):
-            return self.assemble((H @ self.local(x)[:, :, None])[:, :, 0])
+        def matvec(M, x):
+            return (M @ x[:, :, None])[:, :, 0]
 
-        def apply_C(x):
-            return (J @ self.local(x)[:, :, None])[:, :, 0]
-
-        def apply_Ct(lam):
-            return self.assemble((Jt @ lam[:, :, None])[:, :, 0])
-
-        def precondition(r1, r2):
-            """Apply the inverse of the regularized KKT matrix to the residual (r1, r2)."""
-            rhs = r1 + inv_eps * apply_Ct(r2)
-            rhs[:n] = 0.0
-            w = cho_solve_banded((self._factor, True), rhs, check_finite=False)
-            return w, inv_eps * (apply_C(w) - r2)
-
+        # Iterative refinement x <- x + K_eps^{-1} (b - K x) on the exact KKT system
+        # K = [[H, C'], [C, 0]], b = (-g, -c), with the regularized K_eps applied as
+        # dw = M^{-1} (r1 + C'r2 / eps), dlam = (C dw - r2) / eps.  From x = 0:
         g_global = self.assemble(g)
-        w, lam = precondition(-g_global, -c)
+        rhs = -g_global - inv_eps * self.assemble(matvec(Jt, c))
+        rhs[:n] = 0.0
+        w = cho_solve_banded(factor, rhs, check_finite=False)
+        wl = self.local(w)
+        Cw = matvec(J, wl)
+        lam = inv_eps * (Cw + c)
         size1 = np.abs(g_global).max() + 1e-300
         size2 = np.abs(c).max() + 1e-300
         for _ in range(self.refinements if refinements is None else refinements):
-            r1 = -g_global - apply_H(w) - apply_Ct(lam)
+            r2 = -c - Cw
+            Hw = matvec(H, wl)
             if mu:
-                r1 -= mu * w
+                Hw += mu * wl
+                Hw[1:, :n] -= mu * wl[:-1, self.stride:]  # the shared dz blocks count once
+            r1 = -g_global - self.assemble(Hw + matvec(Jt, lam))
             r1[:n] = 0.0
-            r2 = -c - apply_C(w)
             if np.abs(r1).max() <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
                 break
-            dw, dlam = precondition(r1, r2)
-            w, lam = w + dw, lam + dlam
+            rhs = r1 + inv_eps * self.assemble(matvec(Jt, r2))
+            rhs[:n] = 0.0
+            dw = cho_solve_banded(factor, rhs, check_finite=False)
+            dwl = self.local(dw)
+            Cdw = matvec(J, dwl)
+            w, wl, Cw = w + dw, wl + dwl, Cw + Cdw
+            lam = lam + inv_eps * (Cdw - r2)
         return w, lam
 
     def solve(self, H, J, g, c, regularization=0.0):

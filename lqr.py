@@ -174,30 +174,36 @@ def _doubling(A, B, Q, R, tol, max_iterations):
     does not decay): that is the stability test, without an eigenvalue solve.
     """
     n = A.shape[0]
-    eye = np.eye(n)
     Ak = A
     G = B @ np.linalg.solve(R, B.T)
     H = Q.copy()
-    converged = False
+    rhs = np.empty((n, 2 * n))
+    converged = stable = False
+    small = 1e-8 * max(1.0, np.abs(A).max())
     with np.errstate(all="ignore"):
         for _ in range(max_iterations):
-            _, _, V, info = _gesv(eye + G @ H, np.concatenate([Ak, G], axis=1))
+            W = G @ H
+            W.flat[:: n + 1] += 1.0
+            rhs[:, :n], rhs[:, n:] = Ak, G
+            V, info = _gesv(W, rhs)[2:]
             if info:
                 break
-            VA, VG = V[:, :n], V[:, n:]
-            H_next = H + (Ak.T @ H) @ VA
-            G = G + (Ak @ VG) @ Ak.T
+            VA = V[:, :n]
+            increment = (Ak.T @ H) @ VA
+            H = H + increment
+            G = G + (Ak @ V[:, n:]) @ Ak.T
             Ak = Ak @ VA
-            change = np.abs(H_next - H).max()
-            H = H_next
+            # the next increment is of order |A_k|^2 |H|: below rounding once |A_k| < 1e-8
+            if np.abs(Ak).max() <= small:
+                converged = stable = True
+                break
+            change = np.abs(increment).max()
             if change <= tol * np.abs(H).max():
                 converged = True
                 break
             if not np.isfinite(change):
                 break
-    P = 0.5 * (H + H.T)
-    stable = converged and np.abs(Ak).max() <= 1e-8 * max(1.0, np.abs(A).max())
-    return P, converged, stable
+    return 0.5 * (H + H.T), converged, stable
 
 
 def _gain(A, B, R, P):
@@ -374,23 +380,22 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
     Ph[N, :n, :n] = Q[N]
     if q is not None:
         Ph[N, :n, n] = Ph[N, n, :n] = q[N]
-    Kh = np.empty((N, m, a))
-    Gu = np.empty((N, m, a + m))  # the control rows of G, for the expected reduction
+    Gs = np.empty((N, a + m, a + m))  # G of every step, for the expected reduction
+    Xs = np.zeros((N, a + m, a))  # X = [I; K_n k_n]: the gains are written straight into it
+    Xs[:, :a] = np.eye(a)
     Wt = np.ascontiguousarray(np.swapaxes(W, 1, 2))
-    X = np.zeros((a + m, a))
-    X[:a] = np.eye(a)
     mu_eye = regularization * np.eye(m)
     P = Ph[N]
     for i in range(N - 1, -1, -1):
-        G = S[i] + Wt[i] @ (P @ W[i])
-        Gu[i] = G[a:]
+        G, X = Gs[i], Xs[i]
+        np.matmul(Wt[i], P @ W[i], out=G)
+        G += S[i]
         Guu = G[a:, a:] + mu_eye if regularization else G[a:, a:]
         factor, info = _potrf(Guu, lower=1, clean=0)
         if info:
             raise NotPositiveDefiniteError(i)
-        Ki = _potrs(factor, G[a:, :a], lower=1)[0]
-        np.negative(Ki, out=Ki)
-        if k_lower is not None and not (np.all(Ki[:, n] >= k_lower[i]) and np.all(Ki[:, n] <= k_upper[i])):
+        np.negative(_potrs(factor, G[a:, :a], lower=1)[0], out=X[a:])
+        if k_lower is not None and not (np.all(X[a:, n] >= k_lower[i]) and np.all(X[a:, n] <= k_upper[i])):
             Ki = np.zeros((m, a))
             Ki[:, n], free = box_qp(Guu, G[a:, n], k_lower[i], k_upper[i])
             if free.all():
@@ -398,11 +403,14 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
             elif free.any():
                 sub, _ = _potrf(Guu[np.ix_(free, free)], lower=1, clean=0)
                 Ki[free, :n] = _potrs(sub, -G[a:, :n][free], lower=1)[0]
-        X[a:] = Ki
-        P = X.T @ (G @ X)
-        P += P.T
-        P *= 0.5
-        Ph[i], Kh[i] = P, Ki
+            X[a:] = Ki
+        P = Ph[i]
+        np.matmul(X.T, G @ X, out=P)
+        if not i % 32:  # rounding makes P drift from symmetry by ~1e-16 per step: reset it now and then
+            P += P.T
+            P *= 0.5
+    Kh = Xs[:, a:]
+    Gu = Gs[:, a:]
     k = Kh[:, :, n]
     d1 = float(np.einsum("ni,ni->", Gu[:, :, n], k))
     d2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Gu[:, :, a:], k))
