@@ -1,4 +1,4 @@
-"""Iterative LQR (iLQR) for the planar quadrotor, or any discrete model.
+"""Iterative LQR (iLQR) and its relatives for the planar quadrotor, or any discrete model.
 
 Problem (``N`` steps, ``n`` states, ``m`` controls)::
 
@@ -30,15 +30,44 @@ Stopping rules (``result.reason`` says which):
 * ``"maximum iterations reached"``.
 
 The Hessian of the dynamics is dropped (Gauss-Newton), as in the course: it
-keeps ``Quu`` positive definite far from the optimum.  (Adding the dynamics'
-curvature, ``quadrotor.second_order_terms``, contracted with the adjoint was
-tried: from the hover guess it needs more iterations, not fewer, on both
-benchmark problems, so there is one step computation only.)
+keeps ``Quu`` positive definite far from the optimum, but it leaves a slow,
+linear tail (174 iterations on the flip from the hover guess).
+
+Two step computations, one problem (``method``):
+
+* ``method="ilqr"``: the algorithm above, the course's, from the rollout of ``u_init``.
+* ``method="sqp"``: Newton's method on the same problem by multiple shooting
+  (:func:`_sqp`): states and controls are both unknowns, started from
+  states interpolated through the cost's waypoints (:func:`state_guess`)
+  with the dynamics as equality constraints whose gaps close as it goes;
+  the Hessian is that of the Lagrangian (the cost's plus the dynamics'
+  curvature, ``quadrotor.second_order_terms``, weighted by the multipliers);
+  each step is one banded Cholesky solve over the whole horizon
+  (:mod:`kkt`), vectorized, instead of a per-step Python loop.  Quadratic
+  convergence near the optimum: 17 iterations on the flip, 7 on the vertical
+  pose, each about 4 ms at N = 1000.
+* ``method="auto"`` (default): ``"sqp"`` without bounds when the model provides the
+  batch step and second derivatives, else ``"ilqr"``.
+
+Why this default: on this problem the exact Hessian only pays off together
+with multiple shooting from a guess through the waypoints (single-shooting DDP
+with the exact Hessian from hover took more iterations than Gauss-Newton), and
+a Riccati pass written as a Python loop costs ~12 ms at N = 1000, three times a
+whole banded Newton step.  Both methods share the cost, its derivatives, the model,
+the line-search schedule (alpha from 1, halved, >= 0.01), the stopping rules
+(relative ``tolerance`` on the cost change or the predicted change) and the
+result: ``z`` is the rollout of ``u`` and ``K, k`` come from one Riccati pass
+of :func:`lqr.finite_horizon_lqr` around it, so ``policy`` is the same.
 
 Control bounds (``u_min``, ``u_max``) are handled as in control-limited DDP
 (Tassa, Mansard & Todorov 2014): each backward step solves a small box QP for
 ``k_n`` by projected Newton, the rows of ``K_n`` of clamped controls are set
 to zero, and the forward pass clamps.
+
+Receding-horizon control (:func:`mpc_controller`) re-solves windows of the
+cost (:meth:`QuadraticCost.window`) with a few iLQR iterations, warm-started
+from the shifted previous plan; :func:`robustness_study` runs any controller
+over disturbance seeds and reports success rates and error statistics.
 
 Sign convention: ``u = u_n + K_n (z - z_n)`` around the solution (``policy``).
 """

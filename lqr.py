@@ -64,8 +64,7 @@ def _matrix(value, name, shape):
 
 
 def _check_symmetric(M, name):
-    scale = max(1.0, np.abs(M).max())
-    if np.abs(M - np.swapaxes(M, -1, -2)).max() > 1e-10 * scale:
+    if np.abs(M - np.swapaxes(M, -1, -2)).max() > 1e-10 * max(1.0, np.abs(M).max()):
         raise ValueError(f"{name} must be symmetric")
 
 
@@ -174,26 +173,27 @@ def _doubling(A, B, Q, R, tol, max_iterations):
     does not decay): that is the stability test, without an eigenvalue solve.
     """
     n = A.shape[0]
+    eye = np.eye(n)
     Ak = A
-    G = B @ np.linalg.solve(R, B.T)
+    G = B @ _spd_solve(R, B.T)
     H = Q.copy()
     rhs = np.empty((n, 2 * n))
     converged = stable = False
-    small = 1e-8 * max(1.0, np.abs(A).max())
+    # the next increment of H is of order |A_k|^2 |H|: below tol once |A_k| < sqrt(tol)
+    small = np.sqrt(tol) * max(1.0, np.abs(A).max())
     with np.errstate(all="ignore"):
         for _ in range(max_iterations):
             W = G @ H
-            W.flat[:: n + 1] += 1.0
+            W += eye
             rhs[:, :n], rhs[:, n:] = Ak, G
-            V, info = _gesv(W, rhs)[2:]
+            V, info = _gesv(W, rhs, overwrite_a=1, overwrite_b=1)[2:]
             if info:
                 break
             VA = V[:, :n]
             increment = (Ak.T @ H) @ VA
-            H = H + increment
-            G = G + (Ak @ V[:, n:]) @ Ak.T
+            H += increment
+            G += (Ak @ V[:, n:]) @ Ak.T
             Ak = Ak @ VA
-            # the next increment is of order |A_k|^2 |H|: below rounding once |A_k| < 1e-8
             if np.abs(Ak).max() <= small:
                 converged = stable = True
                 break
@@ -206,10 +206,18 @@ def _doubling(A, B, Q, R, tol, max_iterations):
     return 0.5 * (H + H.T), converged, stable
 
 
+def _spd_solve(M, rhs):
+    """``M^{-1} rhs`` for a symmetric positive definite ``M`` (Cholesky); LinAlgError otherwise."""
+    factor, info = _potrf(M, lower=1, clean=0)
+    if info:
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+    return _potrs(factor, rhs, lower=1)[0]
+
+
 def _gain(A, B, R, P):
     """``K = -(R + B'PB)^{-1} B'PA``."""
     BP = B.T @ P
-    return -np.linalg.solve(R + BP @ B, BP @ A)
+    return -_spd_solve(R + BP @ B, BP @ A)
 
 
 def _is_stable(A, B, K):
