@@ -13,8 +13,9 @@ guess and from that same state guess.  Every J is the cost of a rollout of
 the returned controls.  Timed runs are interleaved after one warm-up each;
 the table gives medians, min-max, the ratio to the faster IPOPT start measured
 in the same run, and the gap to the best J found.  ``--bounds`` solves with ``0 <= u <= 10`` N.
-Also times the DARE against ``scipy.linalg.solve_discrete_are`` and a 10 s
-closed-loop ``simulate`` with the iLQR policy.
+Also times the DARE against ``scipy.linalg.solve_discrete_are`` (50
+interleaved samples of 20 back-to-back calls each, median per call) and a
+10 s closed-loop ``simulate`` with the iLQR policy.
 """
 from __future__ import annotations
 
@@ -141,9 +142,10 @@ def main():
     A, B = quadrotor.get_linearization(np.zeros(6), quadrotor.U_HOVER)
     Q, R = np.eye(6), np.eye(2)
     ours, ref = [], []
-    for _ in range(200):
-        ours.append(timed(lambda: lqr.infinite_horizon_lqr(A, B, Q, R))[0])
-        ref.append(timed(lambda: scipy.linalg.solve_discrete_are(A, B, Q, R))[0])
+    batch = 20  # calls per timed sample: a single call (~0.3 ms) is too close to the timer's resolution
+    for _ in range(50):
+        ours.append(timed(lambda: [lqr.infinite_horizon_lqr(A, B, Q, R) for _ in range(batch)])[0] / batch)
+        ref.append(timed(lambda: [scipy.linalg.solve_discrete_are(A, B, Q, R) for _ in range(batch)])[0] / batch)
     K, P = lqr.infinite_horizon_lqr(A, B, Q, R)
     Ps = scipy.linalg.solve_discrete_are(A, B, Q, R)
     Ks = -np.linalg.solve(R + B.T @ Ps @ B, B.T @ Ps @ A)
