@@ -578,7 +578,9 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     method : ``"ilqr"`` (the course's algorithm), ``"sqp"`` (the same Newton problem by
         multiple shooting, one banded solve per step) or ``"auto"`` (default: ``"sqp"``
         when the problem has no bounds and the model provides ``step_batch`` and
-        ``second_order``, else ``"ilqr"``).
+        ``second_order``, else ``"ilqr"``; with bounds and such a model, ``"sqp"`` first
+        solves the unbounded problem and its optimum, clipped, starts the bounded
+        ``"ilqr"``, and ``iterations`` counts both).
     z_init : (n, N+1), optional state guess for ``"sqp"``; default :func:`state_guess`
         (through the cost's waypoints).  ``"ilqr"`` always starts from the rollout of ``u_init``.
 
@@ -605,15 +607,23 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     sqp_ready = model.step_batch is not None and model.second_order is not None
     if method not in ("auto", "ilqr", "sqp"):
         raise ValueError(f"method must be 'auto', 'ilqr' or 'sqp', got {method!r}")
-    if method == "auto":
-        method = "sqp" if lo is None and sqp_ready else "ilqr"
-    elif method == "sqp" and (lo is not None or not sqp_ready):
+    if method == "sqp" and (lo is not None or not sqp_ready):
         raise ValueError("method 'sqp' needs a problem without bounds and a model with step_batch and second_order")
+    started = time.perf_counter()
+    warm_iterations = 0
+    if method == "auto" and lo is not None and sqp_ready and z_init is None:
+        # Continuation: the unbounded optimum, clipped to the box, starts the bounded
+        # iLQR.  From the hover guess control-limited iLQR stalls in a poor local
+        # optimum on the flip (J = 6775.6 against 3310.9 from here, the optimum
+        # IPOPT finds from a guess through the waypoints).
+        free = solve(z0, U.T, cost, model, max_iterations, tolerance, method="sqp")
+        U, warm_iterations = free.u.T.copy(), free.iterations
+    if method == "auto":
+        method = "ilqr" if lo is not None or not sqp_ready else "sqp"
     if lo is not None:
         U = np.clip(U, lo, hi)
     problem = _Problem(z0, cost, N, model, lo, hi, tolerance, verbose)
 
-    started = time.perf_counter()
     if method == "sqp":
         Z = state_guess(cost, z0, N).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
         Z = Z.copy()
@@ -625,6 +635,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         sol = None
     else:
         Z, U, costs, history, iteration, converged, reason, sol = _ilqr(problem, U, max_iterations)
+    iteration += warm_iterations
     J = problem.total(Z, U)
     if sol is None:
         sol = problem.backward(Z, U, _Regularization())
@@ -910,7 +921,9 @@ class MPCController:
         self.first_iterations = first_iterations
         self.u_init = None if u_init is None else u_init.copy()
         self.solve_options = dict(solve_options)
-        self.first_method = self.solve_options.pop("method", None)
+        # A given plan is refined by iLQR from its own rollout; without one the default
+        # solve (an unbounded warm start first, with bounds) builds the first plan.
+        self.first_method = self.solve_options.pop("method", "ilqr" if u_init is not None else None)
         self.replan_method = "ilqr" if self.first_method is None else self.first_method
         self._model = self.solve_options.get("model", QUADROTOR)
         self._lo, self._hi = _bounds(self.solve_options.get("u_min"), self.solve_options.get("u_max"), cost.m)

@@ -106,13 +106,18 @@ def test_bounded_vertical_pose_respects_bounds_and_meets_waypoints(bounded_verti
     assert np.all(np.diff(res.costs) <= 0)
 
 
-def test_bounded_solution_is_stationary(bounded_vertical):
-    cost, res = bounded_vertical
+def projected_gradient(cost, res, lo=0.0, hi=10.0):
+    """Projected gradient of J at a bounded solution, the gradient at the hover guess (scale), the lower-bound mask."""
     g = total_gradient(cost, res.z, res.u)
-    u0 = ilqr.hover_guess(1000)
+    u0 = ilqr.hover_guess(res.u.shape[1])
     scale = np.abs(total_gradient(cost, quadrotor.rollout(np.zeros(6), u0), u0)).max()
-    at_lo, at_hi = res.u <= 1e-12, res.u >= 10.0 - 1e-12
+    at_lo, at_hi = res.u <= lo + 1e-12, res.u >= hi - 1e-12
     projected = np.where(at_lo, np.minimum(g, 0.0), np.where(at_hi, np.maximum(g, 0.0), g))
+    return projected, g, scale, at_lo
+
+
+def test_bounded_solution_is_stationary(bounded_vertical):
+    projected, g, scale, at_lo = projected_gradient(*bounded_vertical)
     assert np.abs(projected).max() < 1e-8 * scale
     assert np.abs(g[at_lo]).max() > 1e-3  # the clamped controls really want to go lower
 
@@ -139,3 +144,22 @@ def test_unbounded_solve_is_unchanged_by_infinite_bounds():
     b = ilqr.solve(np.zeros(6), ilqr.hover_guess(200), cost, u_min=-np.inf, u_max=np.inf)
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
     assert a.iterations == b.iterations
+
+
+@pytest.fixture(scope="module")
+def bounded_flip():
+    cost = ilqr.flip_cost()
+    return cost, ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
+
+
+def test_bounded_flip_reaches_the_ipopt_optimum(bounded_flip):
+    cost, res = bounded_flip
+    assert res.converged, res.reason
+    assert res.u.min() >= 0.0 and res.u.max() <= 10.0
+    # IPOPT on the same bounded problem from the waypoint state guess: J = 3310.924747
+    # (from the hover guess it stops at 8463.4; control-limited iLQR from hover at 6775.6)
+    assert res.cost == pytest.approx(3310.9247, abs=1e-3)
+    for n, (x, y, theta) in ((500, (1.5, 3.0, np.pi)), (1000, (3.0, 0.0, 2 * np.pi))):
+        assert np.hypot(res.z[0, n] - x, res.z[2, n] - y) < 0.05 and abs(res.z[4, n] - theta) < 0.05
+    projected, _, scale, at_lo = projected_gradient(cost, res)
+    assert at_lo.any() and np.abs(projected).max() < 1e-8 * scale
