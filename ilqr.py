@@ -507,13 +507,36 @@ def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
     return Zn, Un
 
 
-def _adjoint(A, q):
-    """Costates ``lam_n = q_n + A_n' lam_{n+1}`` (``lam_N = q_N``): dJ/dz along the rollout."""
+def _open_loop(step, z0, U):
+    """Rollout of the controls ``U (N, m)`` from ``z0``: ``(Z (N+1, n), U)``, or ``(None, None)`` on overflow."""
+    N, m = U.shape
+    n = np.size(z0)
+    return _forward(step, z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+
+
+def cost_gradient(z0, u, cost, model=QUADROTOR):
+    """Gradient of the rollout cost ``u -> J(rollout(z0, u), u)`` by the adjoint recursion.
+
+    With the costates ``lam_N = q_N``, ``lam_n = q_n + A_n' lam_{n+1}`` (``q, r``
+    the cost's gradients along the rollout): ``dJ/du_n = r_n + B_n' lam_{n+1}``
+    and ``dJ/dz_0 = lam_0``.  Returns ``(du (m, N), dz0 (n,))``; at a bounded
+    optimum the projection of ``du`` onto the box vanishes.
+    """
+    n, m = cost.n, cost.m
+    z0 = quadrotor.as_array(z0, "z0", (n,))
+    U = quadrotor.as_array(u, "u", (m, None)).T.copy()
+    N = U.shape[0]
+    Z, _ = _open_loop(model.step, z0, U)
+    if Z is None:
+        raise ValueError("the rollout of u overflows")
+    problem = _Problem(z0, cost, N, model, None, None, 1.0, False)
+    A, B = problem.linearize(Z, U)
+    q, r = problem.gradients(Z, U)
     lam = np.empty_like(q)
     lam[-1] = q[-1]
-    for i in range(A.shape[0] - 1, -1, -1):
+    for i in range(N - 1, -1, -1):
         lam[i] = q[i] + A[i].T @ lam[i + 1]
-    return lam
+    return (r + np.einsum("nij,ni->nj", B, lam[1:])).T, lam[0]
 
 
 class _Problem:
@@ -629,7 +652,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         Z = Z.copy()
         Z[0] = z0
         U, costs, history, iteration, converged, reason = _sqp(problem, Z, U, max_iterations)
-        Z, U = _forward(model.step, z0, Z, U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+        Z, U = _open_loop(model.step, z0, U)
         if Z is None:
             raise ValueError("the rollout of the solution overflows")
         sol = None
@@ -652,7 +675,7 @@ def _ilqr(problem, U, max_iterations):
     """iLQR iterations from the rollout of ``U``: returns the trajectory, the history and why it stopped."""
     N, n, m = problem.N, problem.n, problem.m
     step, lo, hi = problem.model.step, problem.lo, problem.hi
-    Z, U = _forward(step, problem.z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+    Z, U = _open_loop(step, problem.z0, U)
     if Z is None:
         raise ValueError("the rollout of u_init overflows: give a better initial guess")
     J = problem.total(Z, U)
@@ -881,20 +904,12 @@ def _closed_loop_guess(step, z, plan, steps, length, lo, hi):
     """
     U = shift_controls(plan.u, steps, length).T
     kept = max(0, min(length, plan.u.shape[1] - steps))
-    Zp, Kp = plan.z[:, steps:steps + kept].T, plan.K[steps:steps + kept]
-    Z = np.empty((length + 1, np.size(z)))
-    Z[0] = x = np.array(z, dtype=float)
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            for n in range(length):
-                un = U[n] + Kp[n] @ (x - Zp[n]) if n < kept else U[n]
-                if lo is not None:
-                    un = np.minimum(np.maximum(un, lo), hi)
-                U[n] = un
-                Z[n + 1] = x = step(x, un)
-        except (FloatingPointError, OverflowError, ValueError):
-            Z[:] = np.nan
-    if not (np.isfinite(U).all() and np.isfinite(Z).all()):
+    n, m = np.size(z), U.shape[1]
+    Zp = np.zeros((length + 1, n))
+    Kp = np.zeros((length, m, n))
+    Zp[:kept], Kp[:kept] = plan.z[:, steps:steps + kept].T, plan.K[steps:steps + kept]
+    Z, U = _forward(step, np.array(z, dtype=float), Zp, U, Kp, np.zeros((length, m)), 0.0, lo, hi)
+    if Z is None:
         return shift_controls(plan.u, steps, length), None
     return U.T.copy(), Z.T.copy()
 
@@ -984,12 +999,8 @@ class MPCController:
 
 def _rollout(step, z0, u):
     """States ``(n, L+1)`` of the controls ``u (m, L)`` from ``z0``; None if they overflow."""
-    Z = np.empty((u.shape[1] + 1, np.size(z0)))
-    Z[0] = x = np.array(z0, dtype=float)
-    with np.errstate(all="ignore"):
-        for n in range(u.shape[1]):
-            Z[n + 1] = x = step(x, u[:, n])
-    return Z.T.copy() if np.isfinite(Z).all() else None
+    Z, _ = _open_loop(step, np.array(z0, dtype=float), u.T.copy())
+    return None if Z is None else Z.T.copy()
 
 
 def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,

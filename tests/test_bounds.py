@@ -79,11 +79,8 @@ def test_box_arguments_are_checked():
 
 
 def total_gradient(cost, z, u):
-    """dJ/du of the rollout cost by the adjoint: r_n + B_n' lam_{n+1}."""
-    A, B = quadrotor.get_linearization(z[:, :-1], u)
-    approx = cost.quadratic_approximation(z, u)
-    lam = ilqr._adjoint(A, approx.q)
-    return (approx.r + np.einsum("nij,ni->nj", B, lam[1:])).T
+    """dJ/du of the rollout cost (the adjoint of ilqr.cost_gradient, checked against differences in test_ilqr)."""
+    return ilqr.cost_gradient(z[:, 0], u, cost)[0]
 
 
 @pytest.fixture(scope="module")

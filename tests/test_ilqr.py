@@ -376,12 +376,9 @@ class TestRolloutGradient:
     def test_adjoint_gradient_matches_central_differences(self, problem):
         z0, u, cost = problem
         N = self.N
-        z = quadrotor.rollout(z0, u)
-        A, B = quadrotor.get_linearization(z[:, :N], u)
-        a = cost.quadratic_approximation(z, u)
-        lam = ilqr._adjoint(A, a.q)
-        assert lam.shape == (N + 1, 6)
-        grad = a.r + np.einsum("nij,ni->nj", B, lam[1:])  # dJ/du_n = r_n + B_n' lam_{n+1}
+        grad, grad_z0 = ilqr.cost_gradient(z0, u, cost)  # dJ/du_n = r_n + B_n' lam_{n+1}
+        assert grad.shape == (2, N) and grad_z0.shape == (6,)
+        grad = grad.T
         h = 1e-6
         fd = np.empty((N, 2))
         for n in range(N):
@@ -400,7 +397,7 @@ class TestRolloutGradient:
             zp[i] += h
             zm[i] -= h
             fd0[i] = (self.rollout_cost(cost, zp, u) - self.rollout_cost(cost, zm, u)) / (2 * h)
-        np.testing.assert_allclose(lam[0], fd0, rtol=1e-5, atol=1e-6 * np.abs(fd0).max())
+        np.testing.assert_allclose(grad_z0, fd0, rtol=1e-5, atol=1e-6 * np.abs(fd0).max())
 
     def test_first_backward_pass_gains_and_expected_decrease(self, problem):
         """With max_iterations=0 the result holds the unregularized backward pass
