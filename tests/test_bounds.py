@@ -79,14 +79,18 @@ def test_box_arguments_are_checked():
 
 
 def total_gradient(cost, z, u):
-    """dJ/du of the rollout cost (the adjoint of ilqr.cost_gradient, checked against differences in test_ilqr)."""
+    """dJ/du of the rollout cost (ilqr.cost_gradient, checked against finite differences in test_ilqr)."""
     return ilqr.cost_gradient(z[:, 0], u, cost)[0]
+
+
+def solve_bounded(name):
+    cost = ilqr.cost_from_spec(name)
+    return cost, ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
 
 
 @pytest.fixture(scope="module")
 def bounded_vertical():
-    cost = ilqr.vertical_pose_cost()
-    return cost, ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
+    return solve_bounded("vertical")
 
 
 def test_bounded_vertical_pose_respects_bounds_and_meets_waypoints(bounded_vertical):
@@ -145,8 +149,7 @@ def test_unbounded_solve_is_unchanged_by_infinite_bounds():
 
 @pytest.fixture(scope="module")
 def bounded_flip():
-    cost = ilqr.flip_cost()
-    return cost, ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
+    return solve_bounded("flip")
 
 
 def test_bounded_flip_reaches_the_ipopt_optimum(bounded_flip):
