@@ -33,7 +33,7 @@ class BandedKKT:
     N, n, m : horizon, states, controls.
     eps : constraint regularization relative to the largest Hessian entry.
     refinements : at most this many iterative refinement sweeps on the exact KKT
-        system (fewer once the residual is below 1e-12 of the right-hand side).
+        system (fewer once the residual is at rounding level, 1e-15 of the right-hand side).
     """
 
     def __init__(self, N, n, m, eps=1e-7, refinements=3):
