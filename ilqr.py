@@ -622,8 +622,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     if N < 1:
         raise ValueError("u_init must have at least one step")
     cost.expanded(N)
-    if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 0):
-        raise ValueError(f"max_iterations must be a non-negative integer, got {max_iterations!r}")
+    max_iterations = quadrotor.as_count(max_iterations, "max_iterations", 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
     lo, hi = _bounds(u_min, u_max, m)
@@ -860,13 +859,6 @@ def _sqp(problem, Z, U, max_iterations):
 # ---------------------------------------------------------------------------
 # receding-horizon control
 # ---------------------------------------------------------------------------
-def _count(value, name, minimum):
-    """``value`` as an int ``>= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def shift_controls(u, steps, length, fill=None):
     """Warm start of a re-plan: the controls ``u (m, L)`` advanced by ``steps``, as ``(m, length)``.
 
@@ -876,8 +868,8 @@ def shift_controls(u, steps, length, fill=None):
     offline solve starts from, and no random values enter the loop.
     """
     u = quadrotor.as_array(u, "u", (None, None))
-    steps = _count(steps, "steps", 0)
-    length = _count(length, "length", 1)
+    steps = quadrotor.as_count(steps, "steps", 0)
+    length = quadrotor.as_count(length, "length", 1)
     fill = quadrotor.U_HOVER if fill is None else fill
     fill = quadrotor.as_array(fill, "fill", (u.shape[0],))
     out = np.empty((u.shape[0], length))
@@ -1073,13 +1065,13 @@ def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=
         if cost.horizon_length is None:
             raise ValueError("horizon must be given for a cost without a horizon (all arguments constant)")
     else:
-        horizon = _count(horizon, "horizon", 1)
-    replan_every = _count(replan_every, "replan_every", 1)
+        horizon = quadrotor.as_count(horizon, "horizon", 1)
+    replan_every = quadrotor.as_count(replan_every, "replan_every", 1)
     if horizon is not None and replan_every > horizon:
         raise ValueError(f"replan_every ({replan_every}) must not exceed horizon ({horizon}): "
                          "the plan would run out between re-plans")
-    max_iterations = _count(max_iterations, "max_iterations", 0)
-    first_iterations = _count(first_iterations, "first_iterations", 0)
+    max_iterations = quadrotor.as_count(max_iterations, "max_iterations", 0)
+    first_iterations = quadrotor.as_count(first_iterations, "first_iterations", 0)
     for key in ("z0", "z_init"):
         if key in solve_options:
             raise ValueError(f"{key} is not a solve option of mpc_controller (the controller sets it)")
@@ -1125,7 +1117,7 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     N = cost.horizon_length
     waypoints = [load_spec()["n_waypoint"]] if waypoints is None else list(waypoints)
     for n in waypoints:
-        if _count(n, "waypoints", 0) >= N:
+        if quadrotor.as_count(n, "waypoints", 0) >= N:
             raise ValueError(f"waypoints must lie in 0..{N - 1}, got {n}")
     for name, tol in (("position_tol", position_tol), ("angle_tol", angle_tol), ("velocity_tol", velocity_tol)):
         if not (isinstance(tol, (int, float, np.floating, np.integer)) and not isinstance(tol, bool)
@@ -1240,8 +1232,9 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         raise ValueError("checks must be a non-empty list of SuccessCheck")
     z0 = np.zeros(quadrotor.NUMBER_STATES) if z0 is None else quadrotor.as_array(z0, "z0", (quadrotor.NUMBER_STATES,))
     for c in checks:
-        _count(c.step, f"step of check {c.name!r}", 0)
-    N = _count(max(c.step for c in checks) if horizon_length is None else horizon_length, "horizon_length", 1)
+        quadrotor.as_count(c.step, f"step of check {c.name!r}", 0)
+    N = quadrotor.as_count(max(c.step for c in checks) if horizon_length is None else horizon_length,
+                           "horizon_length", 1)
     if any(not 0 <= c.step <= N for c in checks):
         raise ValueError(f"every check step must lie in 0..horizon_length ({N})")
     if len({c.name for c in checks}) != len(checks):

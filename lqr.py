@@ -471,8 +471,7 @@ def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIO
     z_ref : (6, N+1);  u_ref : (2, N)
     """
     theta = float(quadrotor.as_array(theta, "theta", ()))
-    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 1:
-        raise ValueError(f"horizon_length must be a positive integer, got {horizon_length!r}")
+    horizon_length = quadrotor.as_count(horizon_length, "horizon_length", 1)
     w = 2.0 * np.pi / period
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)
@@ -496,8 +495,7 @@ def flat_circle_reference(horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD)
     satisfies the continuous dynamics exactly and the Euler step up to
     ``O(DELTA_T^2)`` per step.  Same layout as :func:`circle_reference`.
     """
-    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 1:
-        raise ValueError(f"horizon_length must be a positive integer, got {horizon_length!r}")
+    horizon_length = quadrotor.as_count(horizon_length, "horizon_length", 1)
     w = 2.0 * np.pi / period
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)

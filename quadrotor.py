@@ -68,6 +68,13 @@ def as_array(value, name, shape):
     return arr
 
 
+def as_count(value, name, minimum=0):
+    """``value`` as an ``int >= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 # ---------------------------------------------------------------------------
 # model
 # ---------------------------------------------------------------------------
@@ -225,12 +232,10 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
         finite numbers (the message names the step).
     """
     z0 = as_array(z0, "z0", (NUMBER_STATES,))
-    if isinstance(horizon_length, bool) or not isinstance(horizon_length, (int, np.integer)) or horizon_length < 0:
-        raise ValueError(f"horizon_length must be a non-negative integer, got {horizon_length!r}")
+    N = as_count(horizon_length, "horizon_length", 0)
     if not callable(controller):
         raise ValueError("controller must be callable as controller(z, i)")
     rng = np.random.default_rng(seed) if disturbance else None
-    N = int(horizon_length)
     t = np.linspace(0.0, N * DELTA_T, N + 1)
     z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
     u = np.empty((N, NUMBER_CONTROLS))
@@ -367,9 +372,7 @@ THRUST_SCALE = 0.06  # m of drawn thrust line per newton
 
 def _frame_plan(n_steps, dt, max_frames):
     """Frame indices (at most ``max_frames``, evenly spaced) and the real-time interval in ms."""
-    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
-        raise ValueError(f"max_frames must be a positive integer, got {max_frames!r}")
-    count = min(int(max_frames), n_steps + 1)
+    count = min(as_count(max_frames, "max_frames", 1), n_steps + 1)
     frames = np.unique(np.linspace(0, n_steps, count).round().astype(int))
     interval = 1000.0 * dt * n_steps / max(len(frames) - 1, 1)
     return frames, max(interval, 1.0)
