@@ -155,7 +155,7 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
             K = _gain(A, B, R, P)
             stable = _is_stable(A, B, K)
             if stable:
-                P, K, stable = _newton_kleinman(A, B, Q, R, K, tol, max_iterations)
+                P, K, stable = _newton_kleinman(A, B, Q, R, K, max_iterations)
     if not converged:
         raise ValueError(f"the Riccati iteration did not converge in {max_iterations} doubling steps")
     if not stable:
@@ -225,7 +225,7 @@ def _is_stable(A, B, K):
         return bool(np.all(np.isfinite(K)) and np.abs(np.linalg.eigvals(A + B @ K)).max() < 1.0)
 
 
-def _newton_kleinman(A, B, Q, R, K, tol, max_iterations):
+def _newton_kleinman(A, B, Q, R, K, max_iterations):
     """Newton's method on the DARE from a stabilizing ``K``: each step solves the
     Lyapunov equation ``P = Acl'P Acl + Q + K'RK`` (as a Kronecker system)."""
     n = A.shape[0]
@@ -282,11 +282,13 @@ def box_qp(H, g, lower, upper, max_iterations=50, tol=1e-13):
     Returns ``(x, free)``: the minimizer and a boolean mask of the variables
     not clamped at a bound.
     """
+    def free_variables(x, grad):  # not at a bound that the gradient pushes against
+        return ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
+
     x = np.clip(np.zeros_like(g), lower, upper)
     for _ in range(max_iterations):
         grad = g + H @ x
-        clamped = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
-        free = ~clamped
+        free = free_variables(x, grad)
         if not free.any():
             return x, free
         factor, info = _potrf(H[np.ix_(free, free)], lower=1, clean=0)
@@ -305,8 +307,7 @@ def box_qp(H, g, lower, upper, max_iterations=50, tol=1e-13):
                 break
             step *= 0.5
         x = trial
-    grad = g + H @ x
-    return x, ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
+    return x, free_variables(x, g + H @ x)
 
 
 def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularization=0.0,
@@ -407,7 +408,7 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
             Ki = np.zeros((m, a))
             Ki[:, n], free = box_qp(Guu, G[a:, n], k_lower[i], k_upper[i])
             if free.all():
-                Ki[:, :n] = _potrs(factor, -G[a:, :n], lower=1)[0]
+                Ki[:, :n] = X[a:, :n]  # the unconstrained feedback gain, solved above
             elif free.any():
                 sub, _ = _potrf(Guu[np.ix_(free, free)], lower=1, clean=0)
                 Ki[free, :n] = _potrs(sub, -G[a:, :n][free], lower=1)[0]
