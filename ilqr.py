@@ -547,6 +547,7 @@ class _Problem:
         self.zr, self.Q, self.ur, self.R = cost.expanded(N)
         self.N, self.n, self.m = N, cost.n, cost.m
         self.tolerance, self.verbose = tolerance, verbose
+        self._linearized = (None, None, None)  # (Z, U, (A, B)) of the last call
 
     def total(self, Z, U):
         return QuadraticCost._total(Z - self.zr, self.Q, U - self.ur, self.R)
@@ -555,9 +556,15 @@ class _Problem:
         return (2 * np.einsum("nij,nj->ni", self.Q, Z - self.zr), 2 * np.einsum("nij,nj->ni", self.R, U - self.ur))
 
     def linearize(self, Z, U):
+        """``A (N, n, n)``, ``B (N, n, m)`` along ``(Z, U)``; the last result is reused while the solver
+        stays at the same iterate (a rejected step), since iterates are new arrays, never changed in place."""
+        Z_last, U_last, AB = self._linearized
+        if Z is Z_last and U is U_last:
+            return AB
         A, B = self.model.linearize(Z[:-1].T, U.T)
         if not (np.isfinite(A).all() and np.isfinite(B).all()):
             raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
+        self._linearized = (Z, U, (A, B))
         return A, B
 
     def backward(self, Z, U, reg):
@@ -779,21 +786,24 @@ def _sqp(problem, Z, U, max_iterations):
     problem.row(f"{'iter':>4} {'cost':>14} {'defect':>9} {'expected':>11} {'alpha':>8} {'reg':>8}")
     problem.row(f"{0:>4} {J:14.6f} {np.abs(c).max():9.2e}")
     iteration = 0
+    moved = True  # the iterate changed: expand the problem anew (a rejected step only raises mu)
     while iteration < max_iterations:
         iteration += 1
-        A, B = problem.linearize(Z, U)
-        jac[:, :, :n], jac[:, :, n:n + m] = A, B
-        qz, ru = problem.gradients(Z, U)
-        grad = np.zeros((N, width))
-        grad[:, :n], grad[:, n:n + m] = qz[:N], ru
-        grad[-1, n + m:] += qz[N]
-        Fzz, Fuz, Fuu = model.second_order(Z[:-1].T, U.T, lam)
-        hess = hess_cost.copy()
-        hess[:, :n, :n] += Fzz
-        hess[:, n:n + m, :n] += Fuz
-        hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
-        hess[:, n:n + m, n:n + m] += Fuu
-        system.set_problem(hess, jac)
+        if moved:
+            A, B = problem.linearize(Z, U)
+            jac[:, :, :n], jac[:, :, n:n + m] = A, B
+            qz, ru = problem.gradients(Z, U)
+            grad = np.zeros((N, width))
+            grad[:, :n], grad[:, n:n + m] = qz[:N], ru
+            grad[-1, n + m:] += qz[N]
+            Fzz, Fuz, Fuu = model.second_order(Z[:-1].T, U.T, lam)
+            hess = hess_cost.copy()
+            hess[:, :n, :n] += Fzz
+            hess[:, n:n + m, :n] += Fuz
+            hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
+            hess[:, n:n + m, n:n + m] += Fuu
+            system.set_problem(hess, jac)
+            moved = False
         while True:
             try:
                 system.factorize(reg.mu)
@@ -832,7 +842,8 @@ def _sqp(problem, Z, U, max_iterations):
             Jn = problem.total(Zn, Un)
             if not (np.isfinite(Jn) and np.isfinite(cn).all()):
                 continue
-            if Jn + float(np.sum(ln * cn)) + 0.5 * rho * float(np.sum(cn * cn)) <= merit + _ACCEPT * alpha * slope + noise:
+            merit_new = Jn + float(np.sum(ln * cn)) + 0.5 * rho * float(np.sum(cn * cn))
+            if merit_new <= merit + _ACCEPT * alpha * slope + noise:
                 accepted = True
                 break
         if not accepted:
@@ -843,6 +854,7 @@ def _sqp(problem, Z, U, max_iterations):
                 break
             continue
         Z, U, lam, c, J_old, J = Zn, Un, ln, cn, J, Jn
+        moved = True
         costs.append(J)
         history.append(IterationRecord(iteration, J, J_old - J, expected, alpha, reg.mu))
         problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
