@@ -84,8 +84,12 @@ def total_gradient(cost, z, u):
 
 
 def solve_bounded(name):
+    """A benchmark task solved with 0 <= u <= 10 N, checked to converge inside the box."""
     cost = ilqr.cost_from_spec(name)
-    return cost, ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
+    res = ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, u_min=0.0, u_max=10.0)
+    assert res.converged, res.reason
+    assert res.u.min() >= 0.0 and res.u.max() <= 10.0
+    return cost, res
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +99,6 @@ def bounded_vertical():
 
 def test_bounded_vertical_pose_respects_bounds_and_meets_waypoints(bounded_vertical):
     cost, res = bounded_vertical
-    assert res.converged, res.reason
-    assert res.u.min() >= 0.0 and res.u.max() <= 10.0
     assert np.isclose(res.u.min(), 0.0)  # the bound is active: unconstrained min(u) is -3.05 N
     np.testing.assert_allclose(res.z, quadrotor.rollout(np.zeros(6), res.u), atol=1e-12)
     wp = res.z[[0, 2, 4], 500]
@@ -154,8 +156,6 @@ def bounded_flip():
 
 def test_bounded_flip_reaches_the_ipopt_optimum(bounded_flip):
     cost, res = bounded_flip
-    assert res.converged, res.reason
-    assert res.u.min() >= 0.0 and res.u.max() <= 10.0
     # IPOPT on the same bounded problem from the waypoint state guess: J = 3310.924747
     # (from the hover guess it stops at 8463.4; control-limited iLQR from hover at 6775.6)
     assert res.cost == pytest.approx(3310.9247, abs=1e-3)

@@ -37,6 +37,17 @@ solve = functools.partial(ilqr.solve, method="ilqr")
 # ---------------------------------------------------------------------------
 # helpers (independent of ilqr)
 # ---------------------------------------------------------------------------
+def central_differences(f, x, h):
+    """Gradient of the scalar function ``f`` at the array ``x`` (any shape) by central differences."""
+    grad = np.empty(x.shape)
+    for idx in np.ndindex(x.shape):
+        xp, xm = x.copy(), x.copy()
+        xp[idx] += h
+        xm[idx] -= h
+        grad[idx] = (f(xp) - f(xm)) / (2 * h)
+    return grad
+
+
 def random_psd(rng, n, rank=None, shift=0.0):
     L = rng.standard_normal((n, n if rank is None else rank))
     return L @ L.T / L.shape[1] + shift * np.eye(n)
@@ -85,6 +96,14 @@ def closed_loop_rollout(step, z0, Z, U, K, k, alpha):
         u[:, i] = U[:, i] + alpha * k[i] + K[i] @ (z[:, i] - Z[:, i])
         z[:, i + 1] = step(z[:, i], u[:, i])
     return z, u
+
+
+def random_expansion(rng, N):
+    """A random time-varying cost, a random trajectory and the cost's expansion along it."""
+    cost = ilqr.QuadraticCost(*random_cost_args(rng, N))
+    z = rng.standard_normal((6, N + 1))
+    u = rng.standard_normal((2, N))
+    return cost, z, u, cost.quadratic_approximation(z, u)
 
 
 def short_task(N=100):
@@ -189,30 +208,13 @@ class TestQuadraticCost:
             assert cost.total(z, u) == pytest.approx(6.0 * (N + 1))
 
     def test_gradient_matches_central_differences_of_total(self):
-        rng = np.random.default_rng(3)
         N = 4
-        z_ref, Q, u_ref, R = random_cost_args(rng, N)
-        cost = ilqr.QuadraticCost(z_ref, Q, u_ref, R)
-        z = rng.standard_normal((6, N + 1))
-        u = rng.standard_normal((2, N))
-        approx = cost.quadratic_approximation(z, u)
+        cost, z, u, approx = random_expansion(np.random.default_rng(3), N)
         assert approx.q.shape == (N + 1, 6) and approx.Q.shape == (N + 1, 6, 6)
         assert approx.r.shape == (N, 2) and approx.R.shape == (N, 2, 2)
         h = 1e-5
-        q_fd = np.empty((N + 1, 6))
-        for n in range(N + 1):
-            for i in range(6):
-                zp, zm = z.copy(), z.copy()
-                zp[i, n] += h
-                zm[i, n] -= h
-                q_fd[n, i] = (cost.total(zp, u) - cost.total(zm, u)) / (2 * h)
-        r_fd = np.empty((N, 2))
-        for n in range(N):
-            for i in range(2):
-                up, um = u.copy(), u.copy()
-                up[i, n] += h
-                um[i, n] -= h
-                r_fd[n, i] = (cost.total(z, up) - cost.total(z, um)) / (2 * h)
+        q_fd = central_differences(lambda zz: cost.total(zz, u), z, h).T
+        r_fd = central_differences(lambda uu: cost.total(z, uu), u, h).T
         np.testing.assert_allclose(approx.q, q_fd, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(approx.r, r_fd, rtol=1e-6, atol=1e-7)
         g = cost.get_quadratic_approximation_cost(z, u, N)
@@ -220,13 +222,8 @@ class TestQuadraticCost:
             np.testing.assert_array_equal(x, y)
 
     def test_hessian_blocks_match_central_differences_of_total(self):
-        rng = np.random.default_rng(4)
         N = 3
-        z_ref, Q, u_ref, R = random_cost_args(rng, N)
-        cost = ilqr.QuadraticCost(z_ref, Q, u_ref, R)
-        z = rng.standard_normal((6, N + 1))
-        u = rng.standard_normal((2, N))
-        approx = cost.quadratic_approximation(z, u)
+        cost, z, u, approx = random_expansion(np.random.default_rng(4), N)
         h = 1e-3
         flat0 = np.concatenate([z.ravel(), u.ravel()])
 
@@ -244,7 +241,7 @@ class TestQuadraticCost:
         for n in range(N + 1):
             H = np.array([[second(zi(i, n), zi(j, n)) for j in range(6)] for i in range(6)])
             np.testing.assert_allclose(approx.Q[n], H, rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(approx.Q[n], 2 * Q[n], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(approx.Q[n], 2 * cost.Q[n], rtol=1e-12, atol=1e-12)
         for n in range(N):
             H = np.array([[second(ui(i, n), ui(j, n)) for j in range(2)] for i in range(2)])
             np.testing.assert_allclose(approx.R[n], H, rtol=1e-6, atol=1e-6)
@@ -380,23 +377,12 @@ class TestRolloutGradient:
         assert grad.shape == (2, N) and grad_z0.shape == (6,)
         grad = grad.T
         h = 1e-6
-        fd = np.empty((N, 2))
-        for n in range(N):
-            for i in range(2):
-                up, um = u.copy(), u.copy()
-                up[i, n] += h
-                um[i, n] -= h
-                fd[n, i] = (self.rollout_cost(cost, z0, up) - self.rollout_cost(cost, z0, um)) / (2 * h)
+        fd = central_differences(lambda uu: self.rollout_cost(cost, z0, uu), u, h).T
         scale = np.abs(fd).max()
         assert scale > 1.0  # a non-trivial gradient
         np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * scale)
         # lam_0 is dJ/dz0
-        fd0 = np.empty(6)
-        for i in range(6):
-            zp, zm = z0.copy(), z0.copy()
-            zp[i] += h
-            zm[i] -= h
-            fd0[i] = (self.rollout_cost(cost, zp, u) - self.rollout_cost(cost, zm, u)) / (2 * h)
+        fd0 = central_differences(lambda zz: self.rollout_cost(cost, zz, u), z0, h)
         np.testing.assert_allclose(grad_z0, fd0, rtol=1e-5, atol=1e-6 * np.abs(fd0).max())
 
     def test_first_backward_pass_gains_and_expected_decrease(self, problem):
