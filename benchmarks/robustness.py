@@ -16,8 +16,8 @@ with every velocity within 0.1 m/s or rad/s).  Controllers:
   iteration every 10 steps (10 Hz re-planning, 100 Hz control), warm-started
   from the shifted previous plan, the plan's gains in between;
 * with ``0 <= u <= 10`` N (unless ``--skip-bounded``): the same two around
-  the bounded offline plan (control-limited iLQR, the ~20-30 s solve that is
-  too slow for the notebook), the policy clamped to the bounds.
+  the bounded offline plan (control-limited iLQR started from the clipped
+  unbounded optimum, a few seconds), the policy clamped to the bounds.
 
 Time per control step = all time spent in the controller / all control steps
 (every seed), measured around each call; "worst" is the slowest single call.
@@ -53,7 +53,7 @@ def timed_solve(cost, **bounds):
     wall = time.perf_counter() - started
     return result, {
         "J": result.cost, "iterations": result.iterations, "converged": result.converged, "reason": result.reason,
-        "method": getattr(result, "method", "ilqr"), "wall_s": wall,
+        "method": result.method, "wall_s": wall,
         "thrust_range_N": [float(result.u.min()), float(result.u.max())],
         "waypoint_state": result.z[:, 500].tolist(), "final_state": result.z[:, N].tolist(),
     }
