@@ -1,0 +1,472 @@
+"""The optimal control problem every solver of this project shares.
+
+Problem (``N`` steps, ``n`` states, ``m`` controls)::
+
+    minimize_u  J = sum_{n<N} (z_n - zref_n)'Q_n (z_n - zref_n) + (u_n - uref_n)'R_n (u_n - uref_n)
+                    + (z_N - zref_N)'Q_N (z_N - zref_N)                       (no factor 1/2)
+    subject to  z_{n+1} = F(z_n, u_n),   z_0 given,
+                u_min <= u_n <= u_max (n < N),   z_min <= z_n <= z_max (1 <= n <= N), optionally.
+
+This module holds what the solvers (:mod:`ilqr`, :mod:`sqp`) and the
+receding-horizon controller (:mod:`mpc`) have in common: the discrete
+:class:`Model`, the :class:`QuadraticCost`, initial guesses, the result
+type and its iteration record, the bound checks, the regularization schedule
+and line-search constants, the closed-loop rollout, and :class:`Problem`
+(the data of one solve, its derivatives and the Riccati pass around a
+trajectory).
+
+Sign convention: ``u = u_n + K_n (z - z_n)`` around a solution (``policy``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple, Optional
+
+import numpy as np
+
+import lqr
+import quadrotor
+
+
+# ---------------------------------------------------------------------------
+# model
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Model:
+    """A discrete model for :func:`solve`.
+
+    step(z (n,), u (m,)) -> (n,)                    next state, no input checks
+    linearize(z (n, N), u (m, N)) -> A (N, n, n), B (N, n, m)
+    step_batch(z (n, N), u (m, N)) -> (n, N)        all steps at once (for ``method="sqp"``)
+    second_order(z (n, N), u (m, N), lam (N, n)) -> Fzz (N, n, n), Fuz (N, m, n), Fuu (N, m, m)
+        Hessians of ``lam_n . F(z_n, u_n)`` (for ``method="sqp"``)
+    """
+
+    step: Callable
+    linearize: Callable
+    step_batch: Optional[Callable] = None
+    second_order: Optional[Callable] = None
+
+
+QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization, quadrotor.next_states, quadrotor.second_order_terms)
+
+
+def linear_model(A, B):
+    """The time-invariant linear model ``z+ = A z + B u`` (for tests and examples)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+
+    def linearize(z, u):
+        N = z.shape[1]
+        return np.broadcast_to(A, (N,) + A.shape), np.broadcast_to(B, (N,) + B.shape)
+
+    def second_order(z, u, lam):
+        N = z.shape[1]
+        n, m = B.shape
+        return np.zeros((N, n, n)), np.zeros((N, m, n)), np.zeros((N, m, m))
+
+    def step(z, u):
+        return A @ z + B @ u
+
+    return Model(step, linearize, step, second_order)
+
+
+# ---------------------------------------------------------------------------
+# cost
+# ---------------------------------------------------------------------------
+class QuadraticApproximation(NamedTuple):
+    """Gradients and Hessians of J along a trajectory (time-major).
+
+    ``q (N+1, n) = dJ/dz_n``, ``Q (N+1, n, n) = d2J/dz_n2``, ``r (N, m) = dJ/du_n``,
+    ``R (N, m, m) = d2J/du_n2``.  For this cost the Hessians are ``2 Q_n`` and
+    ``2 R_n`` exactly (the cost *is* quadratic; what is approximated in iLQR
+    is the dynamics).
+    """
+
+    q: np.ndarray
+    Q: np.ndarray
+    r: np.ndarray
+    R: np.ndarray
+
+
+def _numbers(value, name):
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+
+
+class QuadraticCost:
+    """``J = sum_{n<N} dz_n'Q_n dz_n + du_n'R_n du_n + dz_N'Q_N dz_N`` with
+    ``dz = z - z_ref``, ``du = u - u_ref`` (no factor 1/2).
+
+    Parameters
+    ----------
+    z_ref : (n,) or (n, N+1)
+    Q : (n, n) or (N+1, n, n), symmetric PSD; ``Q[N]`` is the terminal weight.
+    u_ref : (m,) or (m, N)
+    R : (m, m) or (N, m, m), symmetric PD.
+
+    A constant argument applies at every step.  ``horizon_length`` is the
+    ``N`` of the time-varying arguments (``None`` if all are constant).
+    """
+
+    def __init__(self, z_ref, Q, u_ref, R):
+        z_ref = _numbers(z_ref, "z_ref")
+        u_ref = _numbers(u_ref, "u_ref")
+        n = z_ref.shape[0] if z_ref.ndim else 0
+        m = u_ref.shape[0] if u_ref.ndim else 0
+        horizons = {}
+        self.z_ref = self._arg(z_ref, "z_ref", [(n,), (n, None)], horizons, -1, 1)
+        self.Q = self._arg(Q, "Q", [(n, n), (None, n, n)], horizons, 0, 1)
+        self.u_ref = self._arg(u_ref, "u_ref", [(m,), (m, None)], horizons, -1, 0)
+        self.R = self._arg(R, "R", [(m, m), (None, m, m)], horizons, 0, 0)
+        if len(set(horizons.values())) > 1:
+            raise ValueError(f"time-varying arguments disagree on the horizon N: {horizons}")
+        self.horizon_length = next(iter(horizons.values()), None)
+        self.n, self.m = n, m
+        lqr._check_psd(self.Q, "Q", definite=False)
+        lqr._check_psd(self.R, "R", definite=True)
+        self._cache = {}
+
+    @staticmethod
+    def _arg(value, name, shapes, horizons, axis, extra):
+        arr = _numbers(value, name)
+        for shape in shapes:
+            if arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape)):
+                arr = quadrotor.as_array(arr, name, shape)
+                if None in shape:
+                    horizons[name] = arr.shape[axis] - extra
+                return arr
+        fmt = " or ".join(str(tuple("N" if s is None else s for s in sh)) for sh in shapes)
+        raise ValueError(f"{name} must have shape {fmt}, got {arr.shape}")
+
+    def expanded(self, N):
+        """Time-major views ``(zref (N+1, n), Q (N+1, n, n), uref (N, m), R (N, m, m))``."""
+        if self.horizon_length is not None and N != self.horizon_length:
+            raise ValueError(f"the cost is defined for horizon_length {self.horizon_length}, got {N}")
+        if N not in self._cache:
+            zr = self.z_ref.T if self.z_ref.ndim == 2 else self.z_ref
+            ur = self.u_ref.T if self.u_ref.ndim == 2 else self.u_ref
+            self._cache[N] = (
+                np.ascontiguousarray(np.broadcast_to(zr, (N + 1, self.n))),
+                np.ascontiguousarray(np.broadcast_to(self.Q, (N + 1, self.n, self.n))),
+                np.ascontiguousarray(np.broadcast_to(ur, (N, self.m))),
+                np.ascontiguousarray(np.broadcast_to(self.R, (N, self.m, self.m))),
+            )
+        return self._cache[N]
+
+    def _deviations(self, z, u):
+        z = quadrotor.as_array(z, "z", (self.n, None))
+        u = quadrotor.as_array(u, "u", (self.m, z.shape[1] - 1))
+        zr, Q, ur, R = self.expanded(u.shape[1])
+        return z.T - zr, Q, u.T - ur, R
+
+    def total(self, z, u):
+        """J for ``z (n, N+1)``, ``u (m, N)``."""
+        dz, Q, du, R = self._deviations(z, u)
+        return self._total(dz, Q, du, R)
+
+    def window(self, start, stop):
+        """The cost restricted to the steps ``start..stop``, re-indexed from 0 (for MPC).
+
+        ``z_ref``/``Q`` are taken at ``start..stop`` inclusive and ``u_ref``/``R``
+        at ``start..stop-1``, so the window has ``stop - start`` steps and its
+        terminal weight is ``Q[stop]``: the running weight of step ``stop``
+        (a receding-horizon window ends with whatever the full cost asks at that
+        step), the true terminal weight ``Q_N`` when ``stop == N``.  So
+        ``window(0, N)`` is the same cost, and for ``start < s < stop``
+        ``window(start, stop) = window(start, s) + window(s, stop) - (the state
+        term at s)``.  Constant arguments stay constant (they do not fix a
+        horizon); if all are constant, any ``0 <= start < stop`` is allowed.
+
+        Raises ``ValueError`` naming ``start`` or ``stop`` unless they are
+        integers with ``0 <= start < stop <= N``.
+        """
+        for name, value in (("start", start), ("stop", stop)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        start, stop = int(start), int(stop)
+        if start < 0:
+            raise ValueError(f"start must be >= 0, got {start}")
+        if stop <= start:
+            raise ValueError(f"stop must be greater than start ({start}), got {stop}")
+        if self.horizon_length is not None and stop > self.horizon_length:
+            raise ValueError(f"stop must be <= the cost's horizon_length {self.horizon_length}, got {stop}")
+        z_ref = self.z_ref[:, start:stop + 1] if self.z_ref.ndim == 2 else self.z_ref
+        Q = self.Q[start:stop + 1] if self.Q.ndim == 3 else self.Q
+        u_ref = self.u_ref[:, start:stop] if self.u_ref.ndim == 2 else self.u_ref
+        R = self.R[start:stop] if self.R.ndim == 3 else self.R
+        return QuadraticCost(z_ref, Q, u_ref, R)
+
+    @staticmethod
+    def _total(dz, Q, du, R):
+        return float(np.einsum("ni,nij,nj->", dz, Q, dz) + np.einsum("ni,nij,nj->", du, R, du))
+
+    def quadratic_approximation(self, z, u):
+        """Exact second-order expansion of J along ``z (n, N+1)``, ``u (m, N)``.
+
+        ``J(z + dz, u + du) = J + sum q_n'dz_n + r_n'du_n + 1/2 dz_n'Q_n dz_n + 1/2 du_n'R_n du_n``.
+        """
+        dz, Q, du, R = self._deviations(z, u)
+        return QuadraticApproximation(2 * np.einsum("nij,nj->ni", Q, dz), 2 * Q, 2 * np.einsum("nij,nj->ni", R, du), 2 * R)
+
+    # names of the course's graded functions
+    def compute_cost(self, z, u, horizon_length):
+        """J of the trajectory (course name); ``horizon_length`` must equal ``u.shape[1]``."""
+        self._check_horizon(u, horizon_length)
+        return self.total(z, u)
+
+    def get_quadratic_approximation_cost(self, z, u, horizon_length):
+        """:meth:`quadratic_approximation` (course name)."""
+        self._check_horizon(u, horizon_length)
+        return self.quadratic_approximation(z, u)
+
+    @staticmethod
+    def _check_horizon(u, horizon_length):
+        if np.shape(u)[-1] != horizon_length:
+            raise ValueError(f"horizon_length {horizon_length} does not match u with {np.shape(u)[-1]} steps")
+
+
+def hover_guess(horizon_length):
+    """Initial guess ``u (2, N)``: hover thrust at every step."""
+    return np.tile(quadrotor.U_HOVER[:, None], (1, horizon_length))
+
+
+def state_guess(cost, z0, horizon_length):
+    """States ``(n, N+1)`` interpolated through the cost's waypoints, for multiple shooting.
+
+    The knots are ``z0`` at n = 0, ``z_ref`` at every step whose weight
+    ``trace(Q_n)`` exceeds ten times the median (the waypoints; ``N`` always
+    counts as one).  Positions and angles (even state indices: x, y, theta)
+    are interpolated linearly in time between the knots; velocities (odd
+    indices) are their forward differences (the last one repeated), so the
+    guess is consistent in its kinematics and only its dynamics are off.  Made for the quadrotor's state
+    layout; for other models pass ``z_init`` to :func:`solve`.
+    """
+    N = horizon_length
+    zr, Q, _, _ = cost.expanded(N)
+    weight = np.einsum("nii->n", Q)
+    knots = np.concatenate([[0], np.nonzero(weight[1:N] > 10 * np.median(weight))[0] + 1, [N]])
+    values = zr[knots]
+    values[0] = z0
+    Z = np.empty((N + 1, cost.n))
+    steps = np.arange(N + 1)
+    for j in range(0, cost.n, 2):
+        Z[:, j] = np.interp(steps, knots, values[:, j])
+        if j + 1 < cost.n:
+            Z[:-1, j + 1] = np.diff(Z[:, j]) / quadrotor.DELTA_T
+            Z[-1, j + 1] = Z[-2, j + 1]
+    Z[0] = z0
+    return Z.T
+
+
+
+# ---------------------------------------------------------------------------
+# result, schedules and shared numerics
+# ---------------------------------------------------------------------------
+class IterationRecord(NamedTuple):
+    """One row of the verbose table: ``alpha == 0`` marks a rejected step."""
+
+    iteration: int
+    cost: float
+    actual: float
+    expected: float
+    alpha: float
+    regularization: float
+
+
+@dataclass
+class ILQRResult:
+    """Outcome of :func:`solve`.
+
+    z (n, N+1), u (m, N): the trajectory;  K (N, m, n), k (N, m): gains of the
+    last backward pass, taken around ``(z, u)``;  cost: J(z, u);  costs: J
+    after the initial rollout and after every accepted iteration;
+    iterations: backward passes (or Newton steps) done;  converged, reason: why it stopped;
+    method: ``"ilqr"`` or ``"sqp"``.  (With ``"sqp"`` the iterates are not
+    dynamically consistent until convergence, so ``costs`` need not decrease.)
+    cost_iterations: the iteration number of each entry of ``costs``.
+    history: one :class:`IterationRecord` per backward pass that reached the line search.
+    """
+
+    z: np.ndarray
+    u: np.ndarray
+    K: np.ndarray
+    k: np.ndarray
+    cost: float
+    costs: list
+    iterations: int
+    converged: bool
+    reason: str
+    u_min: Optional[np.ndarray] = None
+    u_max: Optional[np.ndarray] = None
+    solve_time: float = 0.0
+    history: list = field(default_factory=list, repr=False)
+    method: str = "ilqr"
+
+    @property
+    def cost_iterations(self):
+        return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
+
+    def __post_init__(self):
+        self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # time-major rows for the policy
+
+    def policy(self, z, i):
+        """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
+        u = self._ut[i] + self.K[i] @ (np.asarray(z, dtype=float) - self._zt[i])
+        if self.u_min is not None:
+            u = np.minimum(np.maximum(u, self.u_min), self.u_max)
+        return u
+
+
+_MU_MIN, _MU_MAX, _MU_FACTOR = 1e-6, 1e10, 1.6
+_ACCEPT = 1e-4
+_ALPHAS = tuple(0.5**j for j in range(7))  # 1 ... 1/64, all >= 0.01
+
+
+class _Regularization:
+    """Levenberg-Marquardt damping ``mu``.
+
+    Default: Tassa's schedule for iLQR, compounding growth by 1.6, shrink after
+    success, floor 1e-6 (below: 0).  ``compounding=False`` multiplies and
+    divides by ``factor`` (SQP: a failed Cholesky factorization costs a whole
+    banded factorization, so ``mu`` jumps by decades).
+    """
+
+    def __init__(self, mu=0.0, factor=_MU_FACTOR, floor=_MU_MIN, compounding=True):
+        self.mu, self.delta = mu, 1.0
+        self.factor, self.floor, self.compounding = factor, floor, compounding
+
+    def increase(self):
+        if self.compounding:
+            self.delta = max(self.delta * self.factor, self.factor)
+        else:
+            self.delta = self.factor
+        self.mu = max(self.mu * self.delta, self.floor)
+        return self.mu <= _MU_MAX
+
+    def decrease(self):
+        if self.compounding:
+            self.delta = min(self.delta / self.factor, 1 / self.factor)
+        else:
+            self.delta = 1 / self.factor
+        self.mu = self.mu * self.delta if self.mu * self.delta > self.floor else 0.0
+
+
+def _bounds(u_min, u_max, m):
+    if u_min is None and u_max is None:
+        return None, None
+    lo = np.broadcast_to(np.asarray(-np.inf if u_min is None else u_min, dtype=float), (m,)).copy()
+    hi = np.broadcast_to(np.asarray(np.inf if u_max is None else u_max, dtype=float), (m,)).copy()
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo >= hi):
+        raise ValueError(f"u_min must be below u_max elementwise, got u_min={lo}, u_max={hi}")
+    if np.all(lo == -np.inf) and np.all(hi == np.inf):
+        return None, None
+    return lo, hi
+
+
+def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
+    """Closed-loop rollout ``u = U + alpha k + K (z_new - Z)``; time-major; None on overflow."""
+    N = U.shape[0]
+    Zn = np.empty_like(Z)
+    Un = np.empty_like(U)
+    Zn[0] = x = z0
+    dU = U + alpha * k
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            for i in range(N):
+                ui = dU[i] + K[i] @ (x - Z[i])
+                if lo is not None:
+                    ui = np.minimum(np.maximum(ui, lo), hi)
+                Un[i] = ui
+                Zn[i + 1] = x = step(x, ui)
+        except (FloatingPointError, ValueError, OverflowError):
+            return None, None
+    if not np.isfinite(Zn).all():
+        return None, None
+    return Zn, Un
+
+
+def _open_loop(step, z0, U):
+    """Rollout of the controls ``U (N, m)`` from ``z0``: ``(Z (N+1, n), U)``, or ``(None, None)`` on overflow."""
+    N, m = U.shape
+    n = np.size(z0)
+    return _forward(step, z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+
+
+def cost_gradient(z0, u, cost, model=QUADROTOR):
+    """Gradient of the rollout cost ``u -> J(rollout(z0, u), u)`` by the adjoint recursion.
+
+    With the costates ``lam_N = q_N``, ``lam_n = q_n + A_n' lam_{n+1}`` (``q, r``
+    the cost's gradients along the rollout): ``dJ/du_n = r_n + B_n' lam_{n+1}``
+    and ``dJ/dz_0 = lam_0``.  Returns ``(du (m, N), dz0 (n,))``; at a bounded
+    optimum the projection of ``du`` onto the box vanishes.
+    """
+    n, m = cost.n, cost.m
+    z0 = quadrotor.as_array(z0, "z0", (n,))
+    U = quadrotor.as_array(u, "u", (m, None)).T.copy()
+    N = U.shape[0]
+    Z, _ = _open_loop(model.step, z0, U)
+    if Z is None:
+        raise ValueError("the rollout of u overflows")
+    problem = _Problem(z0, cost, N, model, None, None, 1.0, False)
+    A, B = problem.linearize(Z, U)
+    q, r = problem.gradients(Z, U)
+    lam = np.empty_like(q)
+    lam[-1] = q[-1]
+    for i in range(N - 1, -1, -1):
+        lam[i] = q[i] + A[i].T @ lam[i + 1]
+    return (r + np.einsum("nij,ni->nj", B, lam[1:])).T, lam[0]
+
+
+class _Problem:
+    """What both step computations share: the data, the cost, the Riccati pass, the stopping rules."""
+
+    def __init__(self, z0, cost, N, model, lo, hi, tolerance, verbose):
+        self.z0, self.model, self.lo, self.hi = z0, model, lo, hi
+        self.zr, self.Q, self.ur, self.R = cost.expanded(N)
+        self.N, self.n, self.m = N, cost.n, cost.m
+        self.tolerance, self.verbose = tolerance, verbose
+        self._linearized = (None, None, None)  # (Z, U, (A, B)) of the last call
+
+    def total(self, Z, U):
+        return QuadraticCost._total(Z - self.zr, self.Q, U - self.ur, self.R)
+
+    def gradients(self, Z, U):
+        return (2 * np.einsum("nij,nj->ni", self.Q, Z - self.zr), 2 * np.einsum("nij,nj->ni", self.R, U - self.ur))
+
+    def linearize(self, Z, U):
+        """``A (N, n, n)``, ``B (N, n, m)`` along ``(Z, U)``; the last result is reused while the solver
+        stays at the same iterate (a rejected step), since iterates are new arrays, never changed in place."""
+        Z_last, U_last, AB = self._linearized
+        if Z is Z_last and U is U_last:
+            return AB
+        A, B = self.model.linearize(Z[:-1].T, U.T)
+        if not (np.isfinite(A).all() and np.isfinite(B).all()):
+            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
+        self._linearized = (Z, U, (A, B))
+        return A, B
+
+    def backward(self, Z, U, reg):
+        """The Riccati pass of :func:`lqr.finite_horizon_lqr` around ``(Z, U)``; None if ``mu`` explodes."""
+        A, B = self.linearize(Z, U)
+        qz, ru = self.gradients(Z, U)
+        k_lo = k_hi = None
+        if self.lo is not None:
+            k_lo, k_hi = self.lo - U, self.hi - U
+        while True:
+            try:
+                return lqr.finite_horizon_lqr(A, B, 2 * self.Q, 2 * self.R, q=qz, r=ru, regularization=reg.mu,
+                                              k_lower=k_lo, k_upper=k_hi, check=False)
+            except lqr.NotPositiveDefiniteError:
+                if not reg.increase():
+                    return None
+
+    def small(self, change, J):
+        """The shared stopping test: a change below ``tolerance`` relative to J."""
+        return change < self.tolerance * max(J, 1.0)
+
+    def row(self, *cells):
+        if self.verbose:
+            print(" ".join(cells))
