@@ -48,7 +48,9 @@ class Model:
     second_order: Optional[Callable] = None
 
 
-QUADROTOR = Model(quadrotor.step, quadrotor.get_linearization, quadrotor.next_states, quadrotor.second_order_terms)
+#: The course robot (``quadrotor.model()``): the module's step, Jacobians, batch step and
+#: curvature with the course constants; ``quadrotor.model(mass=...)`` gives another robot.
+QUADROTOR = quadrotor.model()
 
 
 def linear_model(A, B):
@@ -228,12 +230,24 @@ class QuadraticCost:
             raise ValueError(f"horizon_length {horizon_length} does not match u with {np.shape(u)[-1]} steps")
 
 
-def hover_guess(horizon_length):
-    """Initial guess ``u (2, N)``: hover thrust at every step."""
-    return np.tile(quadrotor.U_HOVER[:, None], (1, horizon_length))
+def hover_guess(horizon_length, model=None):
+    """Initial guess ``u (2, N)``: hover thrust at every step.
+
+    ``model``: None (the course robot, ``quadrotor.U_HOVER``) or a model with
+    ``u_hover (m,)`` such as ``quadrotor.model(...)``, whose hover thrust is
+    used (then the guess is ``(m, N)``).
+    """
+    N = quadrotor.as_count(horizon_length, "horizon_length", 0)
+    if model is None:
+        u_hover = quadrotor.U_HOVER
+    else:
+        if not hasattr(model, "u_hover"):
+            raise ValueError(f"model must have u_hover (e.g. quadrotor.model(...)), got {type(model).__name__}")
+        u_hover = quadrotor.as_array(model.u_hover, "model.u_hover", (None,))
+    return np.tile(u_hover[:, None], (1, N))
 
 
-def state_guess(cost, z0, horizon_length):
+def state_guess(cost, z0, horizon_length, dt=None, model=None):
     """States ``(n, N+1)`` interpolated through the cost's waypoints, for multiple shooting.
 
     The knots are ``z0`` at n = 0, ``z_ref`` at every step whose weight
@@ -243,8 +257,21 @@ def state_guess(cost, z0, horizon_length):
     indices) are their forward differences (the last one repeated), so the
     guess is consistent in its kinematics and only its dynamics are off.  Made for the quadrotor's state
     layout; for other models pass ``z_init`` to :func:`solve`.
+
+    The differences are divided by the time step: ``dt`` if given, else
+    ``model.dt`` if the model has one (``quadrotor.model(...)``), else the
+    course's ``quadrotor.DELTA_T``.  A ``dt`` that disagrees with ``model.dt``
+    raises ``ValueError``.
     """
     N = horizon_length
+    model_dt = getattr(model, "dt", None)
+    if dt is None:
+        dt = quadrotor.DELTA_T if model_dt is None else model_dt
+    if not (isinstance(dt, (int, float, np.integer, np.floating)) and not isinstance(dt, (bool, np.bool_))
+            and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number, got {dt!r}")
+    if model_dt is not None and dt != model_dt:
+        raise ValueError(f"dt ({dt}) disagrees with model.dt ({model_dt})")
     zr, Q, _, _ = cost.expanded(N)
     weight = np.einsum("nii->n", Q)
     knots = np.concatenate([[0], np.nonzero(weight[1:N] > 10 * np.median(weight))[0] + 1, [N]])
@@ -255,7 +282,7 @@ def state_guess(cost, z0, horizon_length):
     for j in range(0, cost.n, 2):
         Z[:, j] = np.interp(steps, knots, values[:, j])
         if j + 1 < cost.n:
-            Z[:-1, j + 1] = np.diff(Z[:, j]) / quadrotor.DELTA_T
+            Z[:-1, j + 1] = np.diff(Z[:, j]) / dt
             Z[-1, j + 1] = Z[-2, j + 1]
     Z[0] = z0
     return Z.T

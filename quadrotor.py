@@ -29,6 +29,7 @@ and wrong model away from the linearization point).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -78,28 +79,31 @@ def as_count(value, name, minimum=0):
 # ---------------------------------------------------------------------------
 # model
 # ---------------------------------------------------------------------------
-def step(z, u):
-    """One Euler step without input checking (for inner loops): ``z (6,)``, ``u (2,)`` float arrays."""
+def step(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+    """One Euler step without input checking (for inner loops): ``z (6,)``, ``u (2,)`` float arrays.
+
+    The parameters default to the course robot; :func:`model` binds others.
+    """
     x, vx, y, vy, theta, omega = z.tolist()
     u1, u2 = u.tolist()
-    thrust = (u1 + u2) / MASS
+    thrust = (u1 + u2) / mass
     return np.array(
         (
-            x + DELTA_T * vx,
-            vx - DELTA_T * thrust * math.sin(theta),
-            y + DELTA_T * vy,
-            vy + DELTA_T * (thrust * math.cos(theta) - GRAVITY),
-            theta + DELTA_T * omega,
-            omega + DELTA_T * LENGTH * (u1 - u2) / INERTIA,
+            x + dt * vx,
+            vx - dt * thrust * math.sin(theta),
+            y + dt * vy,
+            vy + dt * (thrust * math.cos(theta) - gravity),
+            theta + dt * omega,
+            omega + dt * length * (u1 - u2) / inertia,
         )
     )
 
 
-def next_states(z, u):
+def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Euler steps of a whole trajectory at once: ``z (6, N)``, ``u (2, N)`` -> ``(6, N)``, no checks."""
-    thrust = (u[0] + u[1]) / MASS
-    nxt = z + DELTA_T * np.array([z[1], -thrust * np.sin(z[4]), z[3], thrust * np.cos(z[4]) - GRAVITY, z[5],
-                                  LENGTH * (u[0] - u[1]) / INERTIA])
+    thrust = (u[0] + u[1]) / mass
+    nxt = z + dt * np.array([z[1], -thrust * np.sin(z[4]), z[3], thrust * np.cos(z[4]) - gravity, z[5],
+                             length * (u[0] - u[1]) / inertia])
     return nxt
 
 
@@ -120,13 +124,14 @@ def get_next_state(z, u):
     return step(as_array(z, "z", (NUMBER_STATES,)), as_array(u, "u", (NUMBER_CONTROLS,)))
 
 
-def get_linearization(z, u):
+def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Exact Jacobians of the discrete step ``z_{n+1} = z_n + DELTA_T f(z_n, u_n)``.
 
     Parameters
     ----------
     z : array_like, shape (6,) or (6, N)
     u : array_like, shape (2,) or (2, N)
+    mass, inertia, length, gravity, dt : float, the robot (default the course's)
 
     Returns
     -------
@@ -143,28 +148,28 @@ def get_linearization(z, u):
     else:
         z = as_array(z, "z", (NUMBER_STATES, None))
         u = as_array(u, "u", (NUMBER_CONTROLS, z.shape[1]))
-    A, B = _jacobians(z, u)
+    A, B = _jacobians(z, u, mass, inertia, length, gravity, dt)
     return (A[0], B[0]) if single else (A, B)
 
 
-def _jacobians(z, u):
-    """Batched Jacobians for ``z (6, N)``, ``u (2, N)`` without checks."""
+def _jacobians(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+    """Batched Jacobians for ``z (6, N)``, ``u (2, N)`` without checks (``gravity`` does not enter)."""
     n = z.shape[1]
     s, c = np.sin(z[4]), np.cos(z[4])
-    thrust = (u[0] + u[1]) / MASS
+    thrust = (u[0] + u[1]) / mass
     A = np.broadcast_to(np.eye(NUMBER_STATES), (n, 6, 6)).copy()
-    A[:, 0, 1] = A[:, 2, 3] = A[:, 4, 5] = DELTA_T
-    A[:, 1, 4] = -DELTA_T * thrust * c
-    A[:, 3, 4] = -DELTA_T * thrust * s
+    A[:, 0, 1] = A[:, 2, 3] = A[:, 4, 5] = dt
+    A[:, 1, 4] = -dt * thrust * c
+    A[:, 3, 4] = -dt * thrust * s
     B = np.zeros((n, NUMBER_STATES, NUMBER_CONTROLS))
-    B[:, 1, :] = (-DELTA_T / MASS * s)[:, None]
-    B[:, 3, :] = (DELTA_T / MASS * c)[:, None]
-    B[:, 5, 0] = DELTA_T * LENGTH / INERTIA
-    B[:, 5, 1] = -DELTA_T * LENGTH / INERTIA
+    B[:, 1, :] = (-dt / mass * s)[:, None]
+    B[:, 3, :] = (dt / mass * c)[:, None]
+    B[:, 5, 0] = dt * length / inertia
+    B[:, 5, 1] = -dt * length / inertia
     return A, B
 
 
-def second_order_terms(z, u, lam):
+def second_order_terms(z, u, lam, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Dynamics curvature contracted with a costate, along a trajectory.
 
     For ``F(z, u)`` the discrete step and ``lam (N, 6)`` one costate per step,
@@ -173,17 +178,120 @@ def second_order_terms(z, u, lam):
     ``vy`` are nonlinear (in theta and in the total thrust):
 
     ``d2 vx+/dtheta2 = dt T sin/m``, ``d2 vx+/dtheta du_i = -dt cos/m``,
-    ``d2 vy+/dtheta2 = -dt T cos/m``, ``d2 vy+/dtheta du_i = -dt sin/m``.
+    ``d2 vy+/dtheta2 = -dt T cos/m``, ``d2 vy+/dtheta du_i = -dt sin/m``
+    (``inertia``, ``length`` and ``gravity`` do not enter; they are accepted
+    so that every model function takes the same parameters).
     """
     n = z.shape[1]
     s, c = np.sin(z[4]), np.cos(z[4])
     total = u[0] + u[1]
     lx, ly = lam[:, 1], lam[:, 3]
     Fzz = np.zeros((n, 6, 6))
-    Fzz[:, 4, 4] = DELTA_T / MASS * total * (lx * s - ly * c)
+    Fzz[:, 4, 4] = dt / mass * total * (lx * s - ly * c)
     Fuz = np.zeros((n, 2, 6))
-    Fuz[:, :, 4] = (-DELTA_T / MASS * (lx * c + ly * s))[:, None]
+    Fuz[:, :, 4] = (-dt / mass * (lx * c + ly * s))[:, None]
     return Fzz, Fuz, np.zeros((n, 2, 2))
+
+
+def _parameter(value, name, allow_zero=False):
+    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class QuadrotorModel:
+    """The planar quadrotor with given parameters, as a discrete model for the solvers.
+
+    Usable as ``model=`` of ``ilqr.solve`` and ``mpc.mpc_controller`` and as
+    ``plant=`` of :func:`simulate`: it has the attributes the solvers call,
+
+    * ``step(z (6,), u (2,)) -> (6,)``: one Euler step, no checks (:func:`step`);
+    * ``linearize(z (6, N), u (2, N)) -> A (N, 6, 6), B (N, 6, 2)``
+      (:func:`get_linearization`, so checked, and ``(6,)``, ``(2,)`` also work);
+    * ``step_batch(z (6, N), u (2, N)) -> (6, N)`` (:func:`next_states`);
+    * ``second_order(z (6, N), u (2, N), lam (N, 6)) -> Fzz (N, 6, 6), Fuz (N, 2, 6), Fuu (N, 2, 2)``
+      (:func:`second_order_terms`);
+
+    all the module's functions with this model's parameters, plus
+    ``u_hover (2,)``, the thrusts ``m g / 2`` that hold it at rest.  Build it
+    with :func:`model` (or directly: the parameters are checked either way).
+    Frozen, hashable, compared by its parameters, and picklable (so it can
+    travel to worker processes).
+
+    Attributes
+    ----------
+    mass : float, kg (> 0);  inertia : float, kg m^2 (> 0);  length : float, m,
+    rotor distance from the centre (> 0);  gravity : float, m/s^2 (>= 0);
+    dt : float, s, the Euler step (> 0).
+    """
+
+    mass: float = MASS
+    inertia: float = INERTIA
+    length: float = LENGTH
+    gravity: float = GRAVITY
+    dt: float = DELTA_T
+
+    def __post_init__(self):
+        for name in ("mass", "inertia", "length", "dt"):
+            object.__setattr__(self, name, _parameter(getattr(self, name), name))
+        object.__setattr__(self, "gravity", _parameter(self.gravity, "gravity", allow_zero=True))
+
+    @property
+    def parameters(self):
+        """``(mass, inertia, length, gravity, dt)``."""
+        return (self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+    @property
+    def u_hover(self):
+        """Thrusts ``(2,)`` that hold the robot at rest with theta = 0: ``[m g / 2, m g / 2]`` (a new array)."""
+        return np.full(NUMBER_CONTROLS, self.mass * self.gravity / 2.0)
+
+    def step(self, z, u):
+        """:func:`step` with this model's parameters (no checks)."""
+        return step(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+    def linearize(self, z, u):
+        """:func:`get_linearization` with this model's parameters."""
+        return get_linearization(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+    def step_batch(self, z, u):
+        """:func:`next_states` with this model's parameters (no checks)."""
+        return next_states(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+    def second_order(self, z, u, lam):
+        """:func:`second_order_terms` with this model's parameters (no checks)."""
+        return second_order_terms(z, u, lam, self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+
+def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+    """A :class:`QuadrotorModel` of a robot with other parameters (default: the course robot).
+
+    Parameters
+    ----------
+    mass : float, kg, > 0
+    inertia : float, kg m^2, > 0
+    length : float, m, > 0 (each rotor's distance from the centre)
+    gravity : float, m/s^2, >= 0
+    dt : float, s, > 0 (the Euler step)
+
+    Returns
+    -------
+    QuadrotorModel
+        E.g. ``model(mass=0.45, inertia=0.09, length=0.14, dt=0.04)`` for the
+        2025 edition of the course; ``model()`` steps exactly like :func:`step`.
+
+    Raises
+    ------
+    ValueError
+        A parameter that is not a finite real number in its range (bools are
+        rejected); the message names it.
+    """
+    return QuadrotorModel(mass, inertia, length, gravity, dt)
 
 
 def rollout(z0, u):
@@ -200,7 +308,7 @@ def rollout(z0, u):
 # ---------------------------------------------------------------------------
 # simulation
 # ---------------------------------------------------------------------------
-def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
+def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant=None):
     """Simulate the closed loop ``u_i = controller(z_i, i)`` for ``horizon_length`` steps.
 
     Parameters
@@ -218,25 +326,38 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
         next state.
     seed : None, int or numpy.random.Generator
         Source of the pushes (``None``: fresh entropy).
+    plant : None or QuadrotorModel
+        The robot that flies (default the course robot, :func:`step`), e.g.
+        ``model(mass=0.7)`` to fly a controller designed for another model.
+        Any object with ``step(z (6,), u (2,)) -> (6,)`` and a positive
+        ``dt`` will do.  The pushes follow the same schedule (by step index)
+        and the same random stream for a given seed, whatever the plant.
 
     Returns
     -------
-    t : ndarray, shape (N+1,)   time in seconds, ``t[-1] == N * DELTA_T``
+    t : ndarray, shape (N+1,)   time in seconds, ``t[-1] == N * dt`` (``DELTA_T`` by default)
     z : ndarray, shape (6, N+1) states
     u : ndarray, shape (2, N)   controls
 
     Raises
     ------
     ValueError
-        Bad ``z0``/``horizon_length``, or a controller output that is not two
-        finite numbers (the message names the step).
+        Bad ``z0``/``horizon_length``/``plant``, or a controller output that
+        is not two finite numbers (the message names the step).
     """
     z0 = as_array(z0, "z0", (NUMBER_STATES,))
     N = as_count(horizon_length, "horizon_length", 0)
     if not callable(controller):
         raise ValueError("controller must be callable as controller(z, i)")
+    if plant is None:
+        plant_step, dt = step, DELTA_T
+    else:
+        plant_step, dt = getattr(plant, "step", None), getattr(plant, "dt", None)
+        if not callable(plant_step):
+            raise ValueError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
+        dt = _parameter(dt, "plant.dt")
     rng = np.random.default_rng(seed) if disturbance else None
-    t = np.linspace(0.0, N * DELTA_T, N + 1)
+    t = np.linspace(0.0, N * dt, N + 1)
     z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
     u = np.empty((N, NUMBER_CONTROLS))
     z[0] = z0
@@ -249,7 +370,7 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None):
         if not (math.isfinite(u1) and math.isfinite(u2)):
             raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
         u[i] = ui
-        z[i + 1] = step(z[i], ui)
+        z[i + 1] = plant_step(z[i], ui)
         if rng is not None and i % 100 == 0:
             z[i + 1, 1::2] += rng.uniform(-1.0, 1.0, 3)
     return t, z.T.copy(), u.T.copy()
