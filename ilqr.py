@@ -79,9 +79,9 @@ import numpy as np
 
 import quadrotor
 from ocp import (QUADROTOR, ILQRResult, IterationRecord, Model, QuadraticApproximation, QuadraticCost,  # noqa: F401
-                 _ACCEPT, _ALPHAS, _bounds, _forward, _open_loop, _Problem, _Regularization, cost_gradient,
+                 _ACCEPT, _ALPHAS, _forward, _open_loop, _Problem, _Regularization, box, cost_gradient,
                  hover_guess, linear_model, state_guess)
-from sqp import _sqp
+from sqp import interior_point
 from tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
 
 # Receding-horizon control and the robustness study import this module (they call
@@ -100,7 +100,7 @@ def __getattr__(name):
 
 
 def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10, verbose=False,
-          u_min=None, u_max=None, method="auto", z_init=None):
+          u_min=None, u_max=None, method="auto", z_init=None, z_min=None, z_max=None):
     """Minimize ``cost`` over the controls (see the module docstring).
 
     Parameters
@@ -112,21 +112,32 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     max_iterations : int, iterations (backward passes or Newton steps) at most.
     tolerance : float, relative cost change (and expected reduction) to stop at.
     verbose : bool, print one table row per iteration.
-    u_min, u_max : None, scalar or (m,), control bounds (control-limited DDP, ``method="ilqr"``).
-    method : ``"ilqr"`` (the course's algorithm), ``"sqp"`` (the same Newton problem by
-        multiple shooting, one banded solve per step) or ``"auto"`` (default: ``"sqp"``
-        when the problem has no bounds and the model provides ``step_batch`` and
-        ``second_order``, else ``"ilqr"``; with bounds and such a model, ``"sqp"`` first
-        solves the unbounded problem and its optimum, clipped, starts the bounded
-        ``"ilqr"``, and ``iterations`` counts both).
+    u_min, u_max : None, scalar, (m,) or (m, N): control bounds at steps 0..N-1.
+    z_min, z_max : None, scalar, (n,) or (n, N+1): state bounds, enforced at steps 1..N
+        (``z0`` is given and must lie within them).  ``-inf``/``inf`` mean unbounded; the
+        ground is ``z_min = [-inf, -inf, 0, -inf, -inf, -inf]``.
+    method : ``"ilqr"`` (the course's algorithm; control bounds by control-limited DDP, no
+        state bounds), ``"sqp"`` (multiple shooting, Newton's method with a filter line search,
+        bounds by a primal-dual interior point, one banded solve per step: :mod:`sqp`) or
+        ``"auto"`` (default: ``"sqp"`` when the model provides ``step_batch`` and
+        ``second_order``, else ``"ilqr"``).
     z_init : (n, N+1), optional state guess for ``"sqp"``; default :func:`state_guess`
         (through the cost's waypoints).  ``"ilqr"`` always starts from the rollout of ``u_init``.
 
     Returns
     -------
     ILQRResult
-        For both methods ``z`` is the rollout of ``u`` from ``z0`` and ``K, k`` come from one
-        Riccati pass around it, so ``policy`` behaves the same.
+        For both methods ``u`` lies inside its bounds and ``z`` is the rollout of ``u`` from
+        ``z0``; ``K, k`` come from one Riccati pass around it (with the interior point's
+        bound curvature for ``"sqp"``), so ``policy`` behaves the same.  A problem whose
+        bounds cannot be met returns ``converged=False`` with a reason that says so.
+
+    Raises
+    ------
+    ValueError
+        Bad ``z0``, ``u_init``, ``cost``, ``z_init``, ``max_iterations``, ``tolerance``,
+        ``method``; bounds of the wrong shape, NaN, ``u_min >= u_max`` or ``z_min >= z_max``
+        anywhere, ``z0`` outside the state bounds, state bounds with ``method="ilqr"``.
     """
     if not isinstance(cost, QuadraticCost):
         raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
@@ -140,42 +151,39 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     max_iterations = quadrotor.as_count(max_iterations, "max_iterations", 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
-    lo, hi = _bounds(u_min, u_max, m)
+    lo, hi = box(u_min, u_max, m, N)
+    z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
+    if z_lo is not None and not np.all((z_lo[0] <= z0) & (z0 <= z_hi[0])):
+        raise ValueError(f"z0 = {z0} lies outside the state bounds z_min = {z_lo[0]}, z_max = {z_hi[0]}")
     sqp_ready = model.step_batch is not None and model.second_order is not None
     if method not in ("auto", "ilqr", "sqp"):
         raise ValueError(f"method must be 'auto', 'ilqr' or 'sqp', got {method!r}")
-    if method == "sqp" and (lo is not None or not sqp_ready):
-        raise ValueError("method 'sqp' needs a problem without bounds and a model with step_batch and second_order")
-    started = time.perf_counter()
-    warm_iterations = 0
-    if method == "auto" and lo is not None and sqp_ready and z_init is None:
-        # Continuation: the unbounded optimum, clipped to the box, starts the bounded
-        # iLQR.  From the hover guess control-limited iLQR stalls in a poor local
-        # optimum on the flip (J = 6775.6 against 3310.9 from here, the optimum
-        # IPOPT finds from a guess through the waypoints).
-        free = solve(z0, U.T, cost, model, max_iterations, tolerance, method="sqp")
-        U, warm_iterations = free.u.T.copy(), free.iterations
+    if method == "sqp" and not sqp_ready:
+        raise ValueError("method 'sqp' needs a model with step_batch and second_order")
     if method == "auto":
-        method = "ilqr" if lo is not None or not sqp_ready else "sqp"
-    if lo is not None:
-        U = np.clip(U, lo, hi)
-    problem = _Problem(z0, cost, N, model, lo, hi, tolerance, verbose)
-
+        method = "sqp" if sqp_ready else "ilqr"
+    if method == "ilqr" and z_lo is not None:
+        raise ValueError("state bounds (z_min, z_max) need method 'sqp' (or 'auto' with a model that has "
+                         "step_batch and second_order)")
+    started = time.perf_counter()
+    problem = _Problem(z0, cost, N, model, lo, hi, tolerance, verbose, z_lo, z_hi)
+    barrier = None
     if method == "sqp":
         Z = state_guess(cost, z0, N).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
-        Z = Z.copy()
-        Z[0] = z0
-        U, costs, history, iteration, converged, reason = _sqp(problem, Z, U, max_iterations)
+        out = interior_point(problem, Z, U, max_iterations)
+        U, costs, history, iteration, converged, reason = out[:6]
         Z, U = _open_loop(model.step, z0, U)
         if Z is None:
             raise ValueError("the rollout of the solution overflows")
+        barrier = out[6:] if lo is not None or z_lo is not None else None
         sol = None
     else:
+        if lo is not None:
+            U = np.clip(U, lo, hi)
         Z, U, costs, history, iteration, converged, reason, sol = _ilqr(problem, U, max_iterations)
-    iteration += warm_iterations
     J = problem.total(Z, U)
     if sol is None:
-        sol = problem.backward(Z, U, _Regularization())
+        sol = problem.backward(Z, U, _Regularization(), barrier)
     elapsed = time.perf_counter() - started
     if verbose:
         print(f"stopped after {iteration} iterations ({elapsed:.3f} s): {reason}; J = {J:.6f}")

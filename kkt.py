@@ -18,6 +18,10 @@ positive definite exactly when ``H`` is positive definite on the null space
 of ``C`` (for small ``eps``), so a banded Cholesky factorization both solves
 the step and tests the curvature.  Iterative refinement on the exact KKT
 system removes the ``O(eps)`` error.
+
+Bounds on the unknowns (the interior point of :mod:`sqp`) enter as a
+diagonal ``D`` added to ``H``, the regularization ``delta`` as ``delta I``:
+both change only the diagonal of the band, never its width.
 """
 from __future__ import annotations
 
@@ -76,12 +80,14 @@ class BandedKKT:
         return W[:, : self.n], W[:-1, self.n:]
 
     # -- the step --
-    def set_problem(self, H, J):
+    def set_problem(self, H, J, diagonal=None):
         """Store the stage-local Lagrangian Hessians ``H (N, 2n+m, 2n+m)`` (the terminal block in
-        the last stage) and constraint Jacobians ``J (N, n, 2n+m)`` = ``[A_n, B_n, -I]``, and
-        assemble the banded matrix ``M = H + C'C / eps``."""
+        the last stage), constraint Jacobians ``J (N, n, 2n+m)`` = ``[A_n, B_n, -I]`` and an
+        optional global diagonal ``D (n + N (n+m),)`` added to the Hessian, and assemble the
+        banded matrix ``M = H + D + C'C / eps``."""
         n, N = self.n, self.N
         self._H, self._J, self._Jt = H, J, np.swapaxes(J, 1, 2)
+        self._D = np.zeros(self.size) if diagonal is None else np.asarray(diagonal, dtype=float)
         self._inv_eps = max(1.0, np.abs(H).max()) / self.eps
         Mloc = self._Jt @ J
         Mloc *= self._inv_eps
@@ -92,6 +98,8 @@ class BandedKKT:
         band = ab.reshape(-1)
         band[self._scatter_own] = flat[:-1, self._gather_own].ravel()
         band[self._scatter_last] = flat[-1, self._gather_last]
+        if diagonal is not None:
+            ab[0] += self._D
         ab[:, :n] = 0.0  # dz_0 = 0: decouple it
         ab[0, :n] = 1.0
         self._band = ab
@@ -113,34 +121,31 @@ class BandedKKT:
 
     def step(self, g, c, refinements=None):
         """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` for the stored,
-        factorized problem, cost gradients ``g (N, 2n+m)`` (terminal in the last stage) and
-        defects ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps,
-        default the constructor's)."""
-        n, H, J, Jt, inv_eps, mu = self.n, self._H, self._J, self._Jt, self._inv_eps, self._mu
+        factorized problem, the global cost gradient ``g (n + N (n+m),)`` and the defects
+        ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps, default
+        the constructor's)."""
+        n, H, J, Jt, inv_eps = self.n, self._H, self._J, self._Jt, self._inv_eps
+        diagonal = self._D + self._mu
+        diagonal[:n] = 0.0
         factor = (self._factor, True)
 
         def matvec(M, x):
             return (M @ x[:, :, None])[:, :, 0]
 
         # Iterative refinement x <- x + K_eps^{-1} (b - K x) on the exact KKT system
-        # K = [[H, C'], [C, 0]], b = (-g, -c), with the regularized K_eps applied as
+        # K = [[H + D + delta I, C'], [C, 0]], b = (-g, -c), with the regularized K_eps applied as
         # dw = M^{-1} (r1 + C'r2 / eps), dlam = (C dw - r2) / eps.  From x = 0:
-        g_global = self.assemble(g)
-        rhs = -g_global - inv_eps * self.assemble(matvec(Jt, c))
+        rhs = -g - inv_eps * self.assemble(matvec(Jt, c))
         rhs[:n] = 0.0
         w = cho_solve_banded(factor, rhs, check_finite=False)
         wl = self.local(w)
         Cw = matvec(J, wl)
         lam = inv_eps * (Cw + c)
-        size1 = np.abs(g_global).max() + 1e-300
+        size1 = np.abs(g).max() + 1e-300
         size2 = np.abs(c).max() + 1e-300
         for _ in range(self.refinements if refinements is None else refinements):
             r2 = -c - Cw
-            Hw = matvec(H, wl)
-            if mu:
-                Hw += mu * wl
-                Hw[1:, :n] -= mu * wl[:-1, self.stride:]  # the shared dz blocks count once
-            r1 = -g_global - self.assemble(Hw + matvec(Jt, lam))
+            r1 = -g - self.assemble(matvec(H, wl) + matvec(Jt, lam)) - diagonal * w
             r1[:n] = 0.0
             if np.abs(r1).max() <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
                 break
@@ -153,8 +158,9 @@ class BandedKKT:
             lam = lam + inv_eps * (Cdw - r2)
         return w, lam
 
-    def solve(self, H, J, g, c, regularization=0.0):
-        """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
-        self.set_problem(H, J)
+    def solve(self, H, J, g, c, regularization=0.0, diagonal=None):
+        """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call, with stage-local
+        cost gradients ``g (N, 2n+m)`` (terminal in the last stage)."""
+        self.set_problem(H, J, diagonal)
         self.factorize(regularization)
-        return self.step(g, c)
+        return self.step(self.assemble(g), c)

@@ -7,7 +7,7 @@ import numpy as np
 
 import quadrotor
 from ilqr import solve
-from ocp import QUADROTOR, QuadraticCost, _bounds, _forward, _open_loop, hover_guess
+from ocp import QUADROTOR, QuadraticCost, _forward, _open_loop, box, hover_guess
 
 
 def shift_controls(u, steps, length, fill=None):
@@ -51,6 +51,8 @@ def _closed_loop_guess(step, z, plan, steps, length, lo, hi):
     Zp = np.zeros((length + 1, n))
     Kp = np.zeros((length, m, n))
     Zp[:kept], Kp[:kept] = plan.z[:, steps:steps + kept].T, plan.K[steps:steps + kept]
+    if lo is not None:
+        lo, hi = np.broadcast_to(lo[0], (length, m)), np.broadcast_to(hi[0], (length, m))
     Z, U = _forward(step, np.array(z, dtype=float), Zp, U, Kp, np.zeros((length, m)), 0.0, lo, hi)
     if Z is None:
         return shift_controls(plan.u, steps, length), None
@@ -84,7 +86,7 @@ class MPCController:
         self.first_method = self.solve_options.pop("method", "ilqr" if u_init is not None else None)
         self.replan_method = "ilqr" if self.first_method is None else self.first_method
         self._model = self.solve_options.get("model", QUADROTOR)
-        self._lo, self._hi = _bounds(self.solve_options.get("u_min"), self.solve_options.get("u_max"), cost.m)
+        self._lo, self._hi = box(self.solve_options.get("u_min"), self.solve_options.get("u_max"), cost.m, 1)
         self.reset()
 
     def reset(self):
@@ -228,6 +230,6 @@ def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=
             raise ValueError(f"{key} is not a solve option of mpc_controller (the controller sets it)")
     if u_init is not None:
         u_init = quadrotor.as_array(u_init, "u_init", (cost.m, None))
-    _bounds(solve_options.get("u_min"), solve_options.get("u_max"), cost.m)  # fail early
+    box(solve_options.get("u_min"), solve_options.get("u_max"), cost.m, 1)  # fail early
     return MPCController(cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options)
 

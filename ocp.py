@@ -293,7 +293,16 @@ def state_guess(cost, z0, horizon_length, dt=None, model=None):
 # result, schedules and shared numerics
 # ---------------------------------------------------------------------------
 class IterationRecord(NamedTuple):
-    """One row of the verbose table: ``alpha == 0`` marks a rejected step."""
+    """One row of the verbose table: ``alpha == 0`` marks a rejected step.
+
+    ``cost``: J at the iterate after the step;  ``actual``/``expected``: the
+    reduction of the merit (iLQR: J) and its model prediction;  ``alpha``: the
+    step size;  ``regularization``: the damping ``mu`` of the step;
+    ``violation``: constraint violation of the iterate, the largest dynamics
+    defect ``|F(z_n, u_n) - z_{n+1}|`` or bound violation;  ``stationarity``:
+    the scaled KKT residual (the gradient of the Lagrangian; NaN where not
+    computed);  ``barrier``: the barrier parameter (0 without bounds).
+    """
 
     iteration: int
     cost: float
@@ -301,6 +310,9 @@ class IterationRecord(NamedTuple):
     expected: float
     alpha: float
     regularization: float
+    violation: float = 0.0
+    stationarity: float = float("nan")
+    barrier: float = 0.0
 
 
 @dataclass
@@ -343,7 +355,7 @@ class ILQRResult:
         """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
         u = self._ut[i] + self.K[i] @ (np.asarray(z, dtype=float) - self._zt[i])
         if self.u_min is not None:
-            u = np.minimum(np.maximum(u, self.u_min), self.u_max)
+            u = np.minimum(np.maximum(u, self.u_min[i]), self.u_max[i])
         return u
 
 
@@ -381,13 +393,36 @@ class _Regularization:
         self.mu = self.mu * self.delta if self.mu * self.delta > self.floor else 0.0
 
 
-def _bounds(u_min, u_max, m):
-    if u_min is None and u_max is None:
+def box(lower, upper, count, steps, names=("u_min", "u_max")):
+    """Per-step bounds ``(lo, hi)``, each ``(steps, count)`` time-major, or ``(None, None)`` if unbounded.
+
+    Each of ``lower``/``upper`` is None (unbounded), a scalar, a per-component
+    array ``(count,)`` or a per-step array ``(count, steps)``; ``-inf``/``inf``
+    mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
+    shape, NaN, or ``lower >= upper`` anywhere (an interior point needs room
+    between the bounds).
+    """
+    if lower is None and upper is None:
         return None, None
-    lo = np.broadcast_to(np.asarray(-np.inf if u_min is None else u_min, dtype=float), (m,)).copy()
-    hi = np.broadcast_to(np.asarray(np.inf if u_max is None else u_max, dtype=float), (m,)).copy()
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo >= hi):
-        raise ValueError(f"u_min must be below u_max elementwise, got u_min={lo}, u_max={hi}")
+    arrays = []
+    for value, name, default in ((lower, names[0], -np.inf), (upper, names[1], np.inf)):
+        arr = _numbers(default if value is None else value, name)
+        if arr.ndim == 0 or arr.shape == (count,):
+            arr = np.broadcast_to(arr, (steps, count))
+        elif arr.shape == (count, steps):
+            arr = arr.T
+        else:
+            raise ValueError(f"{name} must be a scalar or have shape ({count},) or ({count}, {steps}), "
+                             f"got {arr.shape}")
+        if np.isnan(arr).any():
+            raise ValueError(f"{name} contains NaN")
+        arrays.append(np.ascontiguousarray(arr, dtype=float))
+    lo, hi = arrays
+    bad = np.argwhere(~(lo < hi))
+    if bad.size:
+        step, i = bad[0]
+        raise ValueError(f"{names[0]} must be below {names[1]} everywhere, got {lo[step, i]} >= {hi[step, i]} "
+                         f"(component {i}, step {step})")
     if np.all(lo == -np.inf) and np.all(hi == np.inf):
         return None, None
     return lo, hi
@@ -405,7 +440,7 @@ def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
             for i in range(N):
                 ui = dU[i] + K[i] @ (x - Z[i])
                 if lo is not None:
-                    ui = np.minimum(np.maximum(ui, lo), hi)
+                    ui = np.minimum(np.maximum(ui, lo[i]), hi[i])
                 Un[i] = ui
                 Zn[i + 1] = x = step(x, ui)
         except (FloatingPointError, ValueError, OverflowError):
@@ -450,8 +485,8 @@ def cost_gradient(z0, u, cost, model=QUADROTOR):
 class _Problem:
     """What both step computations share: the data, the cost, the Riccati pass, the stopping rules."""
 
-    def __init__(self, z0, cost, N, model, lo, hi, tolerance, verbose):
-        self.z0, self.model, self.lo, self.hi = z0, model, lo, hi
+    def __init__(self, z0, cost, N, model, lo, hi, tolerance, verbose, z_lo=None, z_hi=None):
+        self.z0, self.model, self.lo, self.hi, self.z_lo, self.z_hi = z0, model, lo, hi, z_lo, z_hi
         self.zr, self.Q, self.ur, self.R = cost.expanded(N)
         self.N, self.n, self.m = N, cost.n, cost.m
         self.tolerance, self.verbose = tolerance, verbose
@@ -475,16 +510,29 @@ class _Problem:
         self._linearized = (Z, U, (A, B))
         return A, B
 
-    def backward(self, Z, U, reg):
-        """The Riccati pass of :func:`lqr.finite_horizon_lqr` around ``(Z, U)``; None if ``mu`` explodes."""
+    def backward(self, Z, U, reg, barrier=None):
+        """The Riccati pass of :func:`lqr.finite_horizon_lqr` around ``(Z, U)``; None if ``mu`` explodes.
+
+        Control bounds enter as in control-limited DDP (box QP on ``k``), unless
+        ``barrier = (sigma_z (N+1, n), sigma_u (N, m), g_z, g_u)`` is given: the
+        interior point's bound curvature and barrier gradient, added to the
+        cost's (so clamped controls get near-zero gains by the barrier's weight).
+        """
         A, B = self.linearize(Z, U)
         qz, ru = self.gradients(Z, U)
+        Qh, Rh = 2 * self.Q, 2 * self.R
         k_lo = k_hi = None
-        if self.lo is not None:
+        if barrier is not None:
+            sigma_z, sigma_u, g_z, g_u = barrier
+            Qh, Rh = Qh.copy(), Rh.copy()
+            Qh[:, np.arange(self.n), np.arange(self.n)] += sigma_z
+            Rh[:, np.arange(self.m), np.arange(self.m)] += sigma_u
+            qz, ru = qz + g_z, ru + g_u
+        elif self.lo is not None:
             k_lo, k_hi = self.lo - U, self.hi - U
         while True:
             try:
-                return lqr.finite_horizon_lqr(A, B, 2 * self.Q, 2 * self.R, q=qz, r=ru, regularization=reg.mu,
+                return lqr.finite_horizon_lqr(A, B, Qh, Rh, q=qz, r=ru, regularization=reg.mu,
                                               k_lower=k_lo, k_upper=k_hi, check=False)
             except lqr.NotPositiveDefiniteError:
                 if not reg.increase():

@@ -1,39 +1,149 @@
-"""Multiple-shooting SQP for :func:`ilqr.solve` (``method="sqp"``)."""
+"""Constrained multiple-shooting SQP: a primal-dual interior point on one banded KKT system.
+
+Problem (``N`` steps, ``n`` states, ``m`` controls; :mod:`ocp`)::
+
+    minimize    J(z, u) = sum_{n<N} dz_n'Q_n dz_n + du_n'R_n du_n + dz_N'Q_N dz_N
+    subject to  c_n = F(z_n, u_n) - z_{n+1} = 0          (n < N, z_0 given)
+                u_min_n <= u_n <= u_max_n                (n < N)
+                z_min_n <= z_n <= z_max_n                (1 <= n <= N)
+
+States and controls are all unknowns (multiple shooting), stacked stage by
+stage into ``x`` as in :mod:`kkt`.  With multipliers ``lam (N, n)`` for the
+defects and ``zl, zu >= 0`` for the finite lower and upper bounds, slacks
+``s_l = x - l``, ``s_u = u - x``, the barrier problem of parameter ``mu > 0``
+(Fiacco & McCormick; Waechter & Biegler 2006, IPOPT) is::
+
+    minimize  phi_mu(x) = J(x) - mu sum log s_l - mu sum log s_u    subject to  c(x) = 0
+
+and one primal-dual Newton step on its optimality conditions
+``grad J + C'lam - zl + zu = 0``, ``c = 0``, ``s_l zl = mu``, ``s_u zu = mu`` is,
+after eliminating the bound multipliers,::
+
+    (H + Sigma + delta I) dx + C'lam+ = -(grad J - mu / s_l + mu / s_u),     C dx = -c,
+    Sigma = zl / s_l + zu / s_u  (diagonal),
+    zl+ = mu / s_l - Sigma_l dx,   zu+ = mu / s_u + Sigma_u dx,
+
+with ``H`` the exact Hessian of the Lagrangian (the cost's plus the dynamics'
+curvature weighted by ``lam``).  The bounds add only the diagonal ``Sigma``,
+so every iteration is one banded Cholesky factorization of the same band as
+without bounds (:class:`kkt.BandedKKT`); a failed factorization means the
+curvature is not positive on the null space of ``C`` and raises the
+regularization ``delta`` (by decades from 1e-4, at most 1e10).
+
+Step size: the fraction-to-boundary rule keeps every iterate strictly inside
+the bounds (``tau = max(0.99, 1 - mu)``), for ``x`` and for ``zl, zu``
+separately; then a backtracking filter line search (alpha halved, at least
+0.01 of the largest step) accepts a trial point when it lowers the constraint
+violation ``theta = |c|_1`` or the barrier objective ``phi`` enough against the
+current point and every filter entry, or, when the point is nearly feasible
+and the step is a descent direction (the switching condition), when ``phi``
+satisfies Armijo's condition (IPOPT's rules and constants).  A blocked line
+search raises ``delta`` (a shorter, more gradient-like step) and tries again.
+
+Barrier parameter: monotone, ``mu <- max(mu_min, min(0.2 mu, mu^1.5))`` once the
+barrier problem's optimality error is below ``10 mu``; from ``mu = 0.1``.
+Without bounds there is no barrier: the method is Newton's method (SQP) on the
+equality-constrained problem with the same filter line search.
+
+Stopping rules (``reason``):
+
+* ``"converged"``: scaled stationarity (IPOPT's scaling by the multipliers'
+  size), defects below ``1e-9``, complementarity below ``tolerance_kkt``; or,
+  without bounds, a full unregularized Newton step at a feasible point that
+  changed J by less than ``sqrt(tolerance)`` (quadratic convergence);
+* ``"infeasible: ..."``: the line search cannot lower the constraint violation
+  any more although it is not zero (e.g. state bounds the dynamics cannot meet);
+* ``"regularization above 1e10"``; ``"maximum iterations reached"``.
+"""
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
 import kkt
-from ocp import _ACCEPT, _ALPHAS, _MU_MAX, IterationRecord, _Regularization
+from ocp import _MU_MAX, IterationRecord, _Regularization
+
+_FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
+TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
+MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
+BOUND_PUSH = 1e-2  # the start is moved at least this far inside the bounds (relative, IPOPT's bound_push)
+ALPHA_MIN = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
+# filter constants (Waechter & Biegler 2006, section 3.1)
+GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH, S_THETA, S_PHI, ETA_PHI = 1e-5, 1e-8, 1.0, 1.1, 2.3, 1e-8
+MAX_SOC, KAPPA_SOC = 4, 0.99  # second-order corrections per iteration, and the violation decrease they need
 
 
-_FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged multiple-shooting iterate
+class Outcome(NamedTuple):
+    """What :func:`interior_point` returns to :func:`ilqr.solve`.
+
+    ``U (N, m)`` the controls of the last iterate (inside the control bounds),
+    ``costs``, ``history``, ``iterations``, ``converged``, ``reason`` as in the
+    result; ``sigma_z (N+1, n)``, ``sigma_u (N, m)`` the bounds' diagonal
+    curvature ``zl / s_l + zu / s_u`` and ``grad_z``, ``grad_u`` the barrier
+    gradients ``-mu / s_l + mu / s_u`` at the last iterate (zero without
+    bounds), for the gains of the final Riccati pass.
+    """
+
+    U: np.ndarray
+    costs: list
+    history: list
+    iterations: int
+    converged: bool
+    reason: str
+    sigma_z: np.ndarray
+    sigma_u: np.ndarray
+    grad_z: np.ndarray
+    grad_u: np.ndarray
 
 
-def _sqp(problem, Z, U, max_iterations):
-    """Newton iterations on the multiple-shooting problem (states and controls both unknowns).
+def interior_point(problem, Z, U, max_iterations):
+    """Primal-dual interior point from the states ``Z (N+1, n)`` and controls ``U (N, m)``.
 
-    Each step solves the QP of the Lagrangian's exact Hessian (cost Hessian plus
-    the dynamics' curvature weighted by the multipliers) with the linearized
-    defects ``c_n = F(z_n, u_n) - z_{n+1}`` as one banded system
-    (:class:`kkt.BandedKKT`); a failed Cholesky factorization means the
-    curvature is not positive on the constraints' null space and raises the
-    regularization ``mu`` (by decades from 1e-4: each retry costs a
-    factorization).  Globalization: backtracking (alpha = 1, 1/2, ... >= 0.01)
-    on the augmented-Lagrangian merit ``J + lam'c + rho/2 |c|^2``, ``rho``
-    raised so that the step is a descent direction; a change within rounding
-    (1e-12 relative) counts as no increase, since near the solution the merit
-    is flat while J and ``lam'c`` trade places.
-
-    Converged when the defects are below ``1e-9`` and either the predicted
-    change is below ``tolerance`` (relative) or a full unregularized Newton
-    step changed J by less than ``sqrt(tolerance)`` (relative; Newton's
-    quadratic convergence makes the next change smaller than ``tolerance``).
+    ``problem`` is an :class:`ocp._Problem`, with control bounds ``lo, hi (N, m)``
+    and state bounds ``z_lo, z_hi (N+1, n)`` (None where unbounded).  The start is
+    moved inside the bounds first.  Returns an :class:`Outcome`.
     """
     N, n, m = problem.N, problem.n, problem.m
     model = problem.model
+    stride, width = n + m, 2 * n + m
     system = kkt.BandedKKT(N, n, m)
-    width = 2 * n + m
+    size = system.size
+
+    def stacked(z_part, u_part):
+        X = np.zeros((N + 1, stride))
+        X[:, :n], X[:-1, n:] = z_part, u_part
+        return X.ravel()[:size].copy()
+
+    def split(x):
+        X = np.zeros((N + 1, stride))
+        X.ravel()[:size] = x
+        return X[:, :n], X[:-1, n:]
+
+    inf = np.inf
+    z_lo = np.full((N + 1, n), -inf) if problem.z_lo is None else problem.z_lo.copy()
+    z_hi = np.full((N + 1, n), inf) if problem.z_hi is None else problem.z_hi.copy()
+    z_lo[0], z_hi[0] = -inf, inf  # z_0 is given
+    lower = stacked(z_lo, -inf if problem.lo is None else problem.lo)
+    upper = stacked(z_hi, inf if problem.hi is None else problem.hi)
+    il, iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
+    lo_b, hi_b = lower[il], upper[iu]
+    bounded = il.size + iu.size > 0
+
+    x = stacked(Z, U)
+    x[:n] = problem.z0
+    if bounded:  # IPOPT's bound push: at least BOUND_PUSH inside, relative to the bound and the gap
+        gap = upper - lower
+        with np.errstate(invalid="ignore"):
+            push_l = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lower)), BOUND_PUSH * gap)
+            push_u = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(upper)), BOUND_PUSH * gap)
+        x[il] = np.maximum(x[il], lower[il] + push_l[il])
+        x[iu] = np.minimum(x[iu], upper[iu] - push_u[iu])
+    zl, zu = np.ones(il.size), np.ones(iu.size)
+    mu = MU_INIT if bounded else 0.0
+    mu_min = TOLERANCE_KKT / 10
+
+    # constant parts of the stage-local Hessian and the constraint Jacobian [A, B, -I]
     jac = np.zeros((N, n, width))
     jac[:, :, n + m:] = -np.eye(n)
     hess_cost = np.zeros((N, width, width))
@@ -41,40 +151,89 @@ def _sqp(problem, Z, U, max_iterations):
     hess_cost[:, n:n + m, n:n + m] = 2 * problem.R
     hess_cost[-1, n + m:, n + m:] += 2 * problem.Q[N]
 
-    def defects(Zt, Ut):
-        with np.errstate(all="ignore"):
-            return model.step_batch(Zt[:-1].T, Ut.T).T - Zt[1:]
+    def gradient(Zt, Ut):
+        qz, ru = problem.gradients(Zt, Ut)
+        g = system.assemble(np.concatenate([qz[:N], ru, np.zeros((N, n))], axis=1))
+        g[-n:] += qz[N]
+        return g
 
-    c = defects(Z, U)
-    J = problem.total(Z, U)
-    if not (np.isfinite(J) and np.isfinite(c).all()):
+
+    def evaluate(x):
+        """J, the defects c (N, n) and theta = |c|_1 at x (non-finite: None)."""
+        Zt, Ut = split(x)
+        with np.errstate(all="ignore"):
+            c = model.step_batch(Zt[:-1].T, Ut.T).T - Zt[1:]
+            J = problem.total(Zt, Ut)
+        if not (np.isfinite(J) and np.isfinite(c).all()):
+            return None
+        return J, c, float(np.abs(c).sum())
+
+    def barrier(x, J):
+        return J - mu * (np.log(x[il] - lo_b).sum() + np.log(hi_b - x[iu]).sum())
+
+    evaluated = evaluate(x)
+    if evaluated is None:
         raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
+    J, c, theta = evaluated
     lam = np.zeros((N, n))
-    rho = 1.0
     reg = _Regularization(factor=10.0, floor=1e-4, compounding=False)
+    theta_max, theta_min = 1e4 * max(1.0, theta), 1e-4 * max(1.0, theta)
+    filter_entries = []  # (theta, phi) pairs a trial point must improve on
     costs, history = [J], []
     reason, converged = "maximum iterations reached", False
-    problem.row(f"{'iter':>4} {'cost':>14} {'defect':>9} {'expected':>11} {'alpha':>8} {'reg':>8}")
-    problem.row(f"{0:>4} {J:14.6f} {np.abs(c).max():9.2e}")
+    problem.row(f"{'iter':>4} {'cost':>14} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8} "
+                f"{'alpha_du':>8} {'reg':>8}")
     iteration = 0
-    moved = True  # the iterate changed: expand the problem anew (a rejected step only raises mu)
-    while iteration < max_iterations:
-        iteration += 1
+    moved = True
+    sigma = np.zeros(size)
+    while True:
+        Zt, Ut = split(x)
         if moved:
-            A, B = problem.linearize(Z, U)
+            A, B = problem.linearize(Zt, Ut)
             jac[:, :, :n], jac[:, :, n:n + m] = A, B
-            qz, ru = problem.gradients(Z, U)
-            grad = np.zeros((N, width))
-            grad[:, :n], grad[:, n:n + m] = qz[:N], ru
-            grad[-1, n + m:] += qz[N]
-            Fzz, Fuz, Fuu = model.second_order(Z[:-1].T, U.T, lam)
+            grad = gradient(Zt, Ut)
+        s_l, s_u = x[il] - lo_b, hi_b - x[iu]
+        # optimality error of the barrier problem (IPOPT's E_mu, scaled by the multipliers' size)
+        dual = grad + system.assemble(np.einsum("nji,nj->ni", jac, lam))
+        dual[il] -= zl
+        dual[iu] += zu
+        dual[:n] = 0.0
+        count = lam.size + zl.size + zu.size
+        s_d = max(100.0, (np.abs(lam).sum() + zl.sum() + zu.sum()) / count) / 100.0
+        s_c = max(100.0, (zl.sum() + zu.sum()) / max(zl.size + zu.size, 1)) / 100.0
+        stationarity = np.abs(dual).max() / s_d
+        infeasibility = np.abs(c).max()
+
+        def complementarity(target):
+            if not bounded:
+                return 0.0
+            return max(np.abs(s_l * zl - target).max(initial=0.0), np.abs(s_u * zu - target).max(initial=0.0)) / s_c
+
+        if bounded:
+            while mu > mu_min and max(stationarity, infeasibility, complementarity(mu)) <= KAPPA_EPS * mu:
+                mu = max(mu_min, min(KAPPA_MU * mu, mu**THETA_MU))
+                filter_entries = []  # a new barrier problem
+        if (max(stationarity, complementarity(0.0)) <= TOLERANCE_KKT and infeasibility <= _FEASIBLE
+                and (not bounded or mu <= mu_min)):
+            reason, converged = "converged", True
+            break
+        if iteration >= max_iterations:
+            break
+        iteration += 1
+
+        if moved:
+            Fzz, Fuz, Fuu = model.second_order(Zt[:-1].T, Ut.T, lam)
             hess = hess_cost.copy()
             hess[:, :n, :n] += Fzz
             hess[:, n:n + m, :n] += Fuz
             hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
             hess[:, n:n + m, n:n + m] += Fuu
-            system.set_problem(hess, jac)
-            moved = False
+        if bounded or moved:
+            sigma = np.zeros(size)
+            sigma[il] += zl / s_l
+            sigma[iu] += zu / s_u
+            system.set_problem(hess, jac, sigma if bounded else None)
+        moved = False
         while True:
             try:
                 system.factorize(reg.mu)
@@ -85,56 +244,117 @@ def _sqp(problem, Z, U, max_iterations):
         if reg.mu > _MU_MAX:
             reason = "regularization above 1e10"
             break
+        g_bar = grad.copy()
+        g_bar[il] -= mu / s_l
+        g_bar[iu] += mu / s_u
         # far from feasibility an inexact Newton step is as good: one refinement sweep
-        w, lam_qp = system.step(grad, c, refinements=1 if np.abs(c).max() > 1e-3 else None)
-        dZ, dU = system.split(w)
-        local = system.local(w)
-        g_dw = float(np.sum(grad * local))
-        curvature = float(np.sum(local * (hess @ local[:, :, None])[:, :, 0]))
-        expected = -(g_dw + 0.5 * curvature)
-        infeasibility = np.abs(c).max()
-        if infeasibility < _FEASIBLE and problem.small(abs(expected), J) and problem.small(abs(g_dw), J):
-            reason, converged = "expected reduction below tolerance", True
-            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {expected:11.3e} {'-':>8} {reg.mu:8.1e}")
-            break
-        dlam = lam_qp - lam
-        c2 = float(np.sum(c * c))
-        slope = g_dw - float(np.sum(lam * c)) + float(np.sum(c * dlam))
-        target = -0.5 * max(curvature, 0.0)
-        if c2 > 0 and slope - rho * c2 > target:
-            rho = max(2 * rho, (slope - target) / c2)
-        slope -= rho * c2
-        merit = J + float(np.sum(lam * c)) + 0.5 * rho * c2
-        noise = 1e-12 * max(1.0, abs(merit))  # near the solution the merit is flat to rounding
-        accepted = False
-        for alpha in _ALPHAS:
-            Zn, Un, ln = Z + alpha * dZ, U + alpha * dU, lam + alpha * dlam
-            cn = defects(Zn, Un)
-            Jn = problem.total(Zn, Un)
-            if not (np.isfinite(Jn) and np.isfinite(cn).all()):
-                continue
-            merit_new = Jn + float(np.sum(ln * cn)) + 0.5 * rho * float(np.sum(cn * cn))
-            if merit_new <= merit + _ACCEPT * alpha * slope + noise:
-                accepted = True
-                break
+        dx, lam_new = system.step(g_bar, c, refinements=1 if infeasibility > 1e-3 else None)
+        dlam = lam_new - lam
+        dzl = mu / s_l - zl - zl / s_l * dx[il]
+        dzu = mu / s_u - zu + zu / s_u * dx[iu]
+        tau = max(0.99, 1.0 - mu)
+        alpha_max = min(_largest_step(s_l, dx[il], tau), _largest_step(s_u, -dx[iu], tau))
+        alpha_du = min(_largest_step(zl, dzl, tau), _largest_step(zu, dzu, tau))
+
+        phi = barrier(x, J)
+        slope = float(g_bar @ dx)  # directional derivative of phi
+        # the filter's objective measure: the barrier Lagrangian phi + lam'c (see the module docstring)
+        phi += float(np.sum(lam * c))
+        slope += float(np.sum((dlam - lam) * c))
+        noise = 1e-12 * max(1.0, abs(phi))  # near the solution phi is flat to rounding
+
+        def judge(trial, alpha):
+            """``(accepted, f_type, (J, c, theta, phi))`` of a trial point reached with step ``alpha``."""
+            evaluated = evaluate(trial)
+            if evaluated is None:
+                return False, False, None
+            phi_t = barrier(trial, evaluated[0])
+            phi_t += float(np.sum((lam + alpha * dlam) * evaluated[1]))
+            theta_t = evaluated[2]
+            if not (np.isfinite(phi_t) and theta_t <= theta_max and _acceptable(theta_t, phi_t, filter_entries, noise)):
+                return False, False, evaluated + (phi_t,)
+            switching = slope < 0 and alpha * (-slope) ** S_PHI > DELTA_SWITCH * theta**S_THETA
+            armijo = phi_t <= phi + ETA_PHI * alpha * slope + noise
+            if theta <= theta_min and switching:
+                return armijo, True, evaluated + (phi_t,)
+            accepted = theta_t <= (1 - GAMMA_THETA) * theta or phi_t <= phi - GAMMA_PHI * theta + noise
+            return accepted, switching and armijo, evaluated + (phi_t,)
+
+        alpha = alpha_max
+        accepted, f_type, point = judge(x + alpha * dx, alpha)
+        if not accepted and point is not None and point[2] >= theta:
+            # second-order correction (IPOPT): the same matrix, the defect of the trial point
+            # added to the linearization, so that the step bends with the dynamics
+            c_soc, theta_soc = alpha * c + point[1], theta
+            for _ in range(MAX_SOC):
+                dx_soc, lam_soc = system.step(g_bar, c_soc)
+                a_soc = min(_largest_step(s_l, dx_soc[il], tau), _largest_step(s_u, -dx_soc[iu], tau))
+                ok, f_soc, p_soc = judge(x + a_soc * dx_soc, alpha)
+                if ok:
+                    accepted, f_type, point, alpha, dx, dlam = True, f_soc, p_soc, a_soc, dx_soc, lam_soc - lam
+                    dzl = mu / s_l - zl - zl / s_l * dx[il]
+                    dzu = mu / s_u - zu + zu / s_u * dx[iu]
+                    alpha_du = min(_largest_step(zl, dzl, tau), _largest_step(zu, dzu, tau))
+                    break
+                if p_soc is None or p_soc[2] > KAPPA_SOC * theta_soc:
+                    break
+                c_soc, theta_soc = a_soc * c_soc + p_soc[1], p_soc[2]
+        while not accepted and alpha >= 2 * ALPHA_MIN * alpha_max:
+            alpha *= 0.5
+            accepted, f_type, point = judge(x + alpha * dx, alpha)
         if not accepted:
-            history.append(IterationRecord(iteration, J, 0.0, expected, 0.0, reg.mu))
-            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {expected:11.3e} {'rejected':>8} {reg.mu:8.1e}")
+            history.append(IterationRecord(iteration, J, 0.0, -slope, 0.0, reg.mu, infeasibility,
+                                           stationarity, mu))
+            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {stationarity:9.2e} {_lg(mu):>6} "
+                        f"{'rejected':>8} {'-':>8} {reg.mu:8.1e}")
             if not reg.increase():
-                reason = "regularization above 1e10"
+                reason = ("infeasible: the constraint violation cannot be reduced further (the bounds may be "
+                          "inconsistent with the dynamics)" if infeasibility > _FEASIBLE
+                          else "regularization above 1e10")
                 break
             continue
-        Z, U, lam, c, J_old, J = Zn, Un, ln, cn, J, Jn
+        if not f_type:
+            filter_entries.append(((1 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
+        newton = alpha == 1.0 and reg.mu == 0.0 and not bounded
+        x, lam = x + alpha * dx, lam + alpha * dlam
+        zl, zu = zl + alpha_du * dzl, zu + alpha_du * dzu
+        J_old, (J, c, theta, phi_t) = J, point
         moved = True
         costs.append(J)
-        history.append(IterationRecord(iteration, J, J_old - J, expected, alpha, reg.mu))
-        problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {expected:11.3e} {alpha:8.4f} {reg.mu:8.1e}")
-        newton = alpha == 1.0 and reg.mu == 0.0 and np.abs(c).max() < _FEASIBLE
+        history.append(IterationRecord(iteration, J, (phi - phi_t), -alpha * slope, alpha,
+                                       reg.mu, np.abs(c).max(), stationarity, mu))
+        problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {stationarity:9.2e} {_lg(mu):>6} "
+                    f"{alpha:8.4f} {alpha_du:8.4f} {reg.mu:8.1e}")
         reg.decrease()
-        # A full, unregularized step converges quadratically: after a relative change
+        # A full, unregularized Newton step converges quadratically: after a relative change
         # delta the next one is of order delta^2, so delta below sqrt(tolerance) is enough.
-        if newton and (abs(J_old - J) / max(J, 1.0)) ** 2 < problem.tolerance:
-            reason, converged = "cost change below tolerance", True
+        if newton and np.abs(c).max() < _FEASIBLE and (abs(J_old - J) / max(J, 1.0)) ** 2 < problem.tolerance:
+            reason, converged = "converged", True
             break
-    return U, costs, history, iteration, converged, reason
 
+    _, U = split(x)
+    sig_z, sig_u = split(sigma)
+    g = np.zeros(size)
+    if bounded:
+        g[il] -= mu / (x[il] - lo_b)
+        g[iu] += mu / (hi_b - x[iu])
+    g_z, g_u = split(g)
+    return Outcome(U.copy(), costs, history, iteration, converged, reason, sig_z.copy(), sig_u.copy(),
+                   g_z.copy(), g_u.copy())
+
+
+def _largest_step(s, ds, tau):
+    """Largest ``alpha <= 1`` with ``s + alpha ds >= (1 - tau) s`` (fraction to the boundary)."""
+    shrinking = ds < 0
+    if not shrinking.any():
+        return 1.0
+    return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
+
+
+def _acceptable(theta, phi, entries, noise):
+    """The trial ``(theta, phi)`` improves on every filter entry in violation or in the barrier objective."""
+    return all(theta < t or phi < p + noise for t, p in entries)
+
+
+def _lg(mu):
+    return f"{np.log10(mu):6.1f}" if mu > 0 else "-"

@@ -114,7 +114,7 @@ def projected_gradient(cost, res, lo=0.0, hi=10.0):
     g = total_gradient(cost, res.z, res.u)
     u0 = ilqr.hover_guess(res.u.shape[1])
     scale = np.abs(total_gradient(cost, quadrotor.rollout(np.zeros(6), u0), u0)).max()
-    at_lo, at_hi = res.u <= lo + 1e-12, res.u >= hi - 1e-12
+    at_lo, at_hi = res.u <= lo + 1e-6, res.u >= hi - 1e-6  # an interior point stops ~mu/z inside
     projected = np.where(at_lo, np.minimum(g, 0.0), np.where(at_hi, np.maximum(g, 0.0), g))
     return projected, g, scale, at_lo
 

@@ -176,15 +176,19 @@ def test_state_guess_passes_through_the_waypoints():
 def test_method_selection_and_errors(capsys):
     cost = ilqr.QuadraticCost(np.array([1.0, 0, 0.5, 0, 0, 0]), np.eye(6), quadrotor.U_HOVER, np.eye(2))
     bounded = ilqr.solve(Z0, ilqr.hover_guess(50), cost, u_min=0.0, u_max=10.0)
-    assert bounded.method == "ilqr"
+    assert bounded.method == "sqp"
     plain_model = ilqr.Model(quadrotor.step, quadrotor.get_linearization)
     assert ilqr.solve(Z0, ilqr.hover_guess(50), cost, model=plain_model).method == "ilqr"
+    assert ilqr.solve(Z0, ilqr.hover_guess(50), cost, model=plain_model, u_min=0.0).method == "ilqr"
     with pytest.raises(ValueError, match="method 'sqp' needs"):
-        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="sqp", u_min=0.0)
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="sqp", model=plain_model)
+    with pytest.raises(ValueError, match="state bounds"):
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="ilqr", z_min=-1.0)
     with pytest.raises(ValueError, match="method must be"):
         ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="newton")
     with pytest.raises(ValueError, match="z_init"):
         ilqr.solve(Z0, ilqr.hover_guess(50), cost, z_init=np.zeros((6, 50)))
     res = ilqr.solve(Z0, ilqr.hover_guess(50), cost, verbose=True)
     out = capsys.readouterr().out
-    assert "defect" in out.splitlines()[0] and res.reason in out
+    header = out.splitlines()[0].split()
+    assert {"inf_pr", "inf_du", "lg(mu)", "alpha"} <= set(header) and res.reason in out
