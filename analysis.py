@@ -1,0 +1,422 @@
+"""Metrics, printed tables and figure descriptions for the course notebook's parts.
+
+The notebook's cells call these so that each shows one scenario: a call, its
+numbers, its figure. Conventions as everywhere in the project: a state
+trajectory ``z`` is ``(6, N+1)`` (``[x, vx, y, vy, theta, omega]``), a control
+trajectory ``u`` is ``(2, N)``, times ``t`` are ``(N+1,)`` in s.
+
+* metrics: :func:`rms`, :func:`distance_to`, :func:`position_error`,
+  :func:`settle_time`, :func:`reference_mismatch`, :func:`quadratic_model_error`;
+* tables (a :class:`Table` prints as aligned text): :func:`compare_hover_weights`
+  (Part 2), :func:`circle_linearization`, :func:`tracking_table`,
+  :func:`seed_study` (Part 3), :func:`replay_table`, :func:`solver_table` (Part 4);
+* figures: :func:`figure_description` and :func:`enable_figure_alt_text`
+  (alternative text of the figures in the HTML report, see ``html_report``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import quadrotor
+
+
+# --------------------------------------------------------------------------- metrics
+def rms(e):
+    """Root mean square of all entries of ``e`` (any shape), as a float."""
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+def distance_to(z, point):
+    """Distance in the plane from ``point = (x, y)`` [m] at every step: ``(N+1,)`` for ``z (6, N+1)``."""
+    z = np.asarray(z, dtype=float)
+    return np.hypot(z[0] - point[0], z[2] - point[1])
+
+
+def position_error(z, z_ref):
+    """Planar position error ``|(x, y) - (x_ref, y_ref)|`` [m] per step, ``(N+1,)``; ``z, z_ref (6, N+1)``."""
+    z, z_ref = np.asarray(z, dtype=float), np.asarray(z_ref, dtype=float)
+    return np.hypot(z[0] - z_ref[0], z[2] - z_ref[2])
+
+
+def settle_time(t, z, target, tol=0.05):
+    """First time after which the robot stays within ``tol`` [m] of ``target = (x, y)``.
+
+    Parameters
+    ----------
+    t : (N+1,) array
+        Times [s].
+    z : (6, N+1) array
+        States.
+    target : (2,) sequence
+        Target position ``(x, y)`` [m].
+    tol : float
+        Distance [m].
+
+    Returns
+    -------
+    float
+        ``0.0`` if it is never farther, ``inf`` if it is still farther at the last step,
+        else the time of the step after the last one farther than ``tol``.
+    """
+    far = np.nonzero(distance_to(z, target) > tol)[0]
+    return 0.0 if far.size == 0 else (np.inf if far[-1] == len(t) - 1 else float(t[far[-1] + 1]))
+
+
+def reference_mismatch(z_ref, u_ref, step=quadrotor.step):
+    """How far a reference is from being a trajectory: ``c_n = F(z_ref_n, u_ref_n) - z_ref_{n+1}``.
+
+    Parameters
+    ----------
+    z_ref : (6, N+1) array
+    u_ref : (2, N) array
+    step : callable
+        One step of the model, ``step(z (6,), u (2,)) -> (6,)``.
+
+    Returns
+    -------
+    (6, N) array
+        The affine term of the tracking LQR's linearization (zero for a feasible reference).
+    """
+    z_ref, u_ref = np.asarray(z_ref, dtype=float), np.asarray(u_ref, dtype=float)
+    nxt = np.array([step(z_ref[:, n], u_ref[:, n]) for n in range(u_ref.shape[1])]).T
+    return nxt - z_ref[:, 1:]
+
+
+def quadratic_model_error(cost, z, u, seed=0):
+    """``J(z + dz, u + du)`` minus the cost's quadratic model around ``(z, u)``, for a random ``(dz, du)``.
+
+    ``dz, du`` are standard normal (``numpy.random.default_rng(seed)``), drawn in that order.
+    The model is ``J + q.dz + r.du + dz'Q dz / 2 + du'R du / 2`` from
+    ``cost.quadratic_approximation``; for a quadratic cost the difference is rounding only.
+
+    Parameters
+    ----------
+    cost : ocp.QuadraticCost
+    z : (6, N+1) array
+    u : (2, N) array
+    seed : int
+
+    Returns
+    -------
+    float
+    """
+    qa = cost.quadratic_approximation(z, u)
+    rng = np.random.default_rng(seed)
+    dz, du = rng.normal(size=z.shape), rng.normal(size=u.shape)
+    model = (cost.total(z, u) + np.sum(qa.q.T * dz) + np.sum(qa.r.T * du)
+             + 0.5 * np.einsum("in,nij,jn->", dz, qa.Q, dz) + 0.5 * np.einsum("in,nij,jn->", du, qa.R, du))
+    return cost.total(z + dz, u + du) - model
+
+
+# --------------------------------------------------------------------------- tables
+@dataclass(frozen=True)
+class Column:
+    """One column of a :class:`Table`.
+
+    ``key`` names the row entry; ``fmt`` is a format spec (``".3f"``; ``""`` for ``str``);
+    text columns are left-aligned unless ``align=">"``.
+    """
+
+    key: str
+    header: str
+    width: int
+    fmt: str = ""
+    align: str = ""
+
+    def cell(self, value):
+        """The formatted entry, ``width`` characters (or more)."""
+        text = format(value, self.fmt) if self.fmt else str(value)
+        align = self.align or ("<" if self.fmt in ("", "s") and not isinstance(value, (int, float)) else ">")
+        return format(text, f"{align}{self.width}")
+
+    def head(self):
+        """The header, aligned like the entries."""
+        align = self.align or ("<" if self.fmt in ("", "s") else ">")
+        return format(self.header, f"{align}{self.width}")
+
+
+@dataclass
+class Table:
+    """Rows (dicts) under columns; ``print(table)`` shows them aligned, ``title`` first if given."""
+
+    columns: list
+    rows: list = field(default_factory=list)
+    title: str = ""
+
+    def __str__(self):
+        lines = [self.title] if self.title else []
+        lines.append(" ".join(c.head() for c in self.columns).rstrip())
+        lines += [" ".join(c.cell(row[c.key]) for c in self.columns).rstrip() for row in self.rows]
+        return "\n".join(lines)
+
+    def column(self, key):
+        """The entries of column ``key``, as a list."""
+        return [row[key] for row in self.rows]
+
+
+def compare_hover_weights(choices, target=(1.0, 1.0), horizon_length=1000, seed=1):
+    """Part 2: the hover LQR for several weights, a step from the origin and a disturbed hold.
+
+    Parameters
+    ----------
+    choices : dict
+        ``label -> (Q (6, 6), R (2, 2))``.
+    target : (2,) sequence
+        Hover position ``(x0, y0)`` [m].
+    horizon_length : int
+        Steps of each simulation.
+    seed : int
+        Disturbance seed of the hold run (started at the target).
+
+    Returns
+    -------
+    Table
+        Per weight: 5 cm settle time of the step [s], its thrust range [N], and the
+        largest distance from the target in the disturbed run [m].
+    """
+    import lqr
+
+    table = Table([Column("label", "weights", 34), Column("settle", "settle [s]", 10, ".2f"),
+                   Column("u_max", "max u [N]", 9, ".2f"), Column("u_min", "min u [N]", 9, ".2f"),
+                   Column("max_dist", "disturbed max dist [m]", 22, ".3f")])
+    for label, (Q, R) in choices.items():
+        ctrl = lqr.hover_controller(target[0], target[1], Q, R)
+        t, z, u = quadrotor.simulate(np.zeros(6), ctrl, horizon_length)
+        _, zd, _ = quadrotor.simulate(ctrl.z_target, ctrl, horizon_length, disturbance=True, seed=seed)
+        table.rows.append(dict(label=label, settle=settle_time(t, z, target), u_max=u.max(), u_min=u.min(),
+                               max_dist=distance_to(zd, target).max()))
+    return table
+
+
+def circle_linearization(thetas, horizon_length=1000):
+    """Part 3: the Jacobians and the mismatch ``c_n`` along ``lqr.circle_reference(theta)``.
+
+    Parameters
+    ----------
+    thetas : sequence of float
+        Constant reference angles [rad].
+    horizon_length : int
+
+    Returns
+    -------
+    Table
+        Per angle: the largest change of ``A_n``, ``B_n`` along the circle, the entries of
+        ``A`` and ``B`` that the tilt sets, and the range of ``c_n`` on vx and vy [m/s].
+    """
+    import lqr
+
+    table = Table([Column("theta", "theta_ref", 9, ".4f"), Column("dA", "max|A_n - A_0|", 14),
+                   Column("dB", "max|B_n - B_0|", 14), Column("A_vx", "A[vx, th]", 9, ".4f"),
+                   Column("A_vy", "A[vy, th]", 9, ".4f"), Column("B_vx", "B[vx]", 17, align=">"),
+                   Column("B_vy", "B[vy]", 17, align=">"),
+                   Column("c_vx_min", "c_n vx min", 10, ".4f"), Column("c_vx_max", "c_n vx max", 10, ".4f"),
+                   Column("c_vy_min", "c_n vy min", 10, ".4f"), Column("c_vy_max", "c_n vy max", 10, ".4f")],
+                  title="along lqr.circle_reference(theta_ref): A_n, B_n and the mismatch c_n (vx, vy in m/s)")
+    for theta in thetas:
+        z_ref, u_ref = lqr.circle_reference(theta, horizon_length=horizon_length)
+        A_n, B_n = quadrotor.get_linearization(z_ref[:, :-1], u_ref)
+        c = reference_mismatch(z_ref, u_ref)
+        table.rows.append(dict(theta=theta, dA=np.abs(A_n - A_n[0]).max(), dB=np.abs(B_n - B_n[0]).max(),
+                               A_vx=A_n[0, 1, 4], A_vy=A_n[0, 3, 4], B_vx=B_n[0, 1], B_vy=B_n[0, 3],
+                               c_vx_min=c[1].min(), c_vx_max=c[1].max(), c_vy_min=c[3].min(), c_vy_max=c[3].max()))
+    return table
+
+
+def tracking_metrics(z_ref, z, u, second_half_from=None):
+    """Errors of one tracking run.
+
+    Parameters
+    ----------
+    z_ref, z : (6, N+1) arrays
+    u : (2, N) array
+    second_half_from : int, optional
+        First step of the window of ``mean_theta`` (default ``(N+1) // 2``: 500 for N = 1000).
+
+    Returns
+    -------
+    dict
+        ``rms_pos``, ``max_pos`` [m], ``rms_theta`` [rad], ``mean_theta`` (mean theta from
+        step ``second_half_from`` on) [rad], ``u_min``, ``u_max`` [N].
+    """
+    pos = position_error(z, z_ref)
+    second_half_from = z.shape[1] // 2 if second_half_from is None else second_half_from
+    return dict(rms_pos=rms(pos), max_pos=pos.max(), rms_theta=rms(z[4] - z_ref[4]),
+                mean_theta=z[4, second_half_from:].mean(), u_min=u.min(), u_max=u.max())
+
+
+def tracking_table(runs):
+    """Part 3: :func:`tracking_metrics` of runs ``(theta_ref, disturbed) -> (z_ref, t, z, u)``, as a :class:`Table`."""
+    table = Table([Column("theta", "theta_ref", 9, ".4f"), Column("disturbed", "disturbed", 9, align=">"),
+                   Column("rms_pos", "RMS pos [m]", 11, ".3f"), Column("max_pos", "max pos [m]", 11, ".3f"),
+                   Column("rms_theta", "RMS theta err [rad]", 19, ".3f"),
+                   Column("mean_theta", "mean theta, t>5 s [rad]", 23, ".3f"),
+                   Column("u_min", "u min [N]", 9, ".2f"), Column("u_max", "u max [N]", 9, ".2f")])
+    for (theta, disturbed), (z_ref, t, z, u) in runs.items():
+        table.rows.append(dict(theta=theta, disturbed=str(disturbed), **tracking_metrics(z_ref, z, u)))
+    return table
+
+
+def seed_study(z_ref, u_ref, weights, R, seeds=range(10)):
+    """Part 3: the tracking LQR under the disturbance of several seeds, per state weight.
+
+    Parameters
+    ----------
+    z_ref : (6, N+1) array
+    u_ref : (2, N) array
+    weights : dict
+        ``label -> Q (6, 6)``.
+    R : (2, 2) array
+    seeds : iterable of int
+
+    Returns
+    -------
+    Table
+        Per weight: median and largest RMS position error [m] over the seeds, the number
+        of runs that turn over (``|theta| > pi`` at some step) and the RMS error per seed.
+    """
+    import lqr
+
+    seeds = list(seeds)
+    table = Table([Column("label", "weights", 27), Column("median", "median RMS pos [m]", 18, ".3f"),
+                   Column("max", "max RMS pos [m]", 15, ".3f"), Column("flipped", "runs with |theta| > pi", 22, "d"),
+                   Column("per_seed", "RMS pos per seed [m]", 20)])
+    for label, Q in weights.items():
+        tracker = lqr.tracking_controller(z_ref, u_ref, Q, R)
+        zs = [quadrotor.simulate(z_ref[:, 0], tracker, u_ref.shape[1], disturbance=True, seed=s)[1] for s in seeds]
+        errs = [rms(position_error(z, z_ref)) for z in zs]
+        table.rows.append(dict(label=label, median=np.median(errs), max=max(errs),
+                               flipped=int(sum(np.abs(z[4]).max() > np.pi for z in zs)),
+                               per_seed=np.round(errs, 2)))
+    return table
+
+
+def replay_under_disturbance(result, seed, horizon_length=1000, z0=None):
+    """Part 4: a plan's feedback policy and its open-loop controls, both under the pushes of ``seed``.
+
+    Parameters
+    ----------
+    result : ilqr solve result
+        Has ``u (2, N)`` and ``policy(z, i)``.
+    seed : int
+    horizon_length : int
+    z0 : (6,) array, optional
+        Start (default: the origin at rest).
+
+    Returns
+    -------
+    dict
+        ``"feedback policy"`` and ``"open loop"`` -> ``(t, z, u)`` of ``quadrotor.simulate``.
+    """
+    z0 = np.zeros(6) if z0 is None else z0
+    return {"feedback policy": quadrotor.simulate(z0, result.policy, horizon_length, disturbance=True, seed=seed),
+            "open loop": quadrotor.simulate(z0, lambda z, i: result.u[:, i], horizon_length, disturbance=True,
+                                            seed=seed)}
+
+
+def replay_table(replays, n_waypoint=500, final="state"):
+    """Part 4: where the runs of :func:`replay_under_disturbance` are at the waypoint and at the end.
+
+    Parameters
+    ----------
+    replays : dict
+        ``name -> (t, z, u)``.
+    n_waypoint : int
+        Step of the waypoint.
+    final : {"state", "distance"}
+        At the last step show ``(x, y, theta)`` or the distance from the origin [m].
+
+    Returns
+    -------
+    Table
+    """
+    last = Column("final", "(x, y, theta) at n = N", 30, align=">") if final == "state" else \
+        Column("final", "distance from origin at n = N [m]", 33, ".3f")
+    table = Table([Column("name", "run", 15), Column("wp", f"(x, y, theta) at n = {n_waypoint}", 30, align=">"), last])
+    for name, (t, z, u) in replays.items():
+        table.rows.append(dict(name=name, wp=z[[0, 2, 4], n_waypoint],
+                               final=z[[0, 2, 4], -1] if final == "state" else np.hypot(z[0, -1], z[2, -1])))
+    return table
+
+
+def solver_table(results):
+    """Part 4: method, iterations, cost and solve time of several solve results, as a :class:`Table`."""
+    table = Table([Column("method", "method", 8), Column("iterations", "iterations", 10, "d"),
+                   Column("cost", "J", 14, ".6f"), Column("time", "time [s]", 9, ".3f")])
+    for res in results:
+        table.rows.append(dict(method=res.method, iterations=res.iterations, cost=res.cost, time=res.solve_time))
+    return table
+
+
+# --------------------------------------------------------------------------- figures
+def figure_description(fig):
+    """Alternative text for a matplotlib figure, from its titles and axis labels.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+
+    Returns
+    -------
+    str
+        E.g. ``"Figure: LQR hover. Panels: path (x [m] against y [m]); ..."``.
+    """
+    parts = []
+    suptitle = fig._suptitle.get_text() if getattr(fig, "_suptitle", None) is not None else ""
+    if suptitle:
+        parts.append(suptitle)
+    panels = []
+    for ax in fig.get_axes():
+        if not ax.get_visible() or not ax.axison:
+            continue
+        title = ax.get_title() or ax.get_title("left") or ax.get_title("right")
+        xl, yl = ax.get_xlabel(), ax.get_ylabel()
+        axes = f"{yl} against {xl}" if xl and yl else (yl or xl)
+        text = ", ".join(p for p in (title, axes) if p)
+        if text:
+            panels.append(text)
+    if panels:
+        parts.append(("Panels: " if len(panels) > 1 else "Plot: ") + "; ".join(panels))
+    return "Figure: " + ". ".join(parts) if parts else "Figure"
+
+
+def enable_figure_alt_text(shell=None):
+    """Give every figure displayed in this IPython kernel a description in its output metadata.
+
+    Wraps the PNG formatter of :class:`matplotlib.figure.Figure` that ``%matplotlib inline``
+    installed, so the image bytes stay the same, and adds
+    ``metadata["image/png"]["alt"] = figure_description(fig)``, which ``html_report``
+    writes as the image's ``alt`` attribute. Call it after ``%matplotlib inline``.
+    Does nothing outside IPython.
+
+    Returns
+    -------
+    bool
+        Whether a formatter was wrapped.
+    """
+    from matplotlib.figure import Figure
+
+    if shell is None:
+        try:
+            from IPython import get_ipython
+        except ImportError:
+            return False
+        shell = get_ipython()
+    if shell is None:
+        return False
+    png = shell.display_formatter.formatters["image/png"]
+    try:
+        draw = png.lookup_by_type(Figure)
+    except KeyError:
+        return False
+    if getattr(draw, "_adds_alt_text", False):
+        return True
+
+    def draw_with_alt(fig):
+        data = draw(fig)
+        return None if data is None else (data, {"alt": figure_description(fig)})
+
+    draw_with_alt._adds_alt_text = True
+    png.for_type(Figure, draw_with_alt)
+    return True
