@@ -1,8 +1,21 @@
-"""Robustness study: a controller flown over many disturbance seeds, scored against success checks."""
+"""Robustness study: a controller flown over many disturbance seeds, scored against success checks.
+
+The runs are independent, so :func:`robustness_study` can hand them to any
+:class:`concurrent.futures.Executor` (``executor=``): a local
+``ProcessPoolExecutor``, or a cluster's, e.g. ``dask.distributed``'s
+``Client(...).get_executor()`` (dask is optional and never imported here).
+The controller factory then travels to the workers by pickle: use a
+module-level function, a ``functools.partial`` of one (e.g.
+``functools.partial(mpc.mpc_controller, cost, replan_every=10, u_init=plan.u)``)
+or :func:`policy_factory`, not a lambda or a nested function.
+"""
 from __future__ import annotations
 
+import functools
 import math
+import pickle
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
@@ -36,7 +49,9 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     """Success checks of a benchmark task, read from its cost.
 
     One check ``"waypoint"`` (``"waypoint <n>"`` if several) per waypoint step
-    (default: the spec's ``n_waypoint``, 500) against ``z_ref[:, n]``, on
+    (default: the spec's ``n_waypoint`` scaled to the cost's horizon, i.e. at
+    the same fraction of it: 500 of 1000 steps, 125 of 250 for a task on a
+    0.04 s grid, ``tasks.flip_cost(model)``) against ``z_ref[:, n]``, on
     position and angle only (the tasks put no weight on the velocities
     there), and ``"final"`` at ``N`` against ``z_ref[:, N]``, on position,
     angle and velocities.  Tolerances default to 10 cm, 0.1 rad, 0.1 m/s and rad/s.
@@ -44,7 +59,11 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None or cost.z_ref.ndim != 2:
         raise ValueError("cost must be a QuadraticCost with a time-varying z_ref (a task with a horizon)")
     N = cost.horizon_length
-    waypoints = [load_spec()["n_waypoint"]] if waypoints is None else list(waypoints)
+    if waypoints is None:
+        spec = load_spec()
+        waypoints = [spec["n_waypoint"] if N == spec["N"] else round(spec["n_waypoint"] * N / spec["N"])]
+    else:
+        waypoints = list(waypoints)
     for n in waypoints:
         if quadrotor.as_count(n, "waypoints", 0) >= N:
             raise ValueError(f"waypoints must lie in 0..{N - 1}, got {n}")
@@ -78,7 +97,8 @@ class RobustnessResult:
     (``(seeds, N)``);  ``u_min``/``u_max``: the smallest and largest thrust
     of each run (N);  ``replans``: re-plans per run (None for a controller
     without ``replan_steps``);  ``trajectories``: ``(t, z, u)`` of every run
-    if the study kept them, else None.
+    if the study kept them, else None;  ``lowest_altitude``: the smallest
+    ``y`` (m) of each run's states, ``z0`` included.
     """
 
     seeds: list
@@ -91,6 +111,7 @@ class RobustnessResult:
     u_max: np.ndarray
     replans: Optional[np.ndarray] = None
     trajectories: Optional[list] = field(default=None, repr=False)
+    lowest_altitude: Optional[np.ndarray] = None
 
     @property
     def success_rate(self):
@@ -111,8 +132,16 @@ class RobustnessResult:
         """Seconds of the slowest single controller call."""
         return float(self.step_times.max())
 
+    @property
+    def call_time_statistics(self):
+        """Seconds per controller call over all calls of all runs: ``{"p50", "p99", "max"}``
+        (numpy's default linear interpolation)."""
+        times = self.step_times.ravel()
+        p50, p99 = np.percentile(times, [50, 99])
+        return {"p50": float(p50), "p99": float(p99), "max": float(times.max())}
+
     def summary(self):
-        """JSON-ready dict of the rates, error statistics and timings (ms)."""
+        """JSON-ready dict of the rates, error statistics, lowest altitudes (m) and timings (ms)."""
         out = {
             "seeds": len(self.seeds),
             "success_rate": self.success_rate,
@@ -122,34 +151,118 @@ class RobustnessResult:
             "mean_ms_per_step": 1e3 * self.mean_step_time,
             "worst_ms_per_call": 1e3 * self.worst_step_time,
             "thrust_range_N": [float(self.u_min.min()), float(self.u_max.max())],
+            "ms_per_call": {key: 1e3 * value for key, value in self.call_time_statistics.items()},
         }
+        if self.lowest_altitude is not None:
+            out["lowest_altitude_m"] = {"min": float(self.lowest_altitude.min()),
+                                        "median": float(np.median(self.lowest_altitude))}
         if self.replans is not None:
             out["mean_replans_per_run"] = float(np.mean(self.replans))
         return out
 
 
+class _Run(NamedTuple):
+    """What one run of the study reports back (from a worker process, possibly)."""
+
+    times: np.ndarray
+    u_min: float
+    u_max: float
+    lowest_altitude: float
+    replans: Optional[int]
+    errors: dict
+    passed: dict
+    trajectory: Optional[tuple]
+
+
+def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajectory):
+    """One run of the study: a fresh controller, every call timed, the checks evaluated (picklable, module level)."""
+    controller = make_controller()
+    if not callable(controller):
+        raise ValueError("make_controller() must return a callable controller(z, i)")
+    run_times = []
+
+    def timed(z, i):
+        started = time.perf_counter()
+        u = controller(z, i)
+        run_times.append(time.perf_counter() - started)
+        return u
+
+    t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed, plant=plant)
+    steps = getattr(controller, "replan_steps", None)
+    errors, passed = {}, {}
+    for c in checks:
+        zn = z[:, c.step]
+        e_pos = math.hypot(zn[0] - c.target[0], zn[2] - c.target[2])
+        e_ang = abs(zn[4] - c.target[4])
+        ok = e_pos <= c.position_tol and e_ang <= c.angle_tol
+        errors[c.name] = {"position": e_pos, "angle": e_ang}
+        if c.velocity_tol is not None:
+            e_vel = float(np.abs(zn[1::2] - c.target[1::2]).max())
+            errors[c.name]["velocity"] = e_vel
+            ok = ok and e_vel <= c.velocity_tol
+        passed[c.name] = ok
+    return _Run(np.array(run_times), float(u.min()), float(u.max()), float(z[2].min()),
+                None if steps is None else len(steps), errors, passed, (t, z, u) if keep_trajectory else None)
+
+
+def policy_factory(result):
+    """A picklable ``make_controller`` for :func:`robustness_study`: returns ``result.policy``.
+
+    ``result``: an :class:`ILQRResult` (anything with a ``policy(z, i)``
+    method); the fixed-gain law needs no state, so every run may share it.
+    ``lambda: result.policy`` does the same but cannot be sent to worker
+    processes (``executor=``).
+    """
+    if not callable(getattr(result, "policy", None)):
+        raise ValueError(f"result must have a policy(z, i) method (an ILQRResult), got {type(result).__name__}")
+    return functools.partial(getattr, result, "policy")
+
+
 def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=None, disturbance=True,
-                     keep_trajectories=False):
+                     keep_trajectories=False, executor=None, plant=None):
     """Run a controller over many disturbance seeds and score it against ``checks``.
 
     For each seed ``s``: ``quadrotor.simulate(z0, make_controller(), N,
-    disturbance=disturbance, seed=s)`` with a fresh controller (a stateful
-    MPC controller must not carry one run's plan into the next), every call
-    timed; then each :class:`SuccessCheck` is evaluated on the states.
+    disturbance=disturbance, seed=s, plant=plant)`` with a fresh controller
+    (a stateful MPC controller must not carry one run's plan into the next),
+    every call timed; then each :class:`SuccessCheck` is evaluated on the
+    states.  The runs are independent: with an ``executor`` they run there,
+    concurrently, and the result is the same as the serial one, seed by seed
+    and in seed order (every field but the timings).
 
     Parameters
     ----------
-    make_controller : callable ``() -> controller(z, i)``.
+    make_controller : callable ``() -> controller(z, i)``.  Picklable if an
+        ``executor`` is given: a module-level function, a ``functools.partial``
+        of one (``functools.partial(mpc.mpc_controller, cost, **options)``,
+        ``functools.partial(lqr.hover_controller, 1.0, 1.0)``) or
+        :func:`policy_factory` -- not a lambda or a closure.
     seeds : iterable of ints (at least one).
     checks : list of :class:`SuccessCheck` (e.g. :func:`task_checks`).
     z0 : (6,), default the origin at rest.
     horizon_length : int, default the largest check step.
     disturbance : bool, passed to ``simulate`` (False: every seed gives the same run).
     keep_trajectories : bool, keep ``(t, z, u)`` of every run in ``result.trajectories``.
+    executor : None or :class:`concurrent.futures.Executor`
+        None: the runs one after the other in this process.  Otherwise one
+        ``executor.submit`` per seed (e.g. ``ProcessPoolExecutor(2)``, or
+        ``dask.distributed.Client(...).get_executor()`` on a cluster); the
+        executor is not shut down.  Threads give no speed-up (the runs are
+        Python-bound) and their timings include waiting for the GIL (with a
+        ``ThreadPoolExecutor`` nothing is pickled, so any factory works).
+    plant : None or a model (``quadrotor.model(...)``), the robot that flies
+        (``simulate``'s ``plant``; default the course robot).  The controller
+        keeps whatever model it was built with.
 
     Returns
     -------
     RobustnessResult
+
+    Raises
+    ------
+    ValueError
+        Bad arguments (named), a ``make_controller`` or ``plant`` that cannot
+        be pickled for an ``executor``; whatever a run raises is raised here.
     """
     if not callable(make_controller):
         raise ValueError("make_controller must be callable as make_controller() -> controller(z, i)")
@@ -170,46 +283,39 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         raise ValueError("check names must be distinct")
     checks = [c._replace(target=quadrotor.as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
               for c in checks]
+    if plant is not None and not callable(getattr(plant, "step", None)):
+        raise ValueError(f"plant must be a model with step(z, u) (e.g. quadrotor.model(...)), got {plant!r}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise ValueError(f"executor must be a concurrent.futures.Executor (with submit), got {executor!r}")
 
-    errors = {c.name: {"position": [], "angle": []} | ({} if c.velocity_tol is None else {"velocity": []})
-              for c in checks}
-    passed = {c.name: [] for c in checks}
-    times, lows, highs, replans, trajectories = [], [], [], [], []
-    for seed in seeds:
-        controller = make_controller()
-        if not callable(controller):
-            raise ValueError("make_controller() must return a callable controller(z, i)")
-        run_times = []
+    args = (z0, N, disturbance)
+    if executor is None:
+        runs = [_fly(make_controller, *args, seed, plant, checks, keep_trajectories) for seed in seeds]
+    else:
+        if not isinstance(executor, ThreadPoolExecutor):  # threads share the objects, others pickle them
+            for name, value in (("make_controller", make_controller), ("plant", plant)):
+                try:
+                    pickle.dumps(value)
+                except Exception as exc:  # lambdas, closures, local classes: PicklingError, AttributeError, ...
+                    raise ValueError(f"{name} must be picklable to run on an executor (a module-level function "
+                                     f"or a functools.partial of one, not a lambda or a closure): {exc}") from None
+        futures = [executor.submit(_fly, make_controller, *args, seed, plant, checks, keep_trajectories)
+                   for seed in seeds]
+        try:
+            runs = [future.result() for future in futures]
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
 
-        def timed(z, i, controller=controller, run_times=run_times):
-            started = time.perf_counter()
-            u = controller(z, i)
-            run_times.append(time.perf_counter() - started)
-            return u
-
-        t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed)
-        if keep_trajectories:
-            trajectories.append((t, z, u))
-        times.append(run_times)
-        lows.append(u.min())
-        highs.append(u.max())
-        steps = getattr(controller, "replan_steps", None)
-        replans.append(None if steps is None else len(steps))
-        for c in checks:
-            zn = z[:, c.step]
-            e_pos = math.hypot(zn[0] - c.target[0], zn[2] - c.target[2])
-            e_ang = abs(zn[4] - c.target[4])
-            ok = e_pos <= c.position_tol and e_ang <= c.angle_tol
-            errors[c.name]["position"].append(e_pos)
-            errors[c.name]["angle"].append(e_ang)
-            if c.velocity_tol is not None:
-                e_vel = float(np.abs(zn[1::2] - c.target[1::2]).max())
-                errors[c.name]["velocity"].append(e_vel)
-                ok = ok and e_vel <= c.velocity_tol
-            passed[c.name].append(ok)
-    passed = {name: np.array(p, dtype=bool) for name, p in passed.items()}
+    passed = {c.name: np.array([run.passed[c.name] for run in runs], dtype=bool) for c in checks}
     success = np.logical_and.reduce([passed[c.name] for c in checks])
-    errors = {name: {k: np.array(v) for k, v in errs.items()} for name, errs in errors.items()}
-    return RobustnessResult(seeds, checks, success, passed, errors, np.array(times), np.array(lows),
-                            np.array(highs), None if None in replans else np.array(replans),
-                            trajectories if keep_trajectories else None)
+    errors = {c.name: {metric: np.array([run.errors[c.name][metric] for run in runs])
+                       for metric in runs[0].errors[c.name]}
+              for c in checks}
+    replans = [run.replans for run in runs]
+    return RobustnessResult(seeds, checks, success, passed, errors, np.array([run.times for run in runs]),
+                            np.array([run.u_min for run in runs]), np.array([run.u_max for run in runs]),
+                            None if None in replans else np.array(replans),
+                            [run.trajectory for run in runs] if keep_trajectories else None,
+                            np.array([run.lowest_altitude for run in runs]))

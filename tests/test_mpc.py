@@ -1,9 +1,8 @@
-"""Receding-horizon control (``ilqr.mpc_controller``) and the robustness study.
+"""Receding-horizon control (``ilqr.mpc_controller``); the robustness study is tested in test_study.py.
 
-Oracles: plain slicing and Python loops for the cost windows, the open-loop
+Oracles: plain slicing and Python loops for the cost windows, and the open-loop
 optimum of ``ilqr.solve`` for MPC without disturbance (no push: the plan is
-flown exactly, so re-planning must not move it), and statistics recomputed by
-hand from independent ``quadrotor.simulate`` runs for the study.
+flown exactly, so re-planning must not move it).
 """
 from __future__ import annotations
 
@@ -11,7 +10,6 @@ import numpy as np
 import pytest
 
 import ilqr
-import lqr
 import quadrotor
 
 HOVER = quadrotor.U_HOVER
@@ -257,65 +255,6 @@ def test_mpc_lands_the_flip_where_the_fixed_gains_miss(flip_plan):
 
 
 # ---------------------------------------------------------------------------
-# robustness study
-# ---------------------------------------------------------------------------
-def test_robustness_statistics_match_a_hand_computation():
-    N, seeds = 120, [0, 1, 2]
-    target = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    make = lambda: lqr.hover_controller(1.0, 1.0)  # noqa: E731
-    runs = [quadrotor.simulate(target, make(), N, disturbance=True, seed=s)[1] for s in seeds]
-    pos_mid = [np.hypot(z[0, 60] - 1.0, z[2, 60] - 1.0) for z in runs]
-    ang_mid = [abs(z[4, 60]) for z in runs]
-    pos_end = [np.hypot(z[0, N] - 1.0, z[2, N] - 1.0) for z in runs]
-    vel_end = [max(abs(z[1, N]), abs(z[3, N]), abs(z[5, N])) for z in runs]
-    tol = sorted(pos_mid)[1]  # exactly two of the three runs pass the first check
-    checks = [ilqr.SuccessCheck("mid", 60, target, tol, 10.0),
-              ilqr.SuccessCheck("end", N, target, 10.0, 10.0, 10.0)]
-    result = ilqr.robustness_study(make, seeds, checks, z0=target, keep_trajectories=True)
-    for (t, z, u), z_ref in zip(result.trajectories, runs):
-        np.testing.assert_array_equal(z, z_ref)
-        assert t.shape == (N + 1,) and u.shape == (2, N)
-
-    np.testing.assert_allclose(result.errors["mid"]["position"], pos_mid, rtol=1e-12)
-    np.testing.assert_allclose(result.errors["mid"]["angle"], ang_mid, rtol=1e-12)
-    np.testing.assert_allclose(result.errors["end"]["velocity"], vel_end, rtol=1e-12)
-    assert "velocity" not in result.errors["mid"]
-    assert result.success.tolist() == [e <= tol for e in pos_mid]
-    assert result.success_rate == pytest.approx(2 / 3)
-    assert result.summary()["passed"] == {"mid": pytest.approx(2 / 3), "end": 1.0}
-
-    a, b, c = sorted(pos_end)  # numpy's linear interpolation: rank 0.9 * (3 - 1) = 1.8
-    stats = result.error_statistics["end"]["position"]
-    assert stats["median"] == pytest.approx(b, rel=1e-12)
-    assert stats["p90"] == pytest.approx(b + 0.8 * (c - b), rel=1e-12)
-    assert stats["max"] == pytest.approx(c, rel=1e-12)
-    assert result.step_times.shape == (3, N) and result.mean_step_time > 0
-    assert result.worst_step_time >= result.mean_step_time
-    assert result.replans is None
-    assert result.summary()["failed_seeds"] == [s for s, e in zip(seeds, pos_mid) if e > tol]
-
-
-def test_robustness_study_counts_replans_and_times_mpc():
-    cost = point_cost(60)
-    result = ilqr.robustness_study(lambda: ilqr.mpc_controller(cost, replan_every=20), [0, 1],
-                                   [ilqr.SuccessCheck("end", 60, cost.z_ref[:, 60], 1.0, 1.0)])
-    assert result.replans.tolist() == [3, 3]
-    assert result.trajectories is None
-    assert result.step_times.shape == (2, 60)
-    assert result.summary()["mean_replans_per_run"] == 3.0
-
-
-def test_task_checks_of_the_flip():
-    cost = ilqr.flip_cost()
-    wp, final = ilqr.task_checks(cost)
-    assert (wp.name, wp.step, wp.velocity_tol) == ("waypoint", 500, None)
-    np.testing.assert_array_equal(wp.target[[0, 2, 4]], [1.5, 3.0, np.pi])
-    assert (final.name, final.step) == ("final", 1000)
-    np.testing.assert_array_equal(final.target, [3, 0, 0, 0, 2 * np.pi, 0])
-    assert (final.position_tol, final.angle_tol, final.velocity_tol) == (0.1, 0.1, 0.1)
-
-
-# ---------------------------------------------------------------------------
 # bad arguments
 # ---------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, name", [
@@ -342,24 +281,3 @@ def test_mpc_controller_rejects_bad_cost_and_steps():
             ctrl(np.zeros(6), i)
     with pytest.raises(ValueError, match="^z "):
         ctrl(np.zeros(5), 0)
-
-
-def test_robustness_study_rejects_bad_arguments():
-    check = [ilqr.SuccessCheck("end", 10, np.zeros(6), 0.1, 0.1)]
-    hover = lambda: lqr.hover_controller()  # noqa: E731
-    with pytest.raises(ValueError, match="make_controller"):
-        ilqr.robustness_study("hover", [0], check)
-    with pytest.raises(ValueError, match="seeds"):
-        ilqr.robustness_study(hover, [], check)
-    with pytest.raises(ValueError, match="checks"):
-        ilqr.robustness_study(hover, [0], [])
-    with pytest.raises(ValueError, match="horizon_length"):
-        ilqr.robustness_study(hover, [0], check, horizon_length=5)
-    with pytest.raises(ValueError, match="target of check 'end'"):
-        ilqr.robustness_study(hover, [0], [check[0]._replace(target=np.zeros(4))])
-    with pytest.raises(ValueError, match="step of check 'end'"):
-        ilqr.robustness_study(hover, [0], [check[0]._replace(step=2.5)])
-    with pytest.raises(ValueError, match="position_tol"):
-        ilqr.task_checks(ilqr.flip_cost(), position_tol=0)
-    with pytest.raises(ValueError, match="waypoints"):
-        ilqr.task_checks(ilqr.flip_cost(), waypoints=[1000])
