@@ -1,7 +1,9 @@
-"""The course notebook: committed clean, and runs top to bottom in a fresh kernel.
+"""The course notebook: committed clean, runs top to bottom in a fresh kernel, and
+exports to an HTML report that needs no network.
 
 The execution test starts a real ``python3`` kernel (seconds to a minute), so it
-is marked ``slow``; deselect it with ``-m "not slow"``.
+is marked ``slow``; deselect it with ``-m "not slow"``. It exports the notebook it
+executed (no second run) with ``html_report``, the README's main job.
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = REPO_ROOT / "project1.ipynb"
 MAX_EXECUTED_BYTES = 25 * 1024 * 1024
+MAX_HTML_BYTES = 25 * 1024 * 1024
+MAX_WALL_S = 90.0  # the target is 60 s (about 40 s here); margin for a loaded, shared CI machine
 CELL_TIMEOUT = 300  # s
 
 
@@ -37,7 +41,7 @@ def test_committed_notebook_has_no_outputs():
 @pytest.mark.filterwarnings("ignore::DeprecationWarning:jupyter_client")
 @pytest.mark.filterwarnings("ignore::DeprecationWarning:zmq")
 @pytest.mark.filterwarnings("ignore::DeprecationWarning:jupyter_core")
-def test_notebook_executes_cleanly():
+def test_notebook_executes_cleanly(tmp_path):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
 
@@ -73,3 +77,32 @@ def test_notebook_executes_cleanly():
     duplicates = [cells for cells in images.values() if len(cells) > 1]
     assert not duplicates, f"the same image is shown more than once, in cells {duplicates}"
     assert size < MAX_EXECUTED_BYTES, f"executed notebook is {size / 1e6:.1f} MB"
+    assert wall < MAX_WALL_S, f"the notebook took {wall:.0f} s"
+    missing_alt = [i for i, cell in enumerate(nb.cells) for out in cell.get("outputs", [])
+                   if "image/png" in out.get("data", {}) and not out.get("metadata", {}).get("image/png", {}).get("alt")]
+    assert not missing_alt, f"figures without alternative text in cells {missing_alt}"
+
+    check_html_report(nb, tmp_path)
+
+
+def check_html_report(nb, folder):
+    """The offline HTML of the executed notebook: nothing fetched, math rendered, alt text, size."""
+    html_report = pytest.importorskip("html_report")
+    bs4 = pytest.importorskip("bs4")
+
+    page = html_report.export_html(nb, {"metadata": {"name": NOTEBOOK.stem}})
+    (folder / "project1.html").write_text(page, encoding="utf-8")
+    size = len(page.encode("utf-8"))
+    soup = bs4.BeautifulSoup(page, features="html.parser")
+    images, formulas = soup.find_all("img"), soup.find_all("math")
+    print(f"project1.html: {size / 1e6:.2f} MB, {len(formulas)} formulas, {len(images)} images")
+
+    assert html_report.remote_resources(page) == []
+    assert size < MAX_HTML_BYTES, f"project1.html is {size / 1e6:.1f} MB"
+    for code in soup.select(".jp-InputArea, pre"):  # code and printed text may hold TeX as text
+        code.decompose()
+    text = soup.get_text()
+    for raw in ("$\\displaystyle", "$$", "\\begin{matrix}", "\\frac{", "\\theta", "\\top"):
+        assert raw not in text, f"raw TeX {raw!r} left in the HTML"
+    assert len(formulas) > 100
+    assert images and all(img.get("alt") and "No description" not in img["alt"] for img in images)
