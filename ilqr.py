@@ -80,7 +80,7 @@ import numpy as np
 import quadrotor
 from ocp import (QUADROTOR, ILQRResult, IterationRecord, Model, QuadraticApproximation, QuadraticCost,  # noqa: F401
                  _ACCEPT, _ALPHAS, _forward, _open_loop, _Problem, _Regularization, box, cost_gradient,
-                 hover_guess, linear_model, state_guess)
+                 hover_guess, linear_model, plot_history, state_guess)
 from sqp import interior_point
 from tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
 
@@ -169,7 +169,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     problem = _Problem(z0, cost, N, model, lo, hi, tolerance, verbose, z_lo, z_hi)
     barrier = None
     if method == "sqp":
-        Z = state_guess(cost, z0, N).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
+        Z = state_guess(cost, z0, N, model=model).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
         out = interior_point(problem, Z, U, max_iterations)
         U, costs, history, iteration, converged, reason = out[:6]
         Z, U = _open_loop(model.step, z0, U)
@@ -182,14 +182,17 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
             U = np.clip(U, lo, hi)
         Z, U, costs, history, iteration, converged, reason, sol = _ilqr(problem, U, max_iterations)
     J = problem.total(Z, U)
-    if sol is None:
-        sol = problem.backward(Z, U, _Regularization(), barrier)
     elapsed = time.perf_counter() - started
     if verbose:
         print(f"stopped after {iteration} iterations ({elapsed:.3f} s): {reason}; J = {J:.6f}")
-    K = np.zeros((N, m, n)) if sol is None else sol.K
-    k = np.zeros((N, m)) if sol is None else sol.k
-    return ILQRResult(Z.T.copy(), U.T.copy(), K, k, J, costs, iteration, converged, reason,
+
+    def gains():
+        found = sol if sol is not None else problem.backward(Z, U, _Regularization(), barrier)
+        if found is None:
+            return np.zeros((N, m, n)), np.zeros((N, m))
+        return found.K, found.k
+
+    return ILQRResult(Z.T.copy(), U.T.copy(), gains, J, costs, iteration, converged, reason,
                       lo, hi, elapsed, history, method)
 
 

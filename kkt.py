@@ -40,7 +40,7 @@ class BandedKKT:
         system (fewer once the residual is at rounding level, 1e-15 of the right-hand side).
     """
 
-    def __init__(self, N, n, m, eps=1e-7, refinements=3):
+    def __init__(self, N, n, m, eps=1e-7, refinements=2):
         self.N, self.n, self.m = N, n, m
         self.eps, self.refinements = eps, refinements
         self.stride = n + m
@@ -86,9 +86,11 @@ class BandedKKT:
         optional global diagonal ``D (n + N (n+m),)`` added to the Hessian, and assemble the
         banded matrix ``M = H + D + C'C / eps``."""
         n, N = self.n, self.N
-        self._H, self._J, self._Jt = H, J, np.swapaxes(J, 1, 2)
+        self._J, self._Jt = J, np.ascontiguousarray(np.swapaxes(J, 1, 2))
+        self._H = H
         self._D = np.zeros(self.size) if diagonal is None else np.asarray(diagonal, dtype=float)
-        self._inv_eps = max(1.0, np.abs(H).max()) / self.eps
+        # scale of the Hessian from its diagonal (the largest entry of a positive semidefinite matrix)
+        self._inv_eps = max(1.0, np.abs(np.einsum("nii->ni", H)).max()) / self.eps
         Mloc = self._Jt @ J
         Mloc *= self._inv_eps
         Mloc += H

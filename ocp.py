@@ -320,7 +320,9 @@ class ILQRResult:
     """Outcome of :func:`solve`.
 
     z (n, N+1), u (m, N): the trajectory;  K (N, m, n), k (N, m): gains of the
-    last backward pass, taken around ``(z, u)``;  cost: J(z, u);  costs: J
+    last backward pass, taken around ``(z, u)`` (computed on first use of ``K``,
+    ``k`` or ``policy`` where the solver did not need them: one Riccati pass,
+    about 9 ms at N = 1000);  cost: J(z, u);  costs: J
     after the initial rollout and after every accepted iteration;
     iterations: backward passes (or Newton steps) done;  converged, reason: why it stopped;
     method: ``"ilqr"`` or ``"sqp"``.  (With ``"sqp"`` the iterates are not
@@ -331,8 +333,7 @@ class ILQRResult:
 
     z: np.ndarray
     u: np.ndarray
-    K: np.ndarray
-    k: np.ndarray
+    gains: Callable = field(repr=False)  # () -> (K, k)
     cost: float
     costs: list
     iterations: int
@@ -345,11 +346,32 @@ class ILQRResult:
     method: str = "ilqr"
 
     @property
+    def K(self):
+        return self._gains()[0]
+
+    @property
+    def k(self):
+        return self._gains()[1]
+
+    def _gains(self):
+        if self._cached_gains is None:
+            self._cached_gains = self.gains()
+        return self._cached_gains
+
+    def __getstate__(self):
+        """Pickled with its gains computed (the lazy closure does not pickle), e.g. for a process pool."""
+        K, k = self._gains()
+        state = dict(self.__dict__)
+        state["gains"] = _Gains(K, k)
+        return state
+
+    @property
     def cost_iterations(self):
         return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
 
     def __post_init__(self):
         self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # time-major rows for the policy
+        self._cached_gains = None
 
     def policy(self, z, i):
         """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
@@ -360,6 +382,18 @@ class ILQRResult:
 
 
 _MU_MIN, _MU_MAX, _MU_FACTOR = 1e-6, 1e10, 1.6
+
+
+class _Gains(NamedTuple):
+    """Computed gains as the ``gains`` callable of a result."""
+
+    K: np.ndarray
+    k: np.ndarray
+
+    def __call__(self):
+        return self.K, self.k
+
+
 _ACCEPT = 1e-4
 _ALPHAS = tuple(0.5**j for j in range(7))  # 1 ... 1/64, all >= 0.01
 
@@ -545,3 +579,42 @@ class _Problem:
     def row(self, *cells):
         if self.verbose:
             print(" ".join(cells))
+
+
+def plot_history(result, fig=None):
+    """Cost, constraint violation and step size against the iteration, for a solve's ``result.history``.
+
+    One panel each: J of the iterate, the constraint violation (largest
+    dynamics defect or bound violation; zero is drawn at the floor of the log
+    axis) with the barrier parameter where there is one, and the step size
+    alpha (rejected steps at 0).  ``result``: an :class:`ILQRResult` (or its
+    ``history``, a list of :class:`IterationRecord`).  Returns the Figure.
+    """
+    from matplotlib.figure import Figure
+
+    history = getattr(result, "history", result)
+    if not history:
+        raise ValueError("result has no iteration history to plot (max_iterations=0?)")
+    its = np.array([rec.iteration for rec in history])
+    cost = np.array([rec.cost for rec in history])
+    violation = np.array([rec.violation for rec in history])
+    barrier = np.array([rec.barrier for rec in history])
+    alpha = np.array([rec.alpha for rec in history])
+    fig = Figure(figsize=(11, 3.4), layout="constrained") if fig is None else fig
+    fig.clear()
+    ax_j, ax_v, ax_a = fig.subplots(1, 3)
+    ax_j.plot(its, cost, ".-")
+    ax_j.set(xlabel="iteration", ylabel="J (cost units)", title="cost")
+    if np.all(cost > 0) and cost.max() > 10 * cost.min():
+        ax_j.set_yscale("log")
+    floor = 1e-16
+    ax_v.semilogy(its, np.maximum(violation, floor), ".-", label="constraint violation")
+    if np.any(barrier > 0):
+        ax_v.semilogy(its, np.maximum(barrier, floor), "--", label="barrier parameter mu")
+    ax_v.set(xlabel="iteration", ylabel="violation [m, m/s, rad, N]", title="constraint violation")
+    ax_v.legend(fontsize="small")
+    ax_a.plot(its, alpha, "o", ms=4)
+    ax_a.set(xlabel="iteration", ylabel="alpha (step fraction)", title="step size", ylim=(-0.05, 1.05))
+    for ax in (ax_j, ax_v, ax_a):
+        ax.grid(True, which="both", alpha=0.3)
+    return fig

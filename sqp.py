@@ -71,6 +71,7 @@ BOUND_PUSH = 1e-2  # the start is moved at least this far inside the bounds (rel
 ALPHA_MIN = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
 # filter constants (Waechter & Biegler 2006, section 3.1)
 GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH, S_THETA, S_PHI, ETA_PHI = 1e-5, 1e-8, 1.0, 1.1, 2.3, 1e-8
+RESTORE_AT, MAX_RESTORATION = 1e2, 50  # restoration once the regularization reaches this; its steps at most
 MAX_SOC, KAPPA_SOC = 4, 0.99  # second-order corrections per iteration, and the violation decrease they need
 
 
@@ -171,6 +172,36 @@ def interior_point(problem, Z, U, max_iterations):
     def barrier(x, J):
         return J - mu * (np.log(x[il] - lo_b).sum() + np.log(hi_b - x[iu]).sum())
 
+    def restore(x, c, theta, zl, zu):
+        """Gauss-Newton steps on the defects from x, inside the bounds: ``(x, (J, c, theta))`` of a
+        point with at most 0.9 of the violation that the filter accepts, or None."""
+        zero = np.zeros((N, width, width))
+        start = theta
+        for _ in range(MAX_RESTORATION):
+            Zt, Ut = split(x)
+            A, B = problem.linearize(Zt, Ut)
+            jac[:, :, :n], jac[:, :, n:n + m] = A, B
+            s_l, s_u = x[il] - lo_b, hi_b - x[iu]
+            weight = np.ones(size)  # proximity to x, and the bounds' curvature keeps the step inside
+            weight[il] += zl / s_l
+            weight[iu] += zu / s_u
+            system.set_problem(zero, jac, weight)
+            system.factorize(0.0)
+            dx, _ = system.step(np.zeros(size), c)
+            alpha = min(_largest_step(s_l, dx[il], 0.99), _largest_step(s_u, -dx[iu], 0.99))
+            while alpha > 1e-4:
+                point = evaluate(x + alpha * dx)
+                if point is not None and point[2] <= (1 - 1e-4 * alpha) * theta:
+                    break
+                alpha *= 0.5
+            else:
+                return None
+            x, (J, c, theta) = x + alpha * dx, point
+            phi = barrier(x, J) + float(np.sum(lam * c))
+            if theta <= 0.9 * start and _acceptable(theta, phi, filter_entries, 0.0):
+                return x, (J, c, theta)
+        return None
+
     evaluated = evaluate(x)
     if evaluated is None:
         raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
@@ -248,7 +279,7 @@ def interior_point(problem, Z, U, max_iterations):
         g_bar[il] -= mu / s_l
         g_bar[iu] += mu / s_u
         # far from feasibility an inexact Newton step is as good: one refinement sweep
-        dx, lam_new = system.step(g_bar, c, refinements=1 if infeasibility > 1e-3 else None)
+        dx, lam_new = system.step(g_bar, c, refinements=1 if infeasibility > 1e-3 else 2)
         dlam = lam_new - lam
         dzl = mu / s_l - zl - zl / s_l * dx[il]
         dzu = mu / s_u - zu + zu / s_u * dx[iu]
@@ -307,10 +338,22 @@ def interior_point(problem, Z, U, max_iterations):
                                            stationarity, mu))
             problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {stationarity:9.2e} {_lg(mu):>6} "
                         f"{'rejected':>8} {'-':>8} {reg.mu:8.1e}")
+            if reg.mu >= RESTORE_AT and infeasibility > _FEASIBLE:
+                # feasibility restoration (IPOPT's remedy for a blocked filter): the current
+                # point enters the filter and Gauss-Newton steps on the defects alone move
+                # to a point the filter accepts
+                filter_entries.append(((1 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
+                restored = restore(x, c, theta, zl, zu)
+                if restored is None:
+                    reason = ("infeasible: the constraint violation cannot be reduced further (the bounds may be "
+                              "inconsistent with the dynamics)")
+                    break
+                x, (J, c, theta) = restored
+                problem.row(f"{'':>4} {J:14.6f} {np.abs(c).max():9.2e} {'restored':>9}")
+                reg.mu, moved = 0.0, True
+                continue
             if not reg.increase():
-                reason = ("infeasible: the constraint violation cannot be reduced further (the bounds may be "
-                          "inconsistent with the dynamics)" if infeasibility > _FEASIBLE
-                          else "regularization above 1e10")
+                reason = "regularization above 1e10"
                 break
             continue
         if not f_type:

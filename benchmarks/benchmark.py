@@ -1,54 +1,126 @@
-"""Benchmark: our iLQR against CasADi + IPOPT on the problems of ocp_spec.json.
+"""Benchmark: ``ilqr.solve`` against CasADi + IPOPT, the same problems and constraints, in the same run.
 
-Run from the repository root (CasADi is a benchmark-only dependency):
+Run from the repository root (CasADi is a benchmark-only dependency)::
 
     pip install -r benchmarks/requirements.txt
-    python benchmarks/benchmark.py [--runs 5] [--bounds]
+    python benchmarks/benchmark.py                 # everything (about 15 minutes)
+    python benchmarks/benchmark.py --quick         # spec problems only, 3 runs
+    python benchmarks/benchmark.py --json docs/benchmark.json
 
-All solvers get the identical problem: the Euler model, the cost of
-``ilqr.cost_from_spec`` (no factor 1/2), ``z0 = 0``.  Ours is called with
-the hover guess and default options (it builds its state guess through the
-waypoints itself, ``ilqr.state_guess``); IPOPT runs twice, from the hover
-guess and from that same state guess.  Every J is the cost of a rollout of
-the returned controls.  Timed runs are interleaved after one warm-up each;
-the table gives medians, min-max, the ratio to the faster IPOPT start measured
-in the same run, and the gap to the best J found.  ``--bounds`` solves with ``0 <= u <= 10`` N.
-Also times the DARE against ``scipy.linalg.solve_discrete_are`` (50
-interleaved samples of 20 back-to-back calls each, median per call) and a
-10 s closed-loop ``simulate`` with the iLQR policy.
+Every solver gets the identical problem: the Euler model, the cost of the
+task (no factor 1/2), ``z0 = 0``, and the same constraints (``0 <= u <= 10`` N,
+the ground ``y >= 0`` at steps 1..N).  Ours is called with the hover guess
+and default options.  IPOPT (multiple shooting, exact Hessian, MUMPS) gets
+its best setup: four variants, each timed, and the ratio is taken against
+the fastest of them that converged:
+
+* start: the hover guess (z = 0, u = hover) or the best state guess we could
+  build (positions and theta piecewise linear in time through z0, the
+  waypoint and the final state, velocities their forward differences, the
+  last velocity 0, controls at hover);
+* barrier update: IPOPT's default monotone rule or ``mu_strategy=adaptive``.
+
+Every J is the cost of a rollout of the returned controls; for constrained
+problems the rollout's worst ground violation and the controls' worst bound
+violation are reported too.  Timed runs are interleaved after one warm-up;
+the tables give medians.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import ilqr  # noqa: E402
-import lqr  # noqa: E402
 import quadrotor  # noqa: E402
+import tasks  # noqa: E402
+
+INF = np.inf
+GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+CONSTRAINTS = {
+    "free": {},
+    "0<=u<=10": {"u_min": 0.0, "u_max": 10.0},
+    "0<=u<=10, y>=0": {"u_min": 0.0, "u_max": 10.0, "z_min": GROUND},
+}
 
 
-def casadi_solver(name, spec, u_min=None, u_max=None, state_guess=False):
-    """Multiple-shooting NLP of problem ``name`` for IPOPT (exact Hessian); returns ``solve()``.
+# ---------------------------------------------------------------------------
+# problems
+# ---------------------------------------------------------------------------
+def waypoint_cost(z_wp, z_end, N):
+    """A task with the flip's weights: ``z_wp`` at N/2, ``z_end`` at N, theta's reference ramped to z_end's."""
+    pb = tasks.load_spec()["problems"]["flip"]
+    n_wp = N // 2
+    z_ref = np.zeros((6, N + 1))
+    z_ref[4] = np.linspace(0.0, z_end[4], N + 1)
+    z_ref[:, n_wp], z_ref[:, N] = z_wp, z_end
+    Q = np.tile(np.diag(pb["Q_run"]), (N + 1, 1, 1))
+    Q[n_wp], Q[N] = np.diag(pb["Q_wp"]), np.diag(pb["Q_N"])
+    return ilqr.QuadraticCost(z_ref, Q, quadrotor.U_HOVER, np.diag(pb["R"]))
 
-    ``state_guess=True`` starts IPOPT from the states of ``ilqr.state_guess``
-    (through the waypoints), the guess our SQP builds for itself; else from
-    the hover guess (z = 0).
-    """
+
+def stretched_flip(N):
+    """The flip stretched to N steps: waypoint weight at N/2, final weight at N, theta ramped 0..2 pi."""
+    return waypoint_cost([1.5, 0, 3, 0, np.pi, 0], [3, 0, 0, 0, 2 * np.pi, 0], N)
+
+
+def random_tasks(count, seed=0, N=1000):
+    """Random waypoint and final poses with the flip's weights (positions above the ground)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for j in range(count):
+        wp = [rng.uniform(-3, 3), 0, rng.uniform(0.5, 4), 0, rng.uniform(-np.pi, np.pi), 0]
+        end = [rng.uniform(-3, 3), 0, rng.uniform(0, 2), 0, rng.choice([0.0, 2 * np.pi, -2 * np.pi]), 0]
+        out.append((f"random {j}", waypoint_cost(wp, end, N)))
+    return out
+
+
+def best_state_guess(cost, N):
+    """Positions and theta linear through the knots, velocities forward differences, the last one 0."""
+    Z = ilqr.state_guess(cost, np.zeros(6), N)
+    Z[1::2, -1] = 0.0
+    return Z
+
+
+# ---------------------------------------------------------------------------
+# solvers
+# ---------------------------------------------------------------------------
+def rollout_report(cost, u, constraints):
+    """J of the rollout of ``u``, and the worst violation of the constraints by ``u`` and the rollout."""
+    z = quadrotor.rollout(np.zeros(6), u)
+    worst = 0.0
+    if "u_min" in constraints:
+        worst = max(worst, float(np.max(constraints["u_min"] - u)), float(np.max(u - constraints["u_max"])))
+    if "z_min" in constraints:
+        worst = max(worst, float(np.max(-z[2, 1:])))
+    return cost.total(z, u), max(worst, 0.0)
+
+
+def ours(cost, N, constraints):
+    guess = ilqr.hover_guess(N)
+
+    def solve():
+        res = ilqr.solve(np.zeros(6), guess, cost, **constraints)
+        J, violation = rollout_report(cost, res.u, constraints)
+        return J, res.iterations, res.converged, violation
+
+    return solve
+
+
+def ipopt_variants(cost, N, constraints):
+    """``{label: solve()}`` for IPOPT's starts and barrier rules on one NLP."""
     import casadi as ca
 
-    cost = ilqr.cost_from_spec(name, spec)
-    N = spec["N"]
     zr, Q, ur, R = cost.expanded(N)
-    q_diag = np.einsum("nii->in", Q)  # (6, N+1); all weights of the spec are diagonal
-    r_diag = np.einsum("nii->in", R)
-    m, I, r, g, dt = (quadrotor.MASS, quadrotor.INERTIA, quadrotor.LENGTH, quadrotor.GRAVITY, quadrotor.DELTA_T)
+    q_diag, r_diag = np.einsum("nii->in", Q), np.einsum("nii->in", R)
+    m, I, r, g, dt = quadrotor.MASS, quadrotor.INERTIA, quadrotor.LENGTH, quadrotor.GRAVITY, quadrotor.DELTA_T
     z, u = ca.SX.sym("z", 6), ca.SX.sym("u", 2)
     f = ca.vertcat(z[1], -(u[0] + u[1]) * ca.sin(z[4]) / m, z[3], (u[0] + u[1]) * ca.cos(z[4]) / m - g,
                    z[5], r * (u[0] - u[1]) / I)
@@ -57,105 +129,108 @@ def casadi_solver(name, spec, u_min=None, u_max=None, state_guess=False):
     J = ca.sum1(ca.sum2(q_diag * (Z - zr.T) ** 2)) + ca.sum1(ca.sum2(r_diag * (U - ur.T) ** 2))
     gaps = ca.vertcat(Z[:, 0], ca.vec(step(Z[:, :N], U) - Z[:, 1:]))
     x = ca.vertcat(ca.vec(Z), ca.vec(U))
-    nlp = ca.nlpsol("ocp", "ipopt", {"x": x, "f": J, "g": gaps},
-                    {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"})
-    lbx = np.full(x.shape[0], -np.inf)
-    ubx = np.full(x.shape[0], np.inf)
     nz = 6 * (N + 1)
-    if u_min is not None:
-        lbx[nz:] = u_min
-        ubx[nz:] = u_max
-    z_guess = ilqr.state_guess(cost, np.zeros(6), N) if state_guess else np.zeros((6, N + 1))
-    x0 = np.concatenate([z_guess.T.ravel(), np.tile(quadrotor.U_HOVER, N)])
+    lbx, ubx = np.full(x.shape[0], -INF), np.full(x.shape[0], INF)
+    if "u_min" in constraints:
+        lbx[nz:], ubx[nz:] = constraints["u_min"], constraints["u_max"]
+    if "z_min" in constraints:
+        lbx[6:nz] = np.tile(constraints["z_min"], N)
+    starts = {"hover": np.zeros((6, N + 1)), "state": best_state_guess(cost, N)}
+    variants = {}
+    for rule in ("monotone", "adaptive"):
+        nlp = ca.nlpsol("ocp", "ipopt", {"x": x, "f": J, "g": gaps},
+                        {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.mu_strategy": rule,
+                         "ipopt.max_iter": 3000})
+        for start, z_guess in starts.items():
+            x0 = np.concatenate([z_guess.T.ravel(), np.tile(quadrotor.U_HOVER, N)])
 
-    def solve():
-        sol = nlp(x0=x0, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
-        stats = nlp.stats()
-        xs = np.asarray(sol["x"]).ravel()
-        u_opt = xs[nz:].reshape(N, 2).T
-        # judge every solver by the same rollout of its controls
-        z_roll = quadrotor.rollout(np.zeros(6), u_opt)
-        return cost.total(z_roll, u_opt), stats["iter_count"], stats["success"]
+            def solve(nlp=nlp, x0=x0):
+                sol = nlp(x0=x0, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
+                stats = nlp.stats()
+                u_opt = np.asarray(sol["x"]).ravel()[nz:].reshape(N, 2).T
+                Jr, violation = rollout_report(cost, u_opt, constraints)
+                return Jr, stats["iter_count"], bool(stats["success"]), violation
 
-    return solve
-
-
-def ilqr_solver(name, spec, u_min=None, u_max=None, method="auto"):
-    """Our ``ilqr.solve`` from the hover guess (default options unless ``method`` is given)."""
-    cost = ilqr.cost_from_spec(name, spec)
-    guess = ilqr.hover_guess(spec["N"])
-
-    def solve():
-        res = ilqr.solve(np.zeros(6), guess, cost, u_min=u_min, u_max=u_max, method=method)
-        return cost.total(quadrotor.rollout(np.zeros(6), res.u), res.u), res.iterations, res.converged
-
-    return solve
+            variants[f"ipopt {start}, {rule}"] = solve
+    return variants
 
 
-def timed(fn):
-    start = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - start, out
+def race(cost, N, constraints, runs):
+    """Interleaved timing of ours and the IPOPT variants; returns ``{label: (J, iters, ok, viol, median s)}``."""
+    solvers = {"ours": ours(cost, N, constraints)}
+    solvers.update(ipopt_variants(cost, N, constraints))
+    results, times = {}, {k: [] for k in solvers}
+    for key, fn in solvers.items():
+        results[key] = fn()  # warm-up
+    for _ in range(runs):
+        for key, fn in solvers.items():
+            started = time.perf_counter()
+            results[key] = fn()
+            times[key].append(time.perf_counter() - started)
+    return {k: results[k] + (statistics.median(times[k]),) for k in solvers}
+
+
+def verdict(rows):
+    """Our ratio to the fastest converged IPOPT variant, and our J against the best converged IPOPT J."""
+    peers = {k: v for k, v in rows.items() if k != "ours" and v[2]}
+    fastest = min(peers, key=lambda k: peers[k][4]) if peers else None
+    best_J = min(v[0] for v in peers.values()) if peers else float("nan")
+    ours_row = rows["ours"]
+    ratio = ours_row[4] / peers[fastest][4] if fastest else float("nan")
+    gap = (ours_row[0] - best_J) / abs(best_J)
+    return fastest, ratio, gap
+
+
+def print_race(name, label, rows):
+    fastest, ratio, gap = verdict(rows)
+    for key, (J, iters, ok, viol, med) in rows.items():
+        mark = " <- fastest peer" if key == fastest else ""
+        print(f"{name:16s} {label:15s} {key:26s} {iters:5d} {J:14.6f} {viol:8.1e} {med:8.3f}"
+              f"{'' if ok else ' (not converged)'}{mark}")
+    print(f"{'':16s} {label:15s} ratio {ratio:.2f}, J gap to IPOPT's best {gap:+.1e}")
+    return {"rows": {k: dict(zip(("J", "iterations", "converged", "violation", "median_s"), v))
+                     for k, v in rows.items()},
+            "fastest_peer": fastest, "ratio": ratio, "J_gap": gap}
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=5)
-    parser.add_argument("--bounds", action="store_true", help="solve with 0 <= u <= 10 N")
-    parser.add_argument("--problems", nargs="+", default=["vertical", "flip"])
+    parser.add_argument("--runs", type=int, default=5, help="timed runs per solver (spec problems)")
+    parser.add_argument("--quick", action="store_true", help="spec problems only, 3 runs")
+    parser.add_argument("--random", type=int, default=20, help="random waypoint tasks")
+    parser.add_argument("--stretched", type=int, nargs="*", default=[2000, 4000, 8000])
+    parser.add_argument("--json", type=Path, help="write the results to this file")
     args = parser.parse_args()
-    spec = ilqr.load_spec()
-    bounds = (0.0, 10.0) if args.bounds else (None, None)
-    print(f"problems of ocp_spec.json, N = {spec['N']}, z0 = 0, hover guess, bounds = {bounds}, "
-          f"{args.runs} timed runs each after a warm-up, interleaved")
-    header = (f"{'problem':<9} {'solver':<22} {'iters':>5} {'J':>12} {'gap to best':>11} {'median s':>9} "
-              f"{'min-max s':>15} {'ratio':>6}")
-    print(header)
-    print("ratio: median time over the median of the faster CasADi+IPOPT start, same run")
-    for name in args.problems:
-        solvers = {"ilqr.solve (default)": ilqr_solver(name, spec, *bounds)}
-        if not args.bounds:
-            solvers["ilqr.solve method=ilqr"] = ilqr_solver(name, spec, method="ilqr")
-        try:
-            solvers["ipopt, hover guess"] = casadi_solver(name, spec, *bounds)
-            solvers["ipopt, state guess"] = casadi_solver(name, spec, *bounds, state_guess=True)
-        except ImportError:
-            print("(casadi not installed: pip install -r benchmarks/requirements.txt)")
-        times = {k: [] for k in solvers}
-        results = {}
-        for key, fn in solvers.items():
-            results[key] = fn()  # warm-up
-        for _ in range(args.runs):
-            for key, fn in solvers.items():
-                dt, results[key] = timed(fn)
-                times[key].append(dt)
-        best = min(res[0] for res in results.values())
-        ipopt = [statistics.median(times[k]) for k in times if k.startswith("ipopt")]
-        ref = min(ipopt) if ipopt else float("nan")
-        for key in solvers:
-            J, iters, ok = results[key]
-            med = statistics.median(times[key])
-            flag = "" if ok else " (not converged)"
-            print(f"{name:<9} {key:<22} {iters:>5} {J:12.6f} {(J - best) / best:11.1e} {med:9.3f} "
-                  f"{min(times[key]):7.3f}-{max(times[key]):<7.3f} {med / ref:6.2f}{flag}")
-
-    A, B = quadrotor.get_linearization(np.zeros(6), quadrotor.U_HOVER)
-    Q, R = np.eye(6), np.eye(2)
-    ours, ref = [], []
-    batch = 20  # calls per timed sample: a single call (~0.3 ms) is too close to the timer's resolution
-    for _ in range(50):
-        ours.append(timed(lambda: [lqr.infinite_horizon_lqr(A, B, Q, R) for _ in range(batch)])[0] / batch)
-        ref.append(timed(lambda: [scipy.linalg.solve_discrete_are(A, B, Q, R) for _ in range(batch)])[0] / batch)
-    K, P = lqr.infinite_horizon_lqr(A, B, Q, R)
-    Ps = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    Ks = -np.linalg.solve(R + B.T @ Ps @ B, B.T @ Ps @ A)
-    print(f"DARE at hover, Q = I, R = I: ours {statistics.median(ours) * 1e3:.3f} ms, scipy "
-          f"{statistics.median(ref) * 1e3:.3f} ms, ratio {statistics.median(ours) / statistics.median(ref):.2f}, "
-          f"K relative difference {np.abs(K - Ks).max() / np.abs(Ks).max():.1e}")
-
-    res = ilqr.solve(np.zeros(6), ilqr.hover_guess(spec["N"]), ilqr.flip_cost())
-    sims = [timed(lambda: quadrotor.simulate(np.zeros(6), res.policy, spec["N"]))[0] for _ in range(5 * args.runs)]
-    print(f"closed-loop simulate, 10 s with the flip policy: median {statistics.median(sims) * 1e3:.1f} ms")
+    runs = 3 if args.quick else args.runs
+    out = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
+                       "processor": platform.processor() or platform.machine()}, "spec": {}, "random": {},
+           "stretched": {}}
+    print(f"{'problem':16s} {'constraints':15s} {'solver':26s} {'iters':>5s} {'J (rollout)':>14s} "
+          f"{'viol':>8s} {'median s':>8s}")
+    for name in ("flip", "vertical"):
+        cost = tasks.cost_from_spec(name)
+        for label, constraints in CONSTRAINTS.items():
+            out["spec"][f"{name}, {label}"] = print_race(name, label, race(cost, 1000, constraints, runs))
+    if not args.quick:
+        label = "0<=u<=10, y>=0"
+        for task, cost in random_tasks(args.random):
+            out["random"][task] = print_race(task, label, race(cost, 1000, CONSTRAINTS[label], 1))
+        ratios = [v["ratio"] for v in out["random"].values()]
+        good = [v["J_gap"] <= 1e-6 for v in out["random"].values()]
+        print(f"random tasks: as good as IPOPT's best in {sum(good)}/{len(good)}, median ratio "
+              f"{statistics.median(ratios):.2f}")
+        for N in args.stretched:
+            for label in ("free", "0<=u<=10, y>=0"):
+                rows = race(stretched_flip(N), N, CONSTRAINTS[label], 1)
+                out["stretched"][f"{N}, {label}"] = print_race(f"stretched {N}", label, rows)
+        print(f"{'N':>6s} {'constraints':15s} {'ours it':>7s} {'ms/it':>6s} {'ipopt it':>8s} {'ms/it':>6s}")
+        for key, v in out["stretched"].items():
+            N, label = key.split(", ", 1)
+            o, p = v["rows"]["ours"], v["rows"][v["fastest_peer"]] if v["fastest_peer"] else None
+            print(f"{N:>6s} {label:15s} {o['iterations']:7d} {1e3 * o['median_s'] / max(o['iterations'], 1):6.2f}"
+                  + (f" {p['iterations']:8d} {1e3 * p['median_s'] / max(p['iterations'], 1):6.2f}" if p else ""))
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":
