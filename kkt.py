@@ -26,7 +26,7 @@ both change only the diagonal of the band, never its width.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 
 class BandedKKT:
@@ -54,8 +54,9 @@ class BandedKKT:
         local_flat = a * self.width + b
         cols = self.stride * np.arange(N)[:, None] + b
         band_flat = (a - b) * self.size + cols
-        self._gather_own = local_flat[own]
-        self._gather_last = local_flat
+        # flat indices into the whole (N, width, width) array: stages 0..N-2 keep their own entries
+        self._gather_own = (self.width**2 * np.arange(N - 1)[:, None] + local_flat[own]).ravel()
+        self._gather_last = self.width**2 * (N - 1) + local_flat
         self._scatter_own = band_flat[:-1, own].ravel()
         self._scatter_last = band_flat[-1]
 
@@ -95,11 +96,11 @@ class BandedKKT:
         Mloc *= self._inv_eps
         Mloc += H
         Mloc[1:, :n, :n] += Mloc[:-1, self.stride:, self.stride:]
-        flat = Mloc.reshape(N, -1)
+        flat = Mloc.reshape(-1)
         ab = np.zeros((self.width, self.size))
         band = ab.reshape(-1)
-        band[self._scatter_own] = flat[:-1, self._gather_own].ravel()
-        band[self._scatter_last] = flat[-1, self._gather_last]
+        band[self._scatter_own] = flat.take(self._gather_own)
+        band[self._scatter_last] = flat.take(self._gather_last)
         if diagonal is not None:
             ab[0] += self._D
         ab[:, :n] = 0.0  # dz_0 = 0: decouple it
@@ -118,7 +119,12 @@ class BandedKKT:
         if regularization:
             ab = ab.copy()
             ab[0, self.n:] += regularization
-        self._factor = cholesky_banded(ab, lower=True, check_finite=False)
+        factor, info = dpbtrf(ab, lower=1)
+        if info > 0:
+            raise np.linalg.LinAlgError(f"{info}-th leading minor not positive definite")
+        if info < 0:
+            raise ValueError(f"LAPACK dpbtrf: illegal argument {-info}")
+        self._factor = factor
         self._mu = regularization
 
     def step(self, g, c, refinements=None):
@@ -129,17 +135,24 @@ class BandedKKT:
         n, H, J, Jt, inv_eps = self.n, self._H, self._J, self._Jt, self._inv_eps
         diagonal = self._D + self._mu
         diagonal[:n] = 0.0
-        factor = (self._factor, True)
+        factor = self._factor
 
         def matvec(M, x):
             return (M @ x[:, :, None])[:, :, 0]
 
+        def solve(rhs):
+            rhs[:n] = 0.0
+            out, info = dpbtrs(factor, rhs, lower=1)
+            if info:
+                raise ValueError(f"LAPACK dpbtrs: illegal argument {-info}")
+            return out
+
         # Iterative refinement x <- x + K_eps^{-1} (b - K x) on the exact KKT system
         # K = [[H + D + delta I, C'], [C, 0]], b = (-g, -c), with the regularized K_eps applied as
-        # dw = M^{-1} (r1 + C'r2 / eps), dlam = (C dw - r2) / eps.  From x = 0:
-        rhs = -g - inv_eps * self.assemble(matvec(Jt, c))
-        rhs[:n] = 0.0
-        w = cho_solve_banded(factor, rhs, check_finite=False)
+        # dw = M^{-1} (r1 + C'r2 / eps), dlam = (C dw - r2) / eps, where r1 + C'r2 / eps =
+        # -g - (H + D + delta I) w - C'(lam - r2 / eps): C'lam and C'(lam - r2 / eps) in one product.
+        # From x = 0:
+        w = solve(-g - inv_eps * self.assemble(matvec(Jt, c)))
         wl = self.local(w)
         Cw = matvec(J, wl)
         lam = inv_eps * (Cw + c)
@@ -147,13 +160,13 @@ class BandedKKT:
         size2 = np.abs(c).max() + 1e-300
         for _ in range(self.refinements if refinements is None else refinements):
             r2 = -c - Cw
-            r1 = -g - self.assemble(matvec(H, wl) + matvec(Jt, lam)) - diagonal * w
+            both = Jt @ np.stack([lam, lam - inv_eps * r2], axis=2)
+            base = -g - self.assemble(matvec(H, wl)) - diagonal * w
+            r1 = base - self.assemble(both[:, :, 0])
             r1[:n] = 0.0
             if np.abs(r1).max() <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
                 break
-            rhs = r1 + inv_eps * self.assemble(matvec(Jt, r2))
-            rhs[:n] = 0.0
-            dw = cho_solve_banded(factor, rhs, check_finite=False)
+            dw = solve(base - self.assemble(both[:, :, 1]))
             dwl = self.local(dw)
             Cdw = matvec(J, dwl)
             w, wl, Cw = w + dw, wl + dwl, Cw + Cdw
