@@ -12,7 +12,9 @@ task (no factor 1/2), ``z0 = 0``, and the same constraints (``0 <= u <= 10`` N,
 the ground ``y >= 0`` at steps 1..N).  Ours is called with the hover guess
 and default options.  IPOPT (multiple shooting, exact Hessian, MUMPS) gets
 its best setup: four variants, each timed, and the ratio is taken against
-the fastest of them that converged:
+the fastest of them that converged to the best J any of them reached (within 1e-6
+relative; a variant stopping at a worse local optimum is no fair peer, its ratio
+is reported too):
 
 * start: the hover guess (z = 0, u = hover) or the best state guess we could
   build (positions and theta piecewise linear in time through z0, the
@@ -155,13 +157,15 @@ def ipopt_variants(cost, N, constraints):
     return variants
 
 
-def race(cost, N, constraints, runs):
-    """Interleaved timing of ours and the IPOPT variants; returns ``{label: (J, iters, ok, viol, median s)}``."""
+def race(cost, N, constraints, runs, warmup=True):
+    """Interleaved timing of ours and the IPOPT variants; returns ``{label: (J, iters, ok, viol, median s)}``.
+    Without ``warmup`` (the long stretched solves) the first run is the timed one."""
     solvers = {"ours": ours(cost, N, constraints)}
     solvers.update(ipopt_variants(cost, N, constraints))
     results, times = {}, {k: [] for k in solvers}
     for key, fn in solvers.items():
-        results[key] = fn()  # warm-up
+        if warmup:
+            results[key] = fn()
     for _ in range(runs):
         for key, fn in solvers.items():
             started = time.perf_counter()
@@ -170,27 +174,76 @@ def race(cost, N, constraints, runs):
     return {k: results[k] + (statistics.median(times[k]),) for k in solvers}
 
 
+SAME_J = 1e-6  # relative: IPOPT variants within this of the best IPOPT J reached the same optimum
+
+
 def verdict(rows):
-    """Our ratio to the fastest converged IPOPT variant, and our J against the best converged IPOPT J."""
+    """The fair peer and our ratio to it, the fastest converged IPOPT variant and our ratio to that,
+    and our J against the best converged IPOPT J.
+
+    The fair peer is the fastest IPOPT variant that converged to the best J any IPOPT variant
+    reached (within ``SAME_J`` relative): a variant stopping at a worse local optimum is not a
+    fair comparison, however fast.  Returns ``(fair, ratio, fastest_any, ratio_any, gap)``.
+    """
     peers = {k: v for k, v in rows.items() if k != "ours" and v[2]}
-    fastest = min(peers, key=lambda k: peers[k][4]) if peers else None
-    best_J = min(v[0] for v in peers.values()) if peers else float("nan")
     ours_row = rows["ours"]
-    ratio = ours_row[4] / peers[fastest][4] if fastest else float("nan")
+    if not peers:
+        return None, float("nan"), None, float("nan"), float("nan")
+    best_J = min(v[0] for v in peers.values())
+    optimal = {k: v for k, v in peers.items() if v[0] <= best_J + SAME_J * abs(best_J)}
+    fair = min(optimal, key=lambda k: optimal[k][4])
+    fastest_any = min(peers, key=lambda k: peers[k][4])
     gap = (ours_row[0] - best_J) / abs(best_J)
-    return fastest, ratio, gap
+    return fair, ours_row[4] / peers[fair][4], fastest_any, ours_row[4] / peers[fastest_any][4], gap
 
 
 def print_race(name, label, rows):
-    fastest, ratio, gap = verdict(rows)
+    fair, ratio, fastest_any, ratio_any, gap = verdict(rows)
     for key, (J, iters, ok, viol, med) in rows.items():
-        mark = " <- fastest peer" if key == fastest else ""
+        mark = " <- fair peer" if key == fair else ""
+        if key == fastest_any and key != fair:
+            mark = " <- fastest converged (worse J)"
         print(f"{name:16s} {label:15s} {key:26s} {iters:5d} {J:14.6f} {viol:8.1e} {med:8.3f}"
               f"{'' if ok else ' (not converged)'}{mark}")
-    print(f"{'':16s} {label:15s} ratio {ratio:.2f}, J gap to IPOPT's best {gap:+.1e}")
+    print(f"{'':16s} {label:15s} ratio {ratio:.2f} to the fair peer ({ratio_any:.2f} to the fastest converged), "
+          f"J gap to IPOPT's best {gap:+.1e}")
     return {"rows": {k: dict(zip(("J", "iterations", "converged", "violation", "median_s"), v))
                      for k, v in rows.items()},
-            "fastest_peer": fastest, "ratio": ratio, "J_gap": gap}
+            "fastest_peer": fair, "ratio": ratio, "fastest_converged": fastest_any,
+            "ratio_fastest_converged": ratio_any, "J_gap": gap}
+
+
+def extras(runs):
+    """The DARE at hover against ``scipy.linalg.solve_discrete_are`` and a 10 s closed-loop ``simulate``."""
+    import scipy.linalg
+
+    import lqr
+
+    def timed(fn):
+        start = time.perf_counter()
+        fn()
+        return time.perf_counter() - start
+
+    A, B = quadrotor.get_linearization(np.zeros(6), quadrotor.U_HOVER)
+    Q, R = np.eye(6), np.eye(2)
+    batch = 20  # calls per timed sample: one call is too close to the timer's resolution
+    ours_t, ref_t = [], []
+    for _ in range(30):
+        ours_t.append(timed(lambda: [lqr.infinite_horizon_lqr(A, B, Q, R) for _ in range(batch)]) / batch)
+        ref_t.append(timed(lambda: [scipy.linalg.solve_discrete_are(A, B, Q, R) for _ in range(batch)]) / batch)
+    K, _ = lqr.infinite_horizon_lqr(A, B, Q, R)
+    Ps = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    Ks = -np.linalg.solve(R + B.T @ Ps @ B, B.T @ Ps @ A)
+    dare = {"ours_ms": 1e3 * statistics.median(ours_t), "scipy_ms": 1e3 * statistics.median(ref_t),
+            "K_relative_difference": float(np.abs(K - Ks).max() / np.abs(Ks).max())}
+    print(f"DARE at hover, Q = I, R = I: ours {dare['ours_ms']:.3f} ms, scipy {dare['scipy_ms']:.3f} ms, "
+          f"ratio {dare['ours_ms'] / dare['scipy_ms']:.2f}, K relative difference {dare['K_relative_difference']:.1e}")
+    res = ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), ilqr.flip_cost())
+    res.K  # noqa: B018  (the gains are computed on first use: before timing)
+    sims = [timed(lambda: quadrotor.simulate(np.zeros(6), res.policy, 1000)) for _ in range(5 * runs)]
+    sim_ms = 1e3 * statistics.median(sims)
+    print(f"closed-loop simulate, 10 s with the flip policy: median {sim_ms:.1f} ms")
+    return {"dare": dare, "simulate_10s_ms": sim_ms}
 
 
 def main():
@@ -219,9 +272,10 @@ def main():
         good = [v["J_gap"] <= 1e-6 for v in out["random"].values()]
         print(f"random tasks: as good as IPOPT's best in {sum(good)}/{len(good)}, median ratio "
               f"{statistics.median(ratios):.2f}")
+        out["random_summary"] = {"as_good": sum(good), "count": len(good), "median_ratio": statistics.median(ratios)}
         for N in args.stretched:
             for label in ("free", "0<=u<=10, y>=0"):
-                rows = race(stretched_flip(N), N, CONSTRAINTS[label], 1)
+                rows = race(stretched_flip(N), N, CONSTRAINTS[label], 1, warmup=False)
                 out["stretched"][f"{N}, {label}"] = print_race(f"stretched {N}", label, rows)
         print(f"{'N':>6s} {'constraints':15s} {'ours it':>7s} {'ms/it':>6s} {'ipopt it':>8s} {'ms/it':>6s}")
         for key, v in out["stretched"].items():
@@ -229,6 +283,7 @@ def main():
             o, p = v["rows"]["ours"], v["rows"][v["fastest_peer"]] if v["fastest_peer"] else None
             print(f"{N:>6s} {label:15s} {o['iterations']:7d} {1e3 * o['median_s'] / max(o['iterations'], 1):6.2f}"
                   + (f" {p['iterations']:8d} {1e3 * p['median_s'] / max(p['iterations'], 1):6.2f}" if p else ""))
+    out["extras"] = extras(runs)
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
 
