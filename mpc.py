@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import time
+from typing import NamedTuple, Optional
 
 import numpy as np
 
+import kkt
+import lqr
 import quadrotor
 from ilqr import solve
 from ocp import QUADROTOR, QuadraticCost, _forward, _open_loop, box, hover_guess
@@ -62,7 +65,7 @@ def _closed_loop_guess(step, z, plan, steps, length, lo, hi):
 class MPCController:
     """Receding-horizon iLQR controller ``controller(z, i) -> u`` for :func:`quadrotor.simulate`.
 
-    Built by :func:`mpc_controller` (see there for the parameters).  State
+    Built by :func:`replanning_controller` (see there for the parameters).  State
     kept per instance, nothing shared between instances:
 
     * ``plan``: the last :class:`ILQRResult` (indices relative to ``plan_start``);
@@ -114,7 +117,7 @@ class MPCController:
         z = quadrotor.as_array(z, "z", (self.cost.n,))
         if self.plan is not None and i < self.plan_start:
             raise ValueError(f"i = {i} is before the current plan's start {self.plan_start}: a controller "
-                             "follows one run forward in time; call reset() or build a new one with mpc_controller")
+                             "follows one run forward in time; call reset() or build a new one")
         if self.plan is None:
             stop = self._stop(i)
             if self.u_init is None:
@@ -148,9 +151,13 @@ def _rollout(step, z0, u):
     return None if Z is None else Z.T.copy()
 
 
-def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,
-                   **solve_options):
-    """A fresh receding-horizon (MPC) iLQR controller ``controller(z, i)`` for :func:`quadrotor.simulate`.
+def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,
+                          **solve_options):
+    """The re-planning iLQR controller ``controller(z, i)`` (the previous MPC of this project, for comparison).
+
+    Not real-time: a re-plan costs tens of milliseconds (up to ~60 ms on the
+    flip), which ``replan_every > 1`` only spreads on average; see
+    :func:`mpc_controller` for the real-time controller.
 
     ``i`` indexes the cost's (time-varying) reference.  The controller
 
@@ -227,9 +234,360 @@ def mpc_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=
     first_iterations = quadrotor.as_count(first_iterations, "first_iterations", 0)
     for key in ("z0", "z_init"):
         if key in solve_options:
-            raise ValueError(f"{key} is not a solve option of mpc_controller (the controller sets it)")
+            raise ValueError(f"{key} is not a solve option of the controller (it sets it)")
     if u_init is not None:
         u_init = quadrotor.as_array(u_init, "u_init", (cost.m, None))
     box(solve_options.get("u_min"), solve_options.get("u_max"), cost.m, 1)  # fail early
     return MPCController(cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options)
 
+
+
+# ---------------------------------------------------------------------------
+# real-time iteration (the default controller)
+# ---------------------------------------------------------------------------
+class Reference(NamedTuple):
+    """The offline plan a real-time controller tracks (time-major, indexed like the cost).
+
+    ``z (N+1, n)``, ``u (N, m)``: the solution of the fixed-barrier problem
+    (below), strictly inside the control bounds;  ``P (N+1, n, n)``, ``p (N+1, n)``:
+    its cost-to-go ``V_n(z) ~ V_n + p_n'(z - z_n) + 1/2 (z - z_n)'P_n (z - z_n)``
+    (one Riccati pass with the barrier's curvature);  ``K (N, m, n)``: the
+    gains of that pass (the fallback policy);  ``plan``: the hard-constrained
+    :func:`ilqr.solve` result it started from;  ``seconds``: the offline time.
+    """
+
+    z: np.ndarray
+    u: np.ndarray
+    P: np.ndarray
+    p: np.ndarray
+    K: np.ndarray
+    plan: object
+    seconds: float
+
+
+class _Barrier(NamedTuple):
+    """The constraints of the real-time problem.
+
+    Controls: hard, ``lo < u < hi``, the log barrier ``-mu log(u - lo) - mu log(hi - u)``
+    and the fraction-to-boundary rule keep every iterate strictly inside.
+    States: soft, ``z_lo <= z <= z_hi`` at steps 1..N through the relaxed log barrier
+    ``weight * B(s)`` of the slack ``s`` (``B = -log s`` for ``s >= delta``, its
+    quadratic continuation below: finite everywhere, so a state pushed across a
+    bound is pulled back, never makes the problem infeasible).
+    """
+
+    lo: Optional[np.ndarray]  # (N, m) or None
+    hi: Optional[np.ndarray]
+    z_lo: Optional[np.ndarray]  # (N+1, n) or None
+    z_hi: Optional[np.ndarray]
+    mu: float
+    weight: float
+    delta: float
+
+
+def _relaxed_log(s, delta):
+    """First and second derivative of the relaxed barrier ``B(s)`` (elementwise)."""
+    inside = s >= delta
+    safe = np.where(inside, s, delta)
+    d1 = np.where(inside, -1.0 / safe, (s - 2 * delta) / delta**2)
+    d2 = np.where(inside, 1.0 / safe**2, 1.0 / delta**2)
+    return d1, d2
+
+
+class _Newton:
+    """One Gauss-Newton step of the fixed-barrier problem on the window of steps ``[start, start + L)``.
+
+    Unknowns: the controls and the states after the first (multiple shooting, the
+    measured state fixed); running cost from the task, the terminal term at the
+    window's end the task's own (at ``N``) or the reference's cost-to-go.  The
+    step is one banded solve (:class:`kkt.BandedKKT`) of the Gauss-Newton
+    Hessian (positive definite: no regularization loop, a fixed cost per call)
+    plus the barriers' diagonal; it is taken in full, shortened only by the
+    fraction-to-boundary rule for the controls.
+    """
+
+    def __init__(self, cost, model, constraints, lengths=()):
+        self.zr, self.Q, self.ur, self.R = cost.expanded(cost.horizon_length)
+        self.model, self.c = model, constraints
+        self.n, self.m = cost.n, cost.m
+        self.N = cost.horizon_length
+        # the banded systems of every window length, built before the first call (offline)
+        self._systems = {L: kkt.BandedKKT(L, self.n, self.m, refinements=1) for L in lengths}
+
+    def step(self, start, Z, U, terminal):
+        """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` measured), ``U (L, m)``; returns the new pair.
+
+        ``terminal = (H (n, n), z_t (n,), g_t (n,))``: the end term's Hessian and
+        its gradient ``g_t + H (z - z_t)``.
+        """
+        n, m, c = self.n, self.m, self.c
+        L = U.shape[0]
+        stop = start + L
+        system = self._systems.get(L)
+        if system is None:
+            system = self._systems[L] = kkt.BandedKKT(L, n, m, refinements=1)
+        width = 2 * n + m
+        A, B = self.model.linearize(Z[:-1].T, U.T)
+        jac = np.zeros((L, n, width))
+        jac[:, :, :n], jac[:, :, n:n + m] = A, B
+        jac[:, :, n + m:] = -np.eye(n)
+        defects = self.model.step_batch(Z[:-1].T, U.T).T - Z[1:]
+        Q, R = self.Q[start:stop], self.R[start:stop]
+        hess = np.zeros((L, width, width))
+        hess[:, :n, :n] = 2 * Q
+        hess[:, n:n + m, n:n + m] = 2 * R
+        H_t, z_t, g_t = terminal
+        hess[-1, n + m:, n + m:] = H_t
+        local = np.zeros((L, width))
+        local[:, :n] = 2 * np.einsum("nij,nj->ni", Q, Z[:-1] - self.zr[start:stop])
+        local[:, n:n + m] = 2 * np.einsum("nij,nj->ni", R, U - self.ur[start:stop])
+        local[-1, n + m:] = g_t + H_t @ (Z[-1] - z_t)
+        grad = system.assemble(local)
+        diag = np.zeros(system.size)
+        G = grad.reshape(-1)  # views in the stage layout [z_0, u_0, z_1, ...]
+        stride = n + m
+        if c.lo is not None:
+            s_l, s_u = U - c.lo[start:stop], c.hi[start:stop] - U
+            gu = c.mu * (1.0 / s_u - 1.0 / s_l)
+            du = c.mu * (1.0 / s_l**2 + 1.0 / s_u**2)
+            for j in range(m):
+                G[n + j::stride] += gu[:, j]
+                diag[n + j::stride] += du[:, j]
+        if c.z_lo is not None:
+            gz, dz = np.zeros((L, n)), np.zeros((L, n))
+            for bound, sign in ((c.z_lo[start + 1:stop + 1], 1.0), (c.z_hi[start + 1:stop + 1], -1.0)):
+                finite = np.isfinite(bound)
+                if finite.any():
+                    d1, d2 = _relaxed_log(np.where(finite, sign * (Z[1:] - bound), 1.0), c.delta)
+                    gz += np.where(finite, c.weight * sign * d1, 0.0)
+                    dz += np.where(finite, c.weight * d2, 0.0)
+            if stop < self.N:  # the cost-to-go that ends the window already holds the bound at its end
+                gz[-1], dz[-1] = 0.0, 0.0
+            for j in range(n):
+                G[stride + j::stride] += gz[:, j]
+                diag[stride + j::stride] += dz[:, j]
+        system.set_problem(hess, jac, diag)
+        system.factorize(0.0)
+        dx, _ = system.step(grad, defects)
+        dZ, dU = system.split(dx)
+        alpha = 1.0
+        if c.lo is not None:  # fraction to the boundary: the controls stay strictly inside their bounds
+            tau = 0.995
+            for s, ds in ((s_l, dU), (s_u, -dU)):
+                shrinking = ds < 0
+                if shrinking.any():
+                    alpha = min(alpha, float((-tau * s[shrinking] / ds[shrinking]).min()))
+        return Z + alpha * dZ, U + alpha * dU
+
+
+def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
+                   barrier=1e-2, soft_weight=1.0, relaxation=0.01, polish=40, margin=0.5):
+    """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
+
+    1. ``ilqr.solve`` with the bounds as hard constraints, from the hover guess;
+    2. the fixed-barrier problem the controller solves on line (the controls'
+       log barrier of weight ``barrier``, the states' relaxed barrier of weight
+       ``soft_weight`` and relaxation ``relaxation``), from that plan moved
+       inside its control bounds, by up to ``polish`` full-horizon Newton steps
+       of the same kind the controller takes;
+    3. one Riccati pass around it with the barriers' curvature: ``P, p, K``.
+
+    Returns a :class:`Reference`; it pickles, so one plan can serve many
+    controllers (``functools.partial(mpc_controller, cost, reference=ref)``).
+    """
+    started = time.perf_counter()
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    z0 = np.zeros(n) if z0 is None else quadrotor.as_array(z0, "z0", (n,))
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    if constraints.lo is not None:  # the plan keeps `margin` of thrust in reserve for the pushes
+        room = np.minimum(margin, 0.25 * (constraints.hi - constraints.lo))
+        constraints = constraints._replace(lo=np.where(np.isfinite(constraints.lo), constraints.lo + room, -np.inf),
+                                           hi=np.where(np.isfinite(constraints.hi), constraints.hi - room, np.inf))
+    plan = solve(z0, hover_guess(N, model if hasattr(model, "u_hover") else None), cost, model=model,
+                 u_min=None if constraints.lo is None else constraints.lo.T,
+                 u_max=None if constraints.hi is None else constraints.hi.T, z_min=z_min, z_max=z_max)
+    Z, U = plan.z.T.copy(), plan.u.T.copy()
+    if constraints.lo is not None:
+        margin = np.minimum(0.05, 0.01 * (constraints.hi - constraints.lo))
+        U = np.clip(U, constraints.lo + margin, constraints.hi - margin)
+    newton = _Newton(cost, model, constraints)
+    zr, Q = newton.zr, newton.Q
+    terminal = (2 * Q[N], zr[N], np.zeros(n))
+    for _ in range(quadrotor.as_count(polish, "polish", 0)):
+        Zn, Un = newton.step(0, Z, U, terminal)
+        change = np.abs(Un - U).max()
+        Z, U = Zn, Un
+        if change < 1e-9 * max(1.0, np.abs(U).max()):
+            break
+    # the cost-to-go of the barrier problem around the (rolled-out) reference
+    Z, _ = _open_loop(model.step, z0, U)
+    if Z is None:
+        raise ValueError("the reference plan's rollout overflows")
+    A, B = model.linearize(Z[:-1].T, U.T)
+    Qh = 2 * Q.copy()
+    Rh = 2 * newton.R.copy()
+    q = 2 * np.einsum("nij,nj->ni", Q, Z - zr)
+    r = 2 * np.einsum("nij,nj->ni", newton.R, U - newton.ur)
+    c = constraints
+    if c.lo is not None:
+        s_l, s_u = U - c.lo, c.hi - U
+        r += c.mu * (1.0 / s_u - 1.0 / s_l)
+        Rh[:, np.arange(m), np.arange(m)] += c.mu * (1.0 / s_l**2 + 1.0 / s_u**2)
+    if c.z_lo is not None:
+        for bound, sign in ((c.z_lo[1:], 1.0), (c.z_hi[1:], -1.0)):
+            finite = np.isfinite(bound)
+            d1, d2 = _relaxed_log(np.where(finite, sign * (Z[1:] - bound), 1.0), c.delta)
+            q[1:] += np.where(finite, c.weight * sign * d1, 0.0)
+            Qh[1:, np.arange(n), np.arange(n)] += np.where(finite, c.weight * d2, 0.0)
+    sol = lqr.finite_horizon_lqr(A, B, Qh, Rh, q=q, r=r, check=False)
+    return Reference(Z, U, sol.P, sol.p, sol.K, plan, time.perf_counter() - started)
+
+
+def _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation):
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    lo, hi = box(u_min, u_max, m, N)
+    z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
+    if z_lo is not None:
+        z_lo, z_hi = z_lo.copy(), z_hi.copy()
+        z_lo[0], z_hi[0] = -np.inf, np.inf  # the measured state is given
+    for name, value in (("barrier", barrier), ("soft_weight", soft_weight), ("relaxation", relaxation)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return _Barrier(lo, hi, z_lo, z_hi, float(barrier), float(soft_weight), float(relaxation))
+
+
+class RealTimeController:
+    """Real-time iteration MPC ``controller(z, i) -> u`` (built by :func:`mpc_controller`).
+
+    Every call does a fixed amount of work: shift the previous window solution
+    by the elapsed steps (the new tail from the reference), put the measured
+    state in front, take ``iterations`` Newton steps of the window problem,
+    return its first control.  No call solves to convergence, none waits for
+    a line search or a regularization loop, so every call costs about the same.
+
+    ``call_times``: seconds of every call;  ``reference``: the offline
+    :class:`Reference`;  ``reset()`` forgets the window (to start another run).
+    """
+
+    def __init__(self, cost, model, constraints, reference, horizon, iterations):
+        self.cost, self.model, self.constraints = cost, model, constraints
+        self.reference, self.horizon, self.iterations = reference, horizon, iterations
+        N = cost.horizon_length
+        self._newton = _Newton(cost, model, constraints, range(1, min(horizon, N) + 1))
+        c = constraints
+        self._safe_lo = None if c.lo is None else c.lo + np.minimum(0.05, 0.01 * (c.hi - c.lo))
+        self._safe_hi = None if c.hi is None else c.hi - np.minimum(0.05, 0.01 * (c.hi - c.lo))
+        self.reset()
+
+    def reset(self):
+        """Forget the window solution and the timings."""
+        self._start, self._Z, self._U = None, None, None
+        self.call_times = []
+
+    def _terminal(self, stop):
+        N = self.cost.horizon_length
+        if stop == N:
+            return 2 * self._newton.Q[N], self._newton.zr[N], np.zeros(self.cost.n)
+        ref = self.reference
+        return ref.P[stop], ref.z[stop], ref.p[stop]
+
+    def __call__(self, z, i):
+        started = time.perf_counter()
+        N = self.cost.horizon_length
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
+            raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
+        i = int(i)
+        z = quadrotor.as_array(z, "z", (self.cost.n,))
+        stop = min(i + self.horizon, N)
+        ref = self.reference
+        if self._start is None or not self._start <= i < self._start + self._U.shape[0]:
+            Z, U = ref.z[i:stop + 1].copy(), ref.u[i:stop].copy()  # (re)start from the reference
+        else:
+            k = i - self._start  # shift by the elapsed steps; the tail comes from the reference
+            old_stop = self._start + self._U.shape[0]
+            Z = np.concatenate([self._Z[k:], ref.z[old_stop + 1:stop + 1]])
+            U = np.concatenate([self._U[k:], ref.u[old_stop:stop]])  # the reference is inside the bounds
+        Z[0] = z
+        terminal = self._terminal(stop)
+        try:
+            with np.errstate(all="raise"):
+                for _ in range(self.iterations):
+                    Z, U = self._newton.step(i, Z, U, terminal)
+            ok = np.isfinite(U).all() and np.isfinite(Z).all()
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+            ok = False
+        if not ok:  # never crash in flight: fall back on the reference's feedback law and restart
+            u = ref.u[i] + ref.K[i] @ (z - ref.z[i])
+            if self.constraints.lo is not None:
+                u = np.clip(u, self._safe_lo[i], self._safe_hi[i])
+            self._start = None
+            self.call_times.append(time.perf_counter() - started)
+            return u
+        self._start, self._Z, self._U = i, Z, U
+        self.call_times.append(time.perf_counter() - started)
+        return U[0].copy()
+
+
+def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
+                   iterations=1, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, **replanning):
+    """A fresh real-time MPC controller ``controller(z, i)`` for :func:`quadrotor.simulate` (the default).
+
+    Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
+    ``horizon`` steps: each call shifts the previous window solution, puts the
+    measured state in front and takes ``iterations`` Newton steps of the
+    window problem (:class:`_Newton`: multiple shooting, Gauss-Newton Hessian,
+    one banded solve), then applies the first control.  The window ends with
+    the offline plan's cost-to-go, so a short window still knows where the
+    task goes; near the end it shrinks to the task's own terminal cost.
+
+    Constraints: ``u_min``/``u_max`` are hard (every returned control lies
+    strictly inside), ``z_min``/``z_max`` soft inside the controller (the
+    relaxed barrier of :class:`_Barrier`), so a push that makes a bound
+    unavoidable never makes the problem infeasible: the controller pulls the
+    robot back as hard as its thrust allows.  Both are scalars, per-component
+    or per-step arrays as in :func:`ilqr.solve`.
+
+    The offline part (:func:`reference_plan`, a few tenths of a second) runs
+    when the controller is made, unless a ``reference`` is given.
+
+    Parameters
+    ----------
+    cost : QuadraticCost with a horizon (the task).
+    horizon : int >= 1, steps per window (default 50, 0.5 s).
+    u_min, u_max, z_min, z_max : bounds (see above).
+    model : the controller's model (``quadrotor.model(...)``); the plant may differ.
+    z0 : (n,), the state the offline plan starts from (default the origin).
+    iterations : int >= 1, Newton steps per call.
+    barrier, soft_weight, relaxation : the barriers' weights and the soft bounds'
+        relaxation (see :class:`_Barrier`).
+    reference : a :class:`Reference` from :func:`reference_plan` for the same
+        cost, model and constraints (then no offline work here).
+    **replanning : ``replan_every``, ``max_iterations``, ``u_init``,
+        ``first_iterations`` or solve options: with any of them the previous,
+        re-planning iLQR controller is built instead (:func:`replanning_controller`,
+        not real-time), as earlier versions of this function did.
+
+    Returns
+    -------
+    RealTimeController (or MPCController for the re-planning scheme).
+
+    Raises
+    ------
+    ValueError
+        Bad ``cost``, ``horizon``, ``iterations``, bounds, weights or ``reference``
+        (named); when called, ``i`` outside ``0..N-1``.
+    """
+    if replanning:
+        return replanning_controller(cost, horizon=None if horizon == 50 else horizon, u_min=u_min, u_max=u_max,
+                                     model=model, **replanning)
+    if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
+        raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
+    horizon = quadrotor.as_count(horizon, "horizon", 1)
+    iterations = quadrotor.as_count(iterations, "iterations", 1)
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    if reference is None:
+        reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    elif not isinstance(reference, Reference) or reference.u.shape != (cost.horizon_length, cost.m):
+        raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations)

@@ -1,4 +1,6 @@
-"""Receding-horizon control (``ilqr.mpc_controller``); the robustness study is tested in test_study.py.
+"""The re-planning receding-horizon controller (``mpc.replanning_controller``, reached through
+``ilqr.mpc_controller`` when its arguments are given); the real-time controller is tested in
+test_realtime.py, the robustness study in test_study.py.
 
 Oracles: plain slicing and Python loops for the cost windows, and the open-loop
 optimum of ``ilqr.solve`` for MPC without disturbance (no push: the plan is
@@ -10,6 +12,7 @@ import numpy as np
 import pytest
 
 import ilqr
+import mpc
 import quadrotor
 
 HOVER = quadrotor.U_HOVER
@@ -182,7 +185,7 @@ def test_mpc_without_disturbance_reproduces_the_open_loop_optimum():
     cost = point_cost(N)
     best = ilqr.solve(np.zeros(6), ilqr.hover_guess(N), cost)
     for options in ({"replan_every": 1}, {"replan_every": 7, "max_iterations": 2}):
-        ctrl = ilqr.mpc_controller(cost, **options)
+        ctrl = mpc.replanning_controller(cost, **options)
         t, z, u = quadrotor.simulate(np.zeros(6), ctrl, N)
         np.testing.assert_allclose(u, best.u, atol=1e-5)
         np.testing.assert_allclose(z, best.z, atol=1e-5)
@@ -196,7 +199,7 @@ def test_receding_horizon_mpc_on_a_cost_without_horizon_reaches_the_target():
     # constant reference and weights: the cost has no N, the controller runs as long as it is called
     target = np.array([1.0, 0.0, 0.5, 0.0, 0.0, 0.0])
     cost = ilqr.QuadraticCost(target, np.diag([10.0, 1, 10, 1, 1, 1]), HOVER, 0.1 * np.eye(2))
-    ctrl = ilqr.mpc_controller(cost, horizon=100, replan_every=5, max_iterations=2)
+    ctrl = mpc.replanning_controller(cost, horizon=100, replan_every=5, max_iterations=2)
     t, z, u = quadrotor.simulate(np.zeros(6), ctrl, 400)
     assert np.abs(z[:, -1] - target).max() < 0.02
     assert ctrl.plan.u.shape[1] == 100  # the windows never shrink
@@ -206,11 +209,11 @@ def test_receding_horizon_mpc_on_a_cost_without_horizon_reaches_the_target():
 def test_two_controllers_do_not_share_state():
     N = 100
     cost = point_cost(N)
-    first, second = ilqr.mpc_controller(cost, replan_every=5), ilqr.mpc_controller(cost, replan_every=5)
+    first, second = mpc.replanning_controller(cost, replan_every=5), mpc.replanning_controller(cost, replan_every=5)
     _, z_first, _ = quadrotor.simulate(np.zeros(6), first, N, disturbance=True, seed=0)
     assert second.plan is None and second.solve_times == [] and second.replan_steps == []
     _, z_second, _ = quadrotor.simulate(np.zeros(6), second, N)
-    _, z_fresh, _ = quadrotor.simulate(np.zeros(6), ilqr.mpc_controller(cost, replan_every=5), N)
+    _, z_fresh, _ = quadrotor.simulate(np.zeros(6), mpc.replanning_controller(cost, replan_every=5), N)
     np.testing.assert_array_equal(z_second, z_fresh)
     assert first.solve_times is not second.solve_times and first.plan is not second.plan
     assert not np.array_equal(z_first, z_second)
@@ -218,7 +221,7 @@ def test_two_controllers_do_not_share_state():
 
 def test_controller_follows_one_run_forward_and_reset_restarts():
     cost = point_cost(50)
-    ctrl = ilqr.mpc_controller(cost, replan_every=3)
+    ctrl = mpc.replanning_controller(cost, replan_every=3)
     quadrotor.simulate(np.zeros(6), ctrl, 50)
     with pytest.raises(ValueError, match="reset"):
         ctrl(np.zeros(6), 0)
@@ -231,7 +234,7 @@ def test_controller_follows_one_run_forward_and_reset_restarts():
 def test_mpc_with_bounds_stays_within_them():
     N = 150
     cost = point_cost(N, target=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0))
-    ctrl = ilqr.mpc_controller(cost, replan_every=10, u_min=2.0, u_max=4.5)
+    ctrl = mpc.replanning_controller(cost, replan_every=10, u_min=2.0, u_max=4.5)
     _, z, u = quadrotor.simulate(np.zeros(6), ctrl, N, disturbance=True, seed=4)
     assert u.min() >= 2.0 and u.max() <= 4.5
 
@@ -248,10 +251,18 @@ def test_mpc_lands_the_flip_where_the_fixed_gains_miss(flip_plan):
     cost, plan = flip_plan
     checks = ilqr.task_checks(cost)
     fixed = ilqr.robustness_study(lambda: plan.policy, [5, 64], checks)
-    mpc = ilqr.robustness_study(lambda: ilqr.mpc_controller(cost, replan_every=10, u_init=plan.u), [5, 64], checks)
+    replanned = ilqr.robustness_study(lambda: mpc.replanning_controller(cost, replan_every=10, u_init=plan.u),
+                                      [5, 64], checks)
     assert not fixed.success.any()
-    assert mpc.success.all()
-    assert mpc.replans.tolist() == [100, 100]
+    assert replanned.success.all()
+    assert replanned.replans.tolist() == [100, 100]
+
+
+def test_ilqr_mpc_controller_with_replanning_arguments_builds_the_replanning_controller(flip_plan):
+    # other notebooks call ilqr.mpc_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
+    cost, plan = flip_plan
+    ctrl = ilqr.mpc_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
+    assert isinstance(ctrl, mpc.MPCController) and ctrl.replan_every == 10 and ctrl.horizon is None
 
 
 # ---------------------------------------------------------------------------
@@ -267,15 +278,15 @@ def test_mpc_lands_the_flip_where_the_fixed_gains_miss(flip_plan):
 ])
 def test_mpc_controller_rejects_bad_arguments(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        ilqr.mpc_controller(point_cost(20), **kwargs)
+        mpc.replanning_controller(point_cost(20), **kwargs)
 
 
 def test_mpc_controller_rejects_bad_cost_and_steps():
     with pytest.raises(ValueError, match="cost"):
-        ilqr.mpc_controller("flip")
+        mpc.replanning_controller("flip")
     with pytest.raises(ValueError, match="horizon"):
-        ilqr.mpc_controller(ilqr.QuadraticCost(np.zeros(6), np.eye(6), HOVER, np.eye(2)))
-    ctrl = ilqr.mpc_controller(point_cost(20))
+        mpc.replanning_controller(ilqr.QuadraticCost(np.zeros(6), np.eye(6), HOVER, np.eye(2)))
+    ctrl = mpc.replanning_controller(point_cost(20))
     for i in (-1, 20, 1.0):
         with pytest.raises(ValueError, match="^i "):
             ctrl(np.zeros(6), i)

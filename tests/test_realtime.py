@@ -1,0 +1,170 @@
+"""The real-time MPC controller (``mpc.mpc_controller``, real-time iteration on a fixed window).
+
+Oracles: the principle of optimality (a window that ends with the reference's
+cost-to-go is solved by the reference itself), the reference flown without
+pushes, the bounds checked on every returned control, a hand-built plant for
+the model parameters, and the serial study for the process pool.  Real time
+is measured by ``benchmarks/robustness.py``, never asserted here.
+"""
+from __future__ import annotations
+
+import functools
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+import ilqr
+import mpc
+import quadrotor
+import study
+
+INF = np.inf
+GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+LIMITS = {"u_min": 0.0, "u_max": 10.0, "z_min": GROUND}
+COARSE = quadrotor.model(dt=0.04)  # the flip on a 250-step grid: fast tests
+
+
+@pytest.fixture(scope="module")
+def coarse_flip():
+    cost = ilqr.flip_cost(COARSE)
+    return cost, mpc.reference_plan(cost, model=COARSE, **LIMITS)
+
+
+def make(cost, ref, **options):
+    return mpc.mpc_controller(cost, reference=ref, model=COARSE, **LIMITS, **options)
+
+
+def fly(controller, seed=None, plant=COARSE, z0=None, steps=250):
+    return quadrotor.simulate(np.zeros(6) if z0 is None else z0, controller, steps, disturbance=seed is not None,
+                              seed=seed, plant=plant)
+
+
+def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
+    # margin 0: the reference solves the controller's own (barrier) problem, so by the principle of
+    # optimality a Newton step on any window of it, ended by the reference's cost-to-go, stays put
+    cost = ilqr.flip_cost(COARSE)
+    ref = mpc.reference_plan(cost, model=COARSE, margin=0.0, **LIMITS)
+    ctrl = make(cost, ref, horizon=20)
+    for i in (0, 60, 124, 200, 240):
+        stop = min(i + 20, 250)
+        Z, U = ctrl._newton.step(i, ref.z[i:stop + 1].copy(), ref.u[i:stop].copy(), ctrl._terminal(stop))
+        assert np.abs(U - ref.u[i:stop]).max() < 1e-6, i
+        assert np.abs(Z - ref.z[i:stop + 1]).max() < 1e-6, i
+    # and the full-horizon step from it: the reference is converged
+    Z, U = ctrl._newton.step(0, ref.z.copy(), ref.u.copy(), ctrl._terminal(250))
+    assert np.abs(U - ref.u).max() < 1e-6
+
+
+def test_without_pushes_the_controller_flies_its_reference():
+    cost = ilqr.flip_cost(COARSE)
+    ref = mpc.reference_plan(cost, model=COARSE, margin=0.0, **LIMITS)
+    t, z, u = fly(make(cost, ref))
+    np.testing.assert_allclose(z, ref.z.T, atol=1e-5)
+    np.testing.assert_allclose(u, ref.u.T, atol=1e-5)
+    # the reference is a flip inside the limits that meets the task
+    assert np.hypot(z[0, 250] - 3, z[2, 250]) < 0.05 and abs(z[4, 250] - 2 * np.pi) < 0.05
+
+
+def test_every_control_lies_strictly_inside_the_limits(coarse_flip):
+    cost, ref = coarse_flip
+    for seed in range(3):
+        t, z, u = fly(make(cost, ref), seed)
+        assert np.isfinite(u).all()
+        assert u.min() > 0.0 and u.max() < 10.0
+        assert u.max() > 9.0 or u.min() < 0.5  # the limits matter on this task
+
+
+def test_a_push_into_the_ground_is_answered_with_full_thrust_not_an_error(coarse_flip):
+    cost, ref = coarse_flip
+    # 2 cm above the ground, falling at 3 m/s: the ground cannot be avoided
+    z0 = np.array([0.0, 0.0, 0.02, -3.0, 0.0, 0.0])
+    ctrl = make(cost, ref)
+    t, z, u = fly(ctrl, z0=z0, steps=60)
+    assert np.isfinite(z).all() and np.isfinite(u).all()
+    assert u.min() > 0.0 and u.max() < 10.0
+    assert u[:, 0].sum() > 2.5 * quadrotor.U_HOVER.sum()  # at once, far more than hover thrust
+    assert z[2].min() < 0.0  # the soft bound was crossed ...
+    assert z[2, -1] > -0.01 and z[2].min() > -0.5  # ... and the robot is pulled back up
+
+
+def test_runs_are_reproducible_by_seed(coarse_flip):
+    cost, ref = coarse_flip
+    a = fly(make(cost, ref), seed=7)
+    b = fly(make(cost, ref), seed=7)
+    c = fly(make(cost, ref), seed=8)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[1], c[1])
+
+
+def test_the_controllers_model_is_the_one_it_plans_with():
+    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
+    cost = ilqr.flip_cost(heavy)
+    ref = mpc.reference_plan(cost, model=heavy, margin=0.0, **LIMITS)
+    # the reference is a rollout of the heavy robot (a hand-written Euler step with its parameters)
+    z = np.zeros(6)
+    for n in range(250):
+        u1, u2 = ref.u[n]
+        x, vx, y, vy, th, om = z
+        z = np.array([x + 0.04 * vx, vx - 0.04 * (u1 + u2) / 0.66 * np.sin(th), y + 0.04 * vy,
+                      vy + 0.04 * ((u1 + u2) / 0.66 * np.cos(th) - 9.81), th + 0.04 * om,
+                      om + 0.04 * 0.2 * (u1 - u2) / 0.18])
+        np.testing.assert_allclose(ref.z[n + 1], z, atol=1e-9)
+    # flown on the heavy plant, the heavy controller follows its reference; the light one does not
+    t, z_heavy, _ = quadrotor.simulate(np.zeros(6), mpc.mpc_controller(cost, reference=ref, model=heavy, **LIMITS),
+                                      250, plant=heavy)
+    np.testing.assert_allclose(z_heavy, ref.z.T, atol=1e-5)
+    light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, margin=0.0, **LIMITS)
+    t, z_light, _ = quadrotor.simulate(np.zeros(6), make(ilqr.flip_cost(COARSE), light_ref), 250, plant=heavy)
+    assert np.abs(z_light - ref.z.T).max() > 1e-2
+
+
+def test_a_process_pool_gives_the_serial_study(coarse_flip):
+    cost, ref = coarse_flip
+    factory = functools.partial(mpc.mpc_controller, cost, reference=ref, model=COARSE, **LIMITS)
+    checks = study.task_checks(cost)
+    serial = study.robustness_study(factory, [0, 1, 2], checks, plant=COARSE, horizon_length=250)
+    with ProcessPoolExecutor(2) as pool:
+        pooled = study.robustness_study(factory, [0, 1, 2], checks, plant=COARSE, horizon_length=250,
+                                        executor=pool)
+    np.testing.assert_array_equal(serial.success, pooled.success)
+    np.testing.assert_array_equal(serial.lowest_altitude, pooled.lowest_altitude)
+    for name in serial.errors:
+        for metric in serial.errors[name]:
+            np.testing.assert_array_equal(serial.errors[name][metric], pooled.errors[name][metric])
+
+
+def test_reference_time_and_pickling(coarse_flip):
+    import pickle
+
+    cost, ref = coarse_flip
+    assert ref.seconds > 0
+    again = pickle.loads(pickle.dumps(ref))
+    np.testing.assert_array_equal(again.u, ref.u)
+    assert ref.u.min() > 0.0 and ref.u.max() < 10.0
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"horizon": 0}, "horizon"), ({"horizon": 2.5}, "horizon"), ({"iterations": 0}, "iterations"),
+    ({"barrier": -1.0}, "barrier"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
+    ({"u_min": 5.0, "u_max": 1.0}, "u_min"), ({"z_min": np.zeros(5)}, "z_min"),
+    ({"reference": "plan"}, "reference"),
+])
+def test_bad_arguments_are_named(coarse_flip, kwargs, name):
+    cost, ref = coarse_flip
+    options = {"reference": ref, "model": COARSE} | kwargs
+    with pytest.raises(ValueError, match=name):
+        mpc.mpc_controller(cost, **options)
+
+
+def test_bad_calls_are_named(coarse_flip):
+    cost, ref = coarse_flip
+    with pytest.raises(ValueError, match="cost"):
+        mpc.mpc_controller(ilqr.QuadraticCost(np.zeros(6), np.eye(6), quadrotor.U_HOVER, np.eye(2)))
+    ctrl = make(cost, ref)
+    for i in (-1, 250, 1.0, True):
+        with pytest.raises(ValueError, match="^i "):
+            ctrl(np.zeros(6), i)
+    with pytest.raises(ValueError, match="^z "):
+        ctrl(np.zeros(5), 0)
