@@ -314,11 +314,12 @@ class _Newton:
         # the banded systems of every window length, built before the first call (offline)
         self._systems = {L: kkt.BandedKKT(L, self.n, self.m, refinements=1) for L in lengths}
 
-    def step(self, start, Z, U, terminal):
+    def step(self, start, Z, U, terminal, offset=None):
         """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` measured), ``U (L, m)``; returns the new pair.
 
         ``terminal = (H (n, n), z_t (n,), g_t (n,))``: the end term's Hessian and
-        its gradient ``g_t + H (z - z_t)``.
+        its gradient ``g_t + H (z - z_t)``;  ``offset (m,)``: the controller's
+        estimate of the plant's control error, the model is run at ``u + offset``.
         """
         n, m, c = self.n, self.m, self.c
         L = U.shape[0]
@@ -327,11 +328,12 @@ class _Newton:
         if system is None:
             system = self._systems[L] = kkt.BandedKKT(L, n, m, refinements=1)
         width = 2 * n + m
-        A, B = self.model.linearize(Z[:-1].T, U.T)
+        V = U if offset is None else U + offset  # what the plant makes of the commanded controls
+        A, B = self.model.linearize(Z[:-1].T, V.T)
         jac = np.zeros((L, n, width))
         jac[:, :, :n], jac[:, :, n:n + m] = A, B
         jac[:, :, n + m:] = -np.eye(n)
-        defects = self.model.step_batch(Z[:-1].T, U.T).T - Z[1:]
+        defects = self.model.step_batch(Z[:-1].T, V.T).T - Z[1:]
         Q, R = self.Q[start:stop], self.R[start:stop]
         hess = np.zeros((L, width, width))
         hess[:, :n, :n] = 2 * Q
@@ -381,7 +383,7 @@ class _Newton:
 
 
 def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
-                   barrier=1e-2, soft_weight=1.0, relaxation=0.01, polish=40, margin=0.5):
+                   barrier=1e-2, soft_weight=1.0, relaxation=0.01, polish=40, reserve=0.3):
     """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
 
     1. ``ilqr.solve`` with the bounds as hard constraints, from the hover guess;
@@ -399,10 +401,13 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     N, n, m = cost.horizon_length, cost.n, cost.m
     z0 = np.zeros(n) if z0 is None else quadrotor.as_array(z0, "z0", (n,))
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
-    if constraints.lo is not None:  # the plan keeps `margin` of thrust in reserve for the pushes
-        room = np.minimum(margin, 0.25 * (constraints.hi - constraints.lo))
-        constraints = constraints._replace(lo=np.where(np.isfinite(constraints.lo), constraints.lo + room, -np.inf),
-                                           hi=np.where(np.isfinite(constraints.hi), constraints.hi - room, np.inf))
+    if constraints.lo is not None:
+        # the plan keeps `reserve` of the thrust range on either side of the reference control
+        # (hover) for the pushes; the controller itself may use the whole range
+        u_ref = cost.expanded(N)[2]
+        lo = np.where(np.isfinite(constraints.lo), constraints.lo + reserve * np.maximum(u_ref - constraints.lo, 0), -np.inf)
+        hi = np.where(np.isfinite(constraints.hi), constraints.hi - reserve * np.maximum(constraints.hi - u_ref, 0), np.inf)
+        constraints = constraints._replace(lo=lo, hi=hi)
     plan = solve(z0, hover_guess(N, model if hasattr(model, "u_hover") else None), cost, model=model,
                  u_min=None if constraints.lo is None else constraints.lo.T,
                  u_max=None if constraints.hi is None else constraints.hi.T, z_min=z_min, z_max=z_max)
@@ -470,9 +475,10 @@ class RealTimeController:
     :class:`Reference`;  ``reset()`` forgets the window (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, horizon, iterations):
+    def __init__(self, cost, model, constraints, reference, horizon, iterations, estimator=0.5, push_threshold=0.1):
         self.cost, self.model, self.constraints = cost, model, constraints
         self.reference, self.horizon, self.iterations = reference, horizon, iterations
+        self.estimator, self.push_threshold = estimator, push_threshold
         N = cost.horizon_length
         self._newton = _Newton(cost, model, constraints, range(1, min(horizon, N) + 1))
         c = constraints
@@ -481,9 +487,31 @@ class RealTimeController:
         self.reset()
 
     def reset(self):
-        """Forget the window solution and the timings."""
+        """Forget the window solution, the model-error estimate and the timings."""
         self._start, self._Z, self._U = None, None, None
+        self._last = None  # (i, z, u) of the last call
+        self.offset = np.zeros(self.cost.m)
         self.call_times = []
+
+    def _estimate(self, z, i):
+        """Offset-free MPC: estimate the plant's control error from the one-step prediction error.
+
+        A plant heavier than the model (or with more inertia) turns a commanded
+        thrust into less acceleration than predicted.  The error of each step,
+        ``e = z - F(z_prev, u_prev + offset)``, is mapped to the controls by the
+        least-squares inverse of ``B = dF/du`` (so it rotates with the thrust)
+        and ``offset`` moves by ``estimator`` times that; the windows then
+        predict with ``u + offset``.  Errors above ``push_threshold`` in any
+        component are pushes, not model error, and are left out.
+        """
+        last, self._last = self._last, None
+        if last is None or last[0] != i - 1 or not self.estimator:
+            return
+        z_prev, u_prev = last[1], last[2] + self.offset
+        error = z - self.model.step(z_prev, u_prev)
+        if np.abs(error).max() <= self.push_threshold:
+            _, B = self.model.linearize(z_prev[:, None], u_prev[:, None])
+            self.offset += self.estimator * np.linalg.lstsq(B[0], error, rcond=None)[0]
 
     def _terminal(self, stop):
         N = self.cost.horizon_length
@@ -499,6 +527,7 @@ class RealTimeController:
             raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
         i = int(i)
         z = quadrotor.as_array(z, "z", (self.cost.n,))
+        self._estimate(z, i)
         stop = min(i + self.horizon, N)
         ref = self.reference
         if self._start is None or not self._start <= i < self._start + self._U.shape[0]:
@@ -513,7 +542,7 @@ class RealTimeController:
         try:
             with np.errstate(all="raise"):
                 for _ in range(self.iterations):
-                    Z, U = self._newton.step(i, Z, U, terminal)
+                    Z, U = self._newton.step(i, Z, U, terminal, self.offset)
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
@@ -525,12 +554,15 @@ class RealTimeController:
             self.call_times.append(time.perf_counter() - started)
             return u
         self._start, self._Z, self._U = i, Z, U
+        u = U[0].copy()
+        self._last = (i, z, u)
         self.call_times.append(time.perf_counter() - started)
-        return U[0].copy()
+        return u
 
 
 def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
-                   iterations=1, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, **replanning):
+                   iterations=1, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, estimator=0.5,
+                   **replanning):
     """A fresh real-time MPC controller ``controller(z, i)`` for :func:`quadrotor.simulate` (the default).
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -590,4 +622,7 @@ def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=N
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.horizon_length, cost.m):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations)
+    if isinstance(estimator, bool) or not isinstance(estimator, (int, float, np.integer, np.floating)) \
+            or not 0 <= estimator <= 1:
+        raise ValueError(f"estimator must be a number in [0, 1], got {estimator!r}")
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations, float(estimator))

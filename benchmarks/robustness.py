@@ -1,39 +1,49 @@
-"""Robustness study: the flip under random pushes, fixed-gain iLQR policy against MPC.
+"""Robustness study: the flip under random pushes, inside the robot's limits, every call timed.
 
-Run from the repository root (several minutes; one process, one core at a time):
+Run from the repository root (about 20 minutes on 2 cores)::
 
-    python benchmarks/robustness.py [--seeds 100] [--skip-bounded] [--output docs/robustness.json]
+    python benchmarks/robustness.py [--seeds 100] [--workers 2] [--output docs/robustness.json]
 
-For seeds 0..S-1, ``quadrotor.simulate(0, controller, 1000, disturbance=True,
-seed=s)`` and the flip's success checks (``ilqr.task_checks``: within 10 cm
-and 0.1 rad of the waypoint at t = 5 s, and of the final state at t = 10 s
-with every velocity within 0.1 m/s or rad/s).  Controllers:
+For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
+seed=s, plant=...)`` (pushes uniform(-1, 1) on vx, vy, omega after every step
+i % 100 == 0) and the flip's checks (``study.task_checks``: within 10 cm and
+0.1 rad of the waypoint at t = 5 s and of the final state at t = 10 s, every
+final velocity within 0.1).  A run of a constrained controller *succeeds* when
+those checks pass, every thrust lies in 0..10 N and the robot never goes below
+y = -0.05 m.  Controllers:
 
-* ``fixed-gain``: ``ilqr.solve(0, hover_guess(1000), flip_cost()).policy``,
-  the offline plan with its time-varying LQR gains;
-* ``MPC``: ``ilqr.mpc_controller(flip_cost(), replan_every=10, max_iterations=1,
-  u_init=<the offline plan>)``: shrinking horizon to t = 10 s, one iLQR
-  iteration every 10 steps (10 Hz re-planning, 100 Hz control), warm-started
-  from the shifted previous plan, the plan's gains in between;
-* with ``0 <= u <= 10`` N (unless ``--skip-bounded``): the same two around
-  the bounded offline plan (control-limited iLQR started from the clipped
-  unbounded optimum, a few seconds), the policy clamped to the bounds.
+* ``real-time MPC``: ``mpc.mpc_controller(flip_cost(), u_min=0, u_max=10,
+  z_min=ground)`` at its defaults (real-time iteration, 50-step window, one
+  Newton step per call), the offline reference built once (timed) and shared;
+  flown on the model itself and on a plant 10 % heavier with 20 % more inertia;
+  also without constraints, and on the 2025 course's robot (0.45 kg,
+  0.09 kg m^2, 0.14 m, dt = 0.04 s);
+* the previous controllers for comparison: the fixed-gain policy of the
+  offline plan and the re-planning iLQR MPC (``mpc.replanning_controller``,
+  ``replan_every=10``), without and with the thrust limits (they know no ground).
 
-Time per control step = all time spent in the controller / all control steps
-(every seed), measured around each call; "worst" is the slowest single call.
-The offline plan is solved once, outside the timed loop, and shared by both
-controllers (MPC's first call re-solves from it, timed).  Prints the table
-and writes ``docs/robustness.json`` (read by Part 5 of ``project1.ipynb``).
+Real-time controllers run one seed after the other in this process, so that
+their per-call times (p50, p99, max over every call) are not disturbed by the
+other core; the others run on a ``ProcessPoolExecutor`` (``--workers``).  The
+speed-up of the pool is measured on the nominal real-time study (the same
+seeds serially and on the pool, results compared seed by seed).  For every
+failed run of the nominal real-time controller an oracle checks whether any
+controller could have met the failed check: the bounded optimal control from
+the state right after the last push before it, solved to convergence with
+that check's weight raised 1000-fold.  Writes ``docs/robustness.json``, which
+Part 5 of ``project1.ipynb`` reads.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -41,39 +51,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
+import mpc  # noqa: E402
+import quadrotor  # noqa: E402
+import study  # noqa: E402
 
-N = 1000
-BOUNDS = (0.0, 10.0)
-MPC_SETTINGS = {"horizon": None, "replan_every": 10, "max_iterations": 1}
-
-
-def timed_solve(cost, **bounds):
-    started = time.perf_counter()
-    result = ilqr.solve(np.zeros(6), ilqr.hover_guess(N), cost, **bounds)
-    wall = time.perf_counter() - started
-    return result, {
-        "J": result.cost, "iterations": result.iterations, "converged": result.converged, "reason": result.reason,
-        "method": result.method, "wall_s": wall,
-        "thrust_range_N": [float(result.u.min()), float(result.u.max())],
-        "waypoint_state": result.z[:, 500].tolist(), "final_state": result.z[:, N].tolist(),
-    }
-
-
-def row(name, summary):
-    wp, fin = summary["errors"]["waypoint"], summary["errors"]["final"]
-    return (f"{name:24s} {100 * summary['success_rate']:6.0f}% {100 * summary['passed']['waypoint']:5.0f}% "
-            f"{100 * summary['passed']['final']:5.0f}%  "
-            f"{wp['position']['median']:6.3f} {wp['position']['max']:6.3f}  "
-            f"{fin['position']['median']:6.3f} {fin['position']['p90']:6.3f} {fin['position']['max']:6.3f}  "
-            f"{fin['angle']['median']:6.3f} {fin['angle']['max']:6.3f}  "
-            f"{fin['velocity']['median']:6.3f} {fin['velocity']['max']:6.3f}  "
-            f"{summary['mean_ms_per_step']:7.3f} {summary['worst_ms_per_call']:7.1f}")
-
-
-HEADER = (f"{'controller':24s} {'success':>7} {'wp':>6} {'final':>6}  {'wp pos [m]':^13}  "
-          f"{'final pos [m]':^20}  {'fin ang [rad]':^13}  {'fin vel':^13}  {'ms/step':>7} {'worst':>7}\n"
-          f"{'':24s} {'':>7} {'':>6} {'':>6}  {'median':>6} {'max':>6}  {'median':>6} {'p90':>6} {'max':>6}  "
-          f"{'median':>6} {'max':>6}  {'median':>6} {'max':>6}  {'mean':>7} {'ms':>7}")
+INF = np.inf
+GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+LIMITS = {"u_min": 0.0, "u_max": 10.0}
+FLOOR = -0.05  # m: lowest altitude a run may reach
+HEAVY = {"mass": 1.1 * quadrotor.MASS, "inertia": 1.2 * quadrotor.INERTIA}
+COURSE_2025 = {"mass": 0.45, "inertia": 0.09, "length": 0.14, "dt": 0.04}
+CALL_BINS_MS = np.concatenate([np.arange(0.0, 5.0, 0.1), np.arange(5.0, 20.01, 0.5)])
 
 
 def git_commit():
@@ -86,46 +74,138 @@ def git_commit():
         return None
 
 
+def run(name, factory, seeds, checks, constrained, executor=None, plant=None, horizon_length=None, keep=False):
+    """One study: its summary (JSON-ready) with success counting the limits and the ground."""
+    started = time.perf_counter()
+    res = study.robustness_study(factory, seeds, checks, executor=executor, plant=plant,
+                                 horizon_length=horizon_length, keep_trajectories=keep)
+    wall = time.perf_counter() - started
+    inside = (res.u_min >= LIMITS["u_min"]) & (res.u_max <= LIMITS["u_max"])
+    above = res.lowest_altitude >= FLOOR
+    success = res.success & inside & above if constrained else res.success
+    summary = res.summary()
+    summary.update({
+        "wall_s": wall, "constrained": constrained,
+        "success_rate": float(np.mean(success)), "checks_rate": res.success_rate,
+        "thrust_inside_rate": float(np.mean(inside)), "above_floor_rate": float(np.mean(above)),
+        "failed_seeds": [int(s) for s, ok in zip(seeds, success) if not ok],
+        "per_seed": {"success": success.tolist(), "lowest_altitude_m": np.round(res.lowest_altitude, 5).tolist(),
+                     "thrust_min_N": np.round(res.u_min, 5).tolist(), "thrust_max_N": np.round(res.u_max, 5).tolist(),
+                     "errors": {c: {k: np.round(v, 6).tolist() for k, v in e.items()} for c, e in res.errors.items()}},
+        "call_ms_histogram": {"bins": CALL_BINS_MS.tolist(),
+                              "counts": np.histogram(np.minimum(1e3 * res.step_times.ravel(), CALL_BINS_MS[-1]),
+                                                     CALL_BINS_MS)[0].tolist()},
+    })
+    ms = summary["ms_per_call"]
+    print(f"{name:44s} {100 * summary['success_rate']:5.0f}% {100 * summary['checks_rate']:5.0f}% "
+          f"{summary['lowest_altitude_m']['min']:8.3f} {ms['p50']:6.2f} {ms['p99']:6.2f} {ms['max']:6.2f} "
+          f"{wall:7.1f}", flush=True)
+    return res, summary
+
+
+def oracle(cost, res, checks, seeds):
+    """For every failed run: could the bounded optimum from the state after the last push have met its check?"""
+    verdicts = {}
+    for seed, (t, z, u), ok in zip(seeds, res.trajectories, res.success):
+        if ok:
+            continue
+        failed = [c for c in checks if not _passes(c, z)]
+        check = failed[-1] if failed else checks[-1]
+        start = (check.step - 1) // 100 * 100 + 1  # the state right after the last push before the check
+        window = cost.window(start, cost.horizon_length)
+        Q = window.Q.copy()
+        Q[check.step - start] *= 1000.0
+        heavy = ilqr.QuadraticCost(window.z_ref, Q, window.u_ref, window.R)
+        best = ilqr.solve(z[:, start], ilqr.hover_guess(window.horizon_length), heavy, z_min=GROUND, **LIMITS)
+        verdicts[int(seed)] = {"check": check.name, "from_step": int(start), "reachable": bool(_passes(
+            check._replace(step=check.step - start), best.z)), "converged": bool(best.converged)}
+    return verdicts
+
+
+def _passes(check, z):
+    zn = z[:, check.step]
+    ok = np.hypot(zn[0] - check.target[0], zn[2] - check.target[2]) <= check.position_tol
+    ok = ok and abs(zn[4] - check.target[4]) <= check.angle_tol
+    if check.velocity_tol is not None:
+        ok = ok and np.abs(zn[1::2] - check.target[1::2]).max() <= check.velocity_tol
+    return bool(ok)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=100, help="seeds 0..S-1 (default 100)")
-    parser.add_argument("--skip-bounded", action="store_true", help="leave out the 0 <= u <= 10 N controllers")
+    parser.add_argument("--workers", type=int, default=2, help="processes for the non-real-time studies")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
     args = parser.parse_args(argv)
     seeds = list(range(args.seeds))
-
     cost = ilqr.flip_cost()
-    checks = ilqr.task_checks(cost)
-    solves, plans = {}, {}
-    plans["unbounded"], solves["flip_unbounded"] = timed_solve(cost)
-    print(f"flip, unbounded: J = {solves['flip_unbounded']['J']:.2f} in {solves['flip_unbounded']['wall_s']:.2f} s "
-          f"({solves['flip_unbounded']['iterations']} iterations, {solves['flip_unbounded']['method']})", flush=True)
-    if not args.skip_bounded:
-        plans["bounded"], solves["flip_bounded"] = timed_solve(cost, u_min=BOUNDS[0], u_max=BOUNDS[1])
-        print(f"flip, {BOUNDS[0]:g} <= u <= {BOUNDS[1]:g} N: J = {solves['flip_bounded']['J']:.2f} in "
-              f"{solves['flip_bounded']['wall_s']:.2f} s ({solves['flip_bounded']['iterations']} iterations, "
-              f"{solves['flip_bounded']['reason']})", flush=True)
+    checks = study.task_checks(cost)
+    constrained = dict(LIMITS, z_min=GROUND)
 
-    controllers = {}
-    for key, plan in plans.items():
-        bounds = {} if key == "unbounded" else {"u_min": BOUNDS[0], "u_max": BOUNDS[1]}
-        suffix = "" if key == "unbounded" else f", {BOUNDS[0]:g} <= u <= {BOUNDS[1]:g} N"
-        controllers["fixed-gain" + suffix] = (lambda plan=plan: plan.policy)
-        controllers["MPC" + suffix] = (lambda plan=plan, bounds=bounds:
-                                       ilqr.mpc_controller(cost, u_init=plan.u, **MPC_SETTINGS, **bounds))
+    offline = {}
 
-    results = {}
-    print(f"\n{len(seeds)} seeds, flip with disturbance\n" + HEADER, flush=True)
-    for name, make in controllers.items():
+    def timed(label, fn):
         started = time.perf_counter()
-        study = ilqr.robustness_study(make, seeds, checks)
-        summary = study.summary()
-        summary["wall_s"] = time.perf_counter() - started
-        summary["per_seed"] = {"success": study.success.tolist(),
-                               "errors": {name: {metric: np.round(values, 6).tolist() for metric, values in errs.items()}
-                                          for name, errs in study.errors.items()}}
-        results[name] = summary
-        print(row(name, summary), flush=True)
+        out = fn()
+        offline[label] = time.perf_counter() - started
+        return out
+
+    free_plan = timed("free plan (ilqr.solve)", lambda: ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost))
+    bounded_plan = timed("bounded plan (ilqr.solve, 0 <= u <= 10)",
+                         lambda: ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, **LIMITS))
+    reference = timed("real-time reference (mpc.reference_plan, limits + ground)",
+                      lambda: mpc.reference_plan(cost, **constrained))
+    free_reference = timed("real-time reference, no constraints", lambda: mpc.reference_plan(cost))
+    model_2025 = quadrotor.model(**COURSE_2025)
+    cost_2025 = ilqr.flip_cost(model_2025)
+    reference_2025 = timed("real-time reference, 2025 robot",
+                           lambda: mpc.reference_plan(cost_2025, model=model_2025, **constrained))
+    for label, seconds in offline.items():
+        print(f"offline: {label}: {seconds:.2f} s", flush=True)
+    print(f"reference plan: J = {reference.plan.cost:.3f} ({reference.plan.iterations} iterations), "
+          f"thrust {reference.u.min():.2f}..{reference.u.max():.2f} N", flush=True)
+
+    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, **constrained)
+    print(f"\n{len(seeds)} seeds\n{'controller':44s} {'succ':>6} {'checks':>6} {'lowest':>8} {'p50':>6} {'p99':>6} "
+          f"{'max':>6} {'wall s':>7}\n{'':44s} {'':>6} {'':>6} {'[m]':>8} {'[ms per call]':>20}", flush=True)
+    results, studies = {}, {}
+    studies["real-time MPC"], results["real-time MPC"] = run(
+        "real-time MPC, 0 <= u <= 10 N, y >= 0", realtime, seeds, checks, True, keep=True)
+    _, results["real-time MPC, heavier plant"] = run(
+        "real-time MPC, plant +10% mass, +20% inertia", realtime, seeds, checks, True,
+        plant=quadrotor.model(**HEAVY))
+    _, results["real-time MPC, no constraints"] = run(
+        "real-time MPC, no constraints", functools.partial(mpc.mpc_controller, cost, reference=free_reference),
+        seeds, checks, False)
+    _, results["real-time MPC, 2025 robot"] = run(
+        "real-time MPC, 2025 robot (dt = 0.04 s)",
+        functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
+                          **constrained),
+        seeds, study.task_checks(cost_2025), True, plant=model_2025, horizon_length=cost_2025.horizon_length)
+
+    with ProcessPoolExecutor(args.workers) as pool:
+        pooled, summary = run(f"real-time MPC again, on {args.workers} processes", realtime, seeds, checks, True,
+                              executor=pool)
+        same = all(np.array_equal(studies["real-time MPC"].errors[c][k], pooled.errors[c][k])
+                   for c in pooled.errors for k in pooled.errors[c])
+        speedup = {"serial_s": results["real-time MPC"]["wall_s"], "pool_s": summary["wall_s"],
+                   "workers": args.workers, "speedup": results["real-time MPC"]["wall_s"] / summary["wall_s"],
+                   "identical_results": bool(same)}
+        print(f"process pool: {speedup['serial_s']:.1f} s serial, {speedup['pool_s']:.1f} s on "
+              f"{args.workers} processes ({speedup['speedup']:.2f}x), identical results: {same}", flush=True)
+        for name, factory, bounds in (
+                ("fixed-gain", study.policy_factory(free_plan), False),
+                ("re-planning MPC", functools.partial(mpc.replanning_controller, cost, replan_every=10,
+                                                      u_init=free_plan.u), False),
+                ("fixed-gain, 0 <= u <= 10 N", study.policy_factory(bounded_plan), True),
+                ("re-planning MPC, 0 <= u <= 10 N", functools.partial(
+                    mpc.replanning_controller, cost, replan_every=10, u_init=bounded_plan.u, **LIMITS), True)):
+            _, results[name] = run(name, factory, seeds, checks, bounds, executor=pool)
+
+    verdicts = oracle(cost, studies["real-time MPC"], checks, seeds)
+    unreachable = sum(not v["reachable"] for v in verdicts.values())
+    print(f"oracle: of {len(verdicts)} failed nominal real-time runs, {unreachable} could not have met the failed "
+          "check from the state after the last push (bounded optimum, check weight x1000)", flush=True)
 
     report = {
         "generated_by": "benchmarks/robustness.py",
@@ -137,13 +217,19 @@ def main(argv=None):
         "seeds": [seeds[0], seeds[-1]],
         "checks": [{"name": c.name, "step": c.step, "target": c.target.tolist(), "position_tol_m": c.position_tol,
                     "angle_tol_rad": c.angle_tol, "velocity_tol": c.velocity_tol} for c in checks],
-        "mpc_settings": MPC_SETTINGS,
-        "bounds_N": list(BOUNDS),
-        "offline_solves": solves,
+        "limits_N": [LIMITS["u_min"], LIMITS["u_max"]], "floor_m": FLOOR,
+        "heavier_plant": HEAVY, "course_2025": COURSE_2025,
+        "offline_s": offline,
+        "reference": {"J": reference.plan.cost, "iterations": reference.plan.iterations,
+                      "thrust_range_N": [float(reference.u.min()), float(reference.u.max())]},
+        "process_pool": speedup,
+        "oracle": {"failed": len(verdicts), "unreachable": unreachable, "per_seed": verdicts},
         "controllers": results,
-        "notes": "per_seed lists follow the seeds in order; errors: position = distance in (x, y) [m], angle = |theta - theta_target| [rad], velocity = "
-                 "largest of |vx|, |vy| [m/s], |omega| [rad/s]; ms per step = total controller time / control "
-                 "steps; worst = slowest single call; the offline plan is not included in either.",
+        "notes": "success of a constrained controller = the checks pass, every thrust in 0..10 N and the lowest "
+                 "altitude >= -0.05 m; checks_rate = the checks alone; per_seed lists follow the seeds; "
+                 "ms_per_call = p50/p99/max over every call of every run (real-time controllers serially, the "
+                 "others on the process pool); call_ms_histogram: counts per bin in ms (the last bin holds "
+                 "everything slower).",
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
