@@ -41,10 +41,10 @@ def fly(controller, seed=None, plant=COARSE, z0=None, steps=250):
 
 
 def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
-    # margin 0: the reference solves the controller's own (barrier) problem, so by the principle of
+    # reserve 0: the reference solves the controller's own (barrier) problem, so by the principle of
     # optimality a Newton step on any window of it, ended by the reference's cost-to-go, stays put
     cost = ilqr.flip_cost(COARSE)
-    ref = mpc.reference_plan(cost, model=COARSE, margin=0.0, **LIMITS)
+    ref = mpc.reference_plan(cost, model=COARSE, reserve=0.0, **LIMITS)
     ctrl = make(cost, ref, horizon=20)
     for i in (0, 60, 124, 200, 240):
         stop = min(i + 20, 250)
@@ -58,7 +58,7 @@ def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
 
 def test_without_pushes_the_controller_flies_its_reference():
     cost = ilqr.flip_cost(COARSE)
-    ref = mpc.reference_plan(cost, model=COARSE, margin=0.0, **LIMITS)
+    ref = mpc.reference_plan(cost, model=COARSE, reserve=0.0, **LIMITS)
     t, z, u = fly(make(cost, ref))
     np.testing.assert_allclose(z, ref.z.T, atol=1e-5)
     np.testing.assert_allclose(u, ref.u.T, atol=1e-5)
@@ -101,7 +101,7 @@ def test_runs_are_reproducible_by_seed(coarse_flip):
 def test_the_controllers_model_is_the_one_it_plans_with():
     heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
     cost = ilqr.flip_cost(heavy)
-    ref = mpc.reference_plan(cost, model=heavy, margin=0.0, **LIMITS)
+    ref = mpc.reference_plan(cost, model=heavy, reserve=0.0, **LIMITS)
     # the reference is a rollout of the heavy robot (a hand-written Euler step with its parameters)
     z = np.zeros(6)
     for n in range(250):
@@ -115,7 +115,7 @@ def test_the_controllers_model_is_the_one_it_plans_with():
     t, z_heavy, _ = quadrotor.simulate(np.zeros(6), mpc.mpc_controller(cost, reference=ref, model=heavy, **LIMITS),
                                       250, plant=heavy)
     np.testing.assert_allclose(z_heavy, ref.z.T, atol=1e-5)
-    light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, margin=0.0, **LIMITS)
+    light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, reserve=0.0, **LIMITS)
     t, z_light, _ = quadrotor.simulate(np.zeros(6), make(ilqr.flip_cost(COARSE), light_ref), 250, plant=heavy)
     assert np.abs(z_light - ref.z.T).max() > 1e-2
 
@@ -168,3 +168,23 @@ def test_bad_calls_are_named(coarse_flip):
             ctrl(np.zeros(6), i)
     with pytest.raises(ValueError, match="^z "):
         ctrl(np.zeros(5), 0)
+
+
+def test_the_model_error_estimate_recovers_a_heavier_plant(coarse_flip):
+    cost, ref = coarse_flip
+    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
+    runs = {}
+    for gain in (0.0, 0.5):
+        ctrl = make(cost, ref, estimator=gain)
+        runs[gain] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
+    # the plant turns u into the thrust the model gives for about u / 1.1: the estimated control error
+    # is negative, about 9 % of the thrust on both rotors
+    ctrl, (t, z, u) = runs[0.5]
+    ratio = ctrl.offset / u[:, -1]
+    assert np.all(ratio < -0.03) and np.all(ratio > -0.2), ratio
+    # and the waypoint (1.5 m, 3 m, pi) at t = 5 s, which the heavier robot reaches late without it, is met
+    waypoint = {g: runs[g][1][1][[0, 2, 4], 125] - [1.5, 3.0, np.pi] for g in runs}
+    assert np.hypot(*waypoint[0.5][:2]) < 0.6 * np.hypot(*waypoint[0.0][:2]), waypoint
+    assert abs(waypoint[0.5][2]) < 0.5 * abs(waypoint[0.0][2]), waypoint
+    assert cost.total(runs[0.5][1][1], runs[0.5][1][2]) < cost.total(runs[0.0][1][1], runs[0.0][1][2])
+    assert np.all(runs[0.0][0].offset == 0.0)
