@@ -33,41 +33,35 @@ The Hessian of the dynamics is dropped (Gauss-Newton), as in the course: it
 keeps ``Quu`` positive definite far from the optimum, but it leaves a slow,
 linear tail (174 iterations on the flip from the hover guess).
 
-Two step computations, one problem (``method``):
+Two methods, one problem (``method``):
 
-* ``method="ilqr"``: the algorithm above, the course's, from the rollout of ``u_init``.
-* ``method="sqp"``: Newton's method on the same problem by multiple shooting
-  (:func:`_sqp`): states and controls are both unknowns, started from
-  states interpolated through the cost's waypoints (:func:`state_guess`)
-  with the dynamics as equality constraints whose gaps close as it goes;
-  the Hessian is that of the Lagrangian (the cost's plus the dynamics'
-  curvature, ``quadrotor.second_order_terms``, weighted by the multipliers);
-  each step is one banded Cholesky solve over the whole horizon
-  (:mod:`kkt`), vectorized, instead of a per-step Python loop.  Quadratic
-  convergence near the optimum: 17 iterations on the flip, 7 on the vertical
-  pose, each about 4 ms at N = 1000.
-* ``method="auto"`` (default): ``"sqp"`` without bounds when the model provides the
-  batch step and second derivatives, else ``"ilqr"``.
+* ``method="ilqr"``: the algorithm above, the course's, from the rollout of
+  ``u_init``; control bounds (``u_min``, ``u_max``) as in control-limited DDP
+  (Tassa, Mansard & Todorov 2014: a box QP for ``k_n`` per backward step, the
+  rows of ``K_n`` of clamped controls zeroed, a clamping forward pass); no
+  state bounds.
+* ``method="sqp"``: multiple shooting (:mod:`sqp`): states and controls are
+  all unknowns, started from states interpolated through the cost's waypoints
+  (:func:`state_guess`), the dynamics equality constraints whose gaps close
+  as it goes, the exact Hessian of the Lagrangian, bounds on controls and
+  states by a primal-dual interior point; each iteration is one banded
+  Cholesky factorization over the whole horizon (:mod:`kkt`), vectorized,
+  instead of a per-step Python loop, and bounds only add its diagonal.
+* ``method="auto"`` (default): ``"sqp"`` when the model provides the batch step
+  and second derivatives, else ``"ilqr"``.
 
-Why this default: on this problem the exact Hessian only pays off together
-with multiple shooting from a guess through the waypoints (single-shooting DDP
-with the exact Hessian from hover took more iterations than Gauss-Newton), and
-a Riccati pass written as a Python loop costs ~12 ms at N = 1000, three times a
-whole banded Newton step.  Both methods share the cost, its derivatives, the model,
-the line-search schedule (alpha from 1, halved, >= 0.01), the stopping rules
-(relative ``tolerance`` on the cost change or the predicted change) and the
-result: ``z`` is the rollout of ``u`` and ``K, k`` come from one Riccati pass
-of :func:`lqr.finite_horizon_lqr` around it, so ``policy`` is the same.
+Why this default: on this problem the exact Hessian pays off together with
+multiple shooting from a guess through the waypoints (14 iterations on the
+flip where the course's iLQR needs 174), a Riccati pass written as a Python
+loop costs ~10 ms at N = 1000, more than a whole banded Newton step, and the
+interior point handles state bounds (the ground), which a Riccati pass cannot.
+Both methods share the cost, its derivatives, the model, the result and the
+gains: ``z`` is the rollout of ``u`` and ``K, k`` come from one Riccati pass of
+:func:`lqr.finite_horizon_lqr` around it, so ``policy`` behaves the same.
 
-Control bounds (``u_min``, ``u_max``) are handled as in control-limited DDP
-(Tassa, Mansard & Todorov 2014): each backward step solves a small box QP for
-``k_n`` by projected Newton, the rows of ``K_n`` of clamped controls are set
-to zero, and the forward pass clamps.
-
-Receding-horizon control (:func:`mpc_controller`) re-solves windows of the
-cost (:meth:`QuadraticCost.window`) with a few iLQR iterations, warm-started
-from the shifted previous plan; :func:`robustness_study` runs any controller
-over disturbance seeds and reports success rates and error statistics.
+Receding-horizon control (:mod:`mpc`: ``ilqr.mpc_controller``) and the
+robustness study (:mod:`study`: ``ilqr.robustness_study``, ``ilqr.task_checks``)
+live in their own modules; their names are re-exported here.
 
 Sign convention: ``u = u_n + K_n (z - z_n)`` around the solution (``policy``).
 """
@@ -86,8 +80,9 @@ from tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose
 
 # Receding-horizon control and the robustness study import this module (they call
 # solve), so their names are re-exported lazily, on first access.
-_LAZY = {"mpc": ("mpc_controller", "MPCController", "shift_controls", "_closed_loop_guess"),
-         "study": ("robustness_study", "RobustnessResult", "SuccessCheck", "task_checks")}
+_LAZY = {"mpc": ("mpc_controller", "MPCController", "shift_controls", "_closed_loop_guess", "replanning_controller",
+                 "reference_plan"),
+         "study": ("robustness_study", "RobustnessResult", "SuccessCheck", "task_checks", "policy_factory")}
 
 
 def __getattr__(name):

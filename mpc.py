@@ -1,4 +1,32 @@
-"""Receding-horizon (MPC) control of the planar quadrotor."""
+"""Receding-horizon (MPC) control of the planar quadrotor, inside its limits and in real time.
+
+Two controllers ``controller(z, i) -> u`` for :func:`quadrotor.simulate`:
+
+* :func:`mpc_controller` (the default): **real-time iteration** (Diehl, Bock &
+  Schloeder 2005) on a fixed window of ``H`` steps.  Each call shifts the
+  previous window solution by the elapsed steps, puts the measured state in
+  front and takes one Newton step of the window problem
+
+      minimize   sum_{n=i}^{i+H-1} l_n(z_n, u_n) + V_{i+H}(z_{i+H})
+                 - mu sum log(u - u_min) - mu sum log(u_max - u)        (hard thrust limits)
+                 + w sum B(z - z_min) + w sum B(z_max - z)               (soft state bounds)
+      subject to z_{n+1} = F(z_n, u_n + d),   z_i measured,
+
+  where ``l_n`` is the task's running cost, ``V`` the offline plan's cost-to-go
+  (one Riccati pass; the task's own terminal cost once the window reaches N),
+  ``B`` the relaxed log barrier (finite everywhere, so a bound crossed by a push
+  never makes the problem infeasible) and ``d`` the estimated control error of
+  the plant (offset-free MPC).  The step is one banded solve of the
+  Gauss-Newton KKT system (:mod:`kkt`), shortened only by the fraction-to-
+  boundary rule, so every call costs about the same.  The offline part,
+  :func:`reference_plan`, solves the task with the bounds as hard constraints
+  (:func:`ilqr.solve`, keeping a reserve of thrust) and then the same barrier
+  problem over the whole horizon.
+* :func:`replanning_controller`: the previous controller, re-planning by iLQR
+  every few steps (not real-time: a re-plan costs tens of milliseconds).
+
+Sign convention of the fallback law: ``u = u_n + K_n (z - z_n)`` around the reference.
+"""
 from __future__ import annotations
 
 import time
