@@ -288,7 +288,9 @@ def interior_point(problem, Z, U, max_iterations):
         alpha_du = min(_largest_step(zl, dzl, tau), _largest_step(zu, dzu, tau))
 
         phi = barrier(x, J)
-        slope = float(g_bar @ dx)  # directional derivative of phi
+        # directional derivative of phi (elementwise: a BLAS dot of this length may start threads,
+        # which on a busy machine wait for a core longer than the whole iteration takes)
+        slope = float(np.sum(g_bar * dx))
         # the filter's objective measure: the barrier Lagrangian phi + lam'c (see the module docstring)
         phi += float(np.sum(lam * c))
         slope += float(np.sum((dlam - lam) * c))

@@ -285,3 +285,40 @@ def test_stretched_flip_converges(N):
     assert res.iterations < 100
     target = cost.z_ref[:, N]
     assert np.hypot(res.z[0, N] - target[0], res.z[2, N] - target[2]) < 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known failure: from the state guess the iterates jam against y >= 0 "
+                   "(fraction-to-boundary steps ~1e-4) and the restoration cannot leave; see README Performance")
+def test_constrained_stretched_flip_8000_converges():
+    N = 8000
+    cost = stretched_flip(N)
+    res = ilqr.solve(Z0, ilqr.hover_guess(N), cost, u_min=0.0, u_max=10.0, z_min=GROUND)
+    assert res.converged, res.reason
+    assert res.cost <= 26277.793284 * (1 + 1e-6)  # IPOPT from the state guess (273-812 iterations)
+
+
+def benchmark_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "benchmark.py"
+    spec = importlib.util.spec_from_file_location("benchmark_under_test", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum():
+    verdict = benchmark_module().verdict
+    # (J, iterations, converged, violation, median seconds)
+    rows = {"ours": (100.0, 10, True, 0.0, 0.5),
+            "ipopt hover, monotone": (150.0, 20, True, 0.0, 0.2),        # fastest, worse local optimum
+            "ipopt state, monotone": (100.0 - 1e-5, 30, True, 0.0, 1.0),  # the best J
+            "ipopt state, adaptive": (100.0 + 1e-5, 25, True, 0.0, 0.8),  # same optimum within 1e-6
+            "ipopt hover, adaptive": (50.0, 5, False, 0.0, 0.1)}          # not converged: no peer
+    fair, ratio, fastest, ratio_fastest, gap = verdict(rows)
+    assert fair == "ipopt state, adaptive" and ratio == pytest.approx(0.5 / 0.8)
+    assert fastest == "ipopt hover, monotone" and ratio_fastest == pytest.approx(0.5 / 0.2)
+    assert gap == pytest.approx(1e-5 / (100.0 - 1e-5))
+    assert verdict({"ours": (1.0, 1, True, 0.0, 1.0)})[0] is None

@@ -63,6 +63,42 @@ def test_banded_kkt_matches_dense_kkt(seed):
     assert dz.shape == (N + 1, n) and du.shape == (N, m)
 
 
+def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal():
+    # A coarse eps makes the first solve visibly wrong; each refinement sweep on the exact KKT
+    # system (with the bounds' diagonal D and delta I) must shrink the error towards the dense solve.
+    rng = np.random.default_rng(11)
+    N, n, m = 5, 3, 2
+    H, J, g, c = random_stage_problem(rng, N, n, m)
+    system = kkt.BandedKKT(N, n, m, eps=1e-2)
+    D = rng.uniform(0.0, 3.0, system.size)
+    system.set_problem(H, J, D)
+    system.factorize(0.2)
+    keep = system.size - n
+    # the dense KKT system with H, D and delta I, dz_0 eliminated
+    Hd = np.zeros((system.size, system.size))
+    stride, width = n + m, 2 * n + m
+    for i in range(N):
+        idx = np.arange(i * stride, i * stride + width)
+        Hd[np.ix_(idx, idx)] += H[i]
+    Hd += np.diag(D) + 0.2 * np.eye(system.size)
+    Cd = np.zeros((N * n, system.size))
+    for i in range(N):
+        Cd[i * n:(i + 1) * n, i * stride:i * stride + width] = J[i]
+    idx = np.arange(n, system.size)
+    K = np.block([[Hd[np.ix_(idx, idx)], Cd[:, idx].T], [Cd[:, idx], np.zeros((N * n, N * n))]])
+    sol = np.linalg.solve(K, np.concatenate([-system.assemble(g)[idx], -c.ravel()]))
+    w_ref = np.zeros(system.size)
+    w_ref[idx] = sol[:keep]
+    lam_ref = sol[keep:].reshape(N, n)
+    errors = []
+    for sweeps in range(9):
+        w, lam = system.step(system.assemble(g), c, refinements=sweeps)
+        errors.append(max(np.abs(w - w_ref).max(), np.abs(lam - lam_ref).max()))
+    assert errors[0] > 1e-4  # the regularized solve alone is off by O(eps)
+    assert all(b < 0.1 * a for a, b in zip(errors, errors[1:]) if a > 1e-11)
+    assert errors[-1] < 1e-9
+
+
 def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
     # H indefinite in the full space but positive on the null space of C: still a minimum.
     N, n, m = 1, 1, 1
