@@ -9,7 +9,12 @@ trajectory ``u`` is ``(2, N)``, times ``t`` are ``(N+1,)`` in s.
   :func:`settle_time`, :func:`reference_mismatch`, :func:`quadratic_model_error`;
 * tables (a :class:`Table` prints as aligned text): :func:`compare_hover_weights`
   (Part 2), :func:`circle_linearization`, :func:`tracking_table`,
-  :func:`seed_study` (Part 3), :func:`replay_table`, :func:`solver_table` (Part 4);
+  :func:`seed_study` (Part 3), :func:`replay_table`, :func:`solver_table` (Part 4),
+  :func:`constrained_plans_table`, :func:`flight_table`, :func:`study_table`,
+  :func:`live_check_table`, :func:`stored_study_summary` (Part 5, with
+  :func:`check_errors` and :func:`call_time_statistics`);
+* Part 5 figures: :func:`plot_paths`, :func:`plot_thrusts` (the study's figure is
+  ``study.plot_study``);
 * figures: :func:`figure_description` and :func:`enable_figure_alt_text`
   (alternative text of the figures in the HTML report, see ``html_report``).
 """
@@ -420,3 +425,315 @@ def enable_figure_alt_text(shell=None):
     draw_with_alt._adds_alt_text = True
     png.for_type(Figure, draw_with_alt)
     return True
+
+
+# --------------------------------------------------------------------------- Part 5
+def call_time_statistics(call_times):
+    """Median, 99th percentile and largest of a controller's call times, in ms.
+
+    Parameters
+    ----------
+    call_times : sequence of float
+        Seconds per call (e.g. ``controller.call_times`` of ``mpc.mpc_controller``).
+
+    Returns
+    -------
+    dict
+        ``p50``, ``p99``, ``max`` [ms] (numpy's default linear interpolation).
+
+    Raises
+    ------
+    ValueError
+        No call times.
+    """
+    ms = 1e3 * np.asarray(call_times, dtype=float).ravel()
+    if ms.size == 0:
+        raise ValueError("call_times is empty: the controller was never called")
+    p50, p99 = np.percentile(ms, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(ms.max())}
+
+
+def check_errors(z, check):
+    """How far a run is from one success check, with the rule of ``study.robustness_study``.
+
+    Parameters
+    ----------
+    z : (6, N+1) array
+        States of the run.
+    check : study.SuccessCheck
+        ``step``, ``target``, ``position_tol``, ``angle_tol``, ``velocity_tol`` (None: not checked).
+
+    Returns
+    -------
+    dict
+        ``position`` [m], ``angle`` [rad], ``velocity`` (largest of the three velocity errors,
+        m/s or rad/s; NaN when not checked) and ``passed`` (bool).
+    """
+    zn = np.asarray(z, dtype=float)[:, check.step]
+    target = np.asarray(check.target, dtype=float)
+    position = float(np.hypot(zn[0] - target[0], zn[2] - target[2]))
+    angle = float(abs(zn[4] - target[4]))
+    passed = position <= check.position_tol and angle <= check.angle_tol
+    velocity = float("nan")
+    if check.velocity_tol is not None:
+        velocity = float(np.abs(zn[1::2] - target[1::2]).max())
+        passed = passed and velocity <= check.velocity_tol
+    return {"position": position, "angle": angle, "velocity": velocity, "passed": bool(passed)}
+
+
+def constrained_plans_table(results):
+    """Part 5: offline solves of one task with different bounds, side by side.
+
+    Parameters
+    ----------
+    results : dict
+        ``label -> ILQRResult`` (``ilqr.solve``).
+
+    Returns
+    -------
+    Table
+        Per solve: J, iterations, solve time [s], the smallest and largest thrust [N] and the
+        lowest altitude ``min y`` [m] of the returned trajectory (its rollout).
+    """
+    table = Table([Column("label", "bounds", 26), Column("J", "J", 10, ".3f"),
+                   Column("iterations", "iterations", 10, "d"), Column("time", "time [s]", 8, ".2f"),
+                   Column("u_min", "u min [N]", 9, ".2f"), Column("u_max", "u max [N]", 9, ".2f"),
+                   Column("lowest", "lowest y [m]", 12, ".3f")])
+    for label, res in results.items():
+        table.rows.append(dict(label=label, J=res.cost, iterations=res.iterations, time=res.solve_time,
+                               u_min=res.u.min(), u_max=res.u.max(), lowest=res.z[2].min()))
+    return table
+
+
+def flight_table(flights, checks):
+    """Part 5: closed-loop flights scored against a task's checks, with their per-call times.
+
+    Parameters
+    ----------
+    flights : dict
+        ``label -> (z (6, N+1), u (2, N), call_times)``; ``call_times`` in s, or None.
+    checks : list of study.SuccessCheck
+        E.g. ``study.task_checks(cost)``.
+
+    Returns
+    -------
+    Table
+        Per flight: for each check the position error [m] and whether it passed (and, where
+        the check has one, the largest velocity error), the lowest altitude [m], the thrust
+        range [N] and the p50/p99/max time per call [ms] (NaN without call times).
+    """
+    columns = [Column("label", "flight", 24)]
+    for c in checks:
+        columns.append(Column(f"{c.name}_pos", f"{c.name} pos [m]"[:18], max(12, len(c.name) + 8), ".3f"))
+        if c.velocity_tol is not None:
+            columns.append(Column(f"{c.name}_vel", "vel err", 7, ".3f"))
+        columns.append(Column(f"{c.name}_ok", "ok", 5, align=">"))
+    columns += [Column("lowest", "lowest y [m]", 12, ".3f"), Column("u_min", "u min [N]", 9, ".2f"),
+                Column("u_max", "u max [N]", 9, ".2f"), Column("p50", "p50 [ms]", 8, ".2f"),
+                Column("p99", "p99 [ms]", 8, ".2f"), Column("max", "max [ms]", 8, ".2f")]
+    table = Table(columns)
+    for label, (z, u, call_times) in flights.items():
+        row = dict(label=label, lowest=float(np.min(z[2])), u_min=float(np.min(u)), u_max=float(np.max(u)))
+        for c in checks:
+            e = check_errors(z, c)
+            row.update({f"{c.name}_pos": e["position"], f"{c.name}_vel": e["velocity"], f"{c.name}_ok": str(e["passed"])})
+        times = call_time_statistics(call_times) if call_times is not None and len(call_times) else \
+            dict.fromkeys(("p50", "p99", "max"), float("nan"))
+        row.update(times)
+        table.rows.append(row)
+    return table
+
+
+def study_table(report):
+    """Part 5: every controller of a stored robustness study (``docs/robustness.json``).
+
+    Parameters
+    ----------
+    report : dict
+        The JSON written by ``benchmarks/robustness.py``.
+
+    Returns
+    -------
+    Table
+        Per controller: whether it is constrained (``bounds``: thrust limits, and for the
+        real-time controllers the ground), success [%] (checks, thrust limits and floor for a constrained
+        controller; the checks alone otherwise), the checks alone [%], thrust inside the
+        limits [%], above the floor [%], the lowest altitude over the runs and its median [m]
+        and the p50/p99/max time per controller call [ms] over every call of every run.
+    """
+    floor, (lo, hi) = report["floor_m"], report["limits_N"]
+    table = Table([Column("name", "controller", 32), Column("constrained", "bounds", 6),
+                   Column("success", "success", 7, ".0%"),
+                   Column("checks", "checks", 6, ".0%"), Column("inside", f"{lo:g}..{hi:g} N", 8, ".0%"),
+                   Column("above", f"y>={floor:g}", 8, ".0%"), Column("lowest", "lowest y [m]", 12, ".3f"),
+                   Column("median", "median [m]", 10, ".3f"), Column("p50", "p50 [ms]", 8, ".3f"),
+                   Column("p99", "p99 [ms]", 8, ".2f"), Column("max", "max [ms]", 8, ".1f")],
+                  title=f"{report['seeds'][1] - report['seeds'][0] + 1} seeds "
+                        f"({report['seeds'][0]}..{report['seeds'][1]}); success of a constrained controller "
+                        f"needs the checks, every thrust in {lo:g}..{hi:g} N and y >= {floor:g} m")
+    for name, s in report["controllers"].items():
+        ms = s["ms_per_call"]
+        table.rows.append(dict(name=name, constrained="yes" if s.get("constrained") else "no",
+                               success=s["success_rate"], checks=s["checks_rate"], inside=s["thrust_inside_rate"],
+                               above=s["above_floor_rate"], lowest=s["lowest_altitude_m"]["min"],
+                               median=s["lowest_altitude_m"]["median"], p50=ms["p50"], p99=ms["p99"],
+                               max=ms["max"]))
+    return table
+
+
+def live_check_table(result, report, name, altitude_tol=1e-5):
+    """Part 5: a live re-run of some seeds against the stored per-seed values of controller ``name``.
+
+    Success is counted as in the stored study: the checks, and for a constrained
+    controller every thrust inside ``report["limits_N"]`` and the lowest altitude at or
+    above ``report["floor_m"]``.
+
+    Parameters
+    ----------
+    result : study.RobustnessResult
+        The live study (its seeds index the stored ``per_seed`` lists).
+    report : dict
+        The stored study (``docs/robustness.json``).
+    name : str
+        Controller of ``report["controllers"]``.
+    altitude_tol : float
+        Largest difference [m] of the lowest altitude that counts as the same (the JSON
+        stores it rounded to 5 decimals).
+
+    Returns
+    -------
+    Table
+        Per seed: success and lowest altitude, live and stored, ``match`` (``"yes"`` when both
+        agree) and this run's p50/p99/max time per call [ms].
+    """
+    stored = report["controllers"][name]
+    lo, hi = report["limits_N"]
+    success = np.asarray(result.success, dtype=bool)
+    if stored.get("constrained"):
+        success = success & (result.u_min >= lo) & (result.u_max <= hi) & (result.lowest_altitude >= report["floor_m"])
+    first = report["seeds"][0]
+    table = Table([Column("seed", "seed", 4, "d"), Column("success", "success", 7, align=">"),
+                   Column("stored_success", "stored", 6, align=">"), Column("lowest", "lowest y [m]", 12, ".5f"),
+                   Column("stored_lowest", "stored [m]", 10, ".5f"), Column("match", "match", 5, align=">"),
+                   Column("p50", "p50 [ms]", 8, ".3f"), Column("p99", "p99 [ms]", 8, ".3f"),
+                   Column("max", "max [ms]", 8, ".2f")],
+                  title=f"{name}: this run against docs/robustness.json (timings: this run)")
+    for k, seed in enumerate(result.seeds):
+        j = seed - first
+        ok_stored, low_stored = bool(stored["per_seed"]["success"][j]), stored["per_seed"]["lowest_altitude_m"][j]
+        low = float(result.lowest_altitude[k])
+        same = bool(success[k]) == ok_stored and abs(low - low_stored) <= altitude_tol
+        table.rows.append(dict(seed=seed, success=str(bool(success[k])), stored_success=str(ok_stored), lowest=low,
+                               stored_lowest=low_stored, match="yes" if same else "NO",
+                               **call_time_statistics(result.step_times[k])))
+    return table
+
+
+def stored_study_summary(report):
+    """Part 5: where a stored robustness study comes from and its process-pool and oracle results.
+
+    Parameters
+    ----------
+    report : dict
+        ``docs/robustness.json``.
+
+    Returns
+    -------
+    str
+        Lines: date, commit and machine; the offline times; the real-time reference plan;
+        the process pool's speed-up (and whether its results equal the serial ones); the
+        oracle's verdict on the failed runs of the nominal real-time controller.
+    """
+    m, pool, oracle, ref = report["machine"], report["process_pool"], report["oracle"], report["reference"]
+    lines = [f"docs/robustness.json: {report['date']}, commit {report['commit']}, {m['cpus']} CPUs, "
+             f"Python {m['python']}, numpy {m['numpy']}"]
+    lines += [f"  offline: {label}: {seconds:.2f} s" for label, seconds in report["offline_s"].items()]
+    lines.append(f"real-time reference plan: J = {ref['J']:.3f} ({ref['iterations']} iterations), thrust "
+                 f"{ref['thrust_range_N'][0]:.2f}..{ref['thrust_range_N'][1]:.2f} N")
+    lines.append(f"process pool: {pool['serial_s']:.1f} s serial, {pool['pool_s']:.1f} s on {pool['workers']} "
+                 f"processes: speed-up {pool['speedup']:.2f}x, identical results: {pool['identical_results']}")
+    reached = [int(s) for s, v in oracle["per_seed"].items() if v["reachable"]]
+    seeds = f" (seeds {reached})" if reached else ""
+    lines.append(f"oracle: {oracle['failed']} failed nominal real-time runs; from the state after the last push "
+                 f"before the failed check, the bounded optimum (that check weighted 1000-fold) misses it too in "
+                 f"{oracle['unreachable']}, meets it in {len(reached)}{seeds}")
+    return "\n".join(lines)
+
+
+def plot_paths(results, ground=0.0, waypoints=((1.5, 3.0), (3.0, 0.0)), title="flip: planned paths", fig=None):
+    """Part 5: the x-y paths of several plans or flights, with the ground line.
+
+    Parameters
+    ----------
+    results : dict
+        ``label -> ILQRResult`` or ``label -> z (6, N+1)``.
+    ground : float or None
+        Altitude of the ground [m] (drawn, the region below shaded); None: not drawn.
+    waypoints : sequence of (x, y)
+        Marked with stars.
+    title : str
+    fig : matplotlib.figure.Figure, optional
+        Drawn into (cleared).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Not registered with pyplot.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 4.4), layout="constrained") if fig is None else fig
+    fig.clear()
+    ax = fig.subplots()
+    for label, res in results.items():
+        z = np.asarray(getattr(res, "z", res), dtype=float)
+        ax.plot(z[0], z[2], label=f"{label} (lowest y {z[2].min():.2f} m)")
+    if waypoints:
+        w = np.asarray(waypoints, dtype=float)
+        ax.plot(w[:, 0], w[:, 1], "k*", ms=11, label="waypoints")
+    if ground is not None:
+        ax.axhline(ground, color="saddlebrown", lw=1.5, label=f"ground y = {ground:g} m")
+        ax.axhspan(ax.get_ylim()[0], ground, color="saddlebrown", alpha=0.12)
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=title, aspect="equal")
+    ax.legend(fontsize="small", loc="center left", bbox_to_anchor=(1.02, 0.5))
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+def plot_thrusts(results, dt=quadrotor.DELTA_T, limits=(0.0, 10.0), title="flip: planned thrusts", fig=None):
+    """Part 5: the thrust of each rotor against time for several plans, with the limits drawn.
+
+    Parameters
+    ----------
+    results : dict
+        ``label -> ILQRResult`` or ``label -> u (2, N)``.
+    dt : float
+        Time step [s].
+    limits : (float, float) or None
+        Thrust limits [N] drawn as dotted lines.
+    title : str
+    fig : matplotlib.figure.Figure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per rotor; not registered with pyplot.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 3.6), layout="constrained") if fig is None else fig
+    fig.clear()
+    axes = fig.subplots(1, 2, sharey=True)
+    for label, res in results.items():
+        u = np.asarray(getattr(res, "u", res), dtype=float)
+        t = np.arange(u.shape[1]) * dt
+        for j, ax in enumerate(axes):
+            ax.plot(t, u[j], lw=1.2, label=label)
+    for j, ax in enumerate(axes):
+        if limits is not None:
+            for k, bound in enumerate(limits):
+                ax.axhline(bound, color="k", lw=0.9, ls=":", label="thrust limits" if k == 0 else None)
+        ax.set(xlabel="time [s]", ylabel=f"u{j + 1} [N]", title=f"{title}: rotor {j + 1}")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize="small")
+    return fig

@@ -1,14 +1,23 @@
 """analysis: the notebook's metrics, tables and figure descriptions."""
 from __future__ import annotations
 
+import functools
+import io
+from types import SimpleNamespace
+
+import matplotlib
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-import analysis
-import ilqr
-import lqr
-import quadrotor
+matplotlib.use("Agg")  # before pyplot: the figures are drawn off screen
+import matplotlib.pyplot as plt  # noqa: E402
+
+import analysis  # noqa: E402
+import ilqr  # noqa: E402
+import lqr  # noqa: E402
+import quadrotor  # noqa: E402
+import study  # noqa: E402
 
 
 def test_rms_and_distances():
@@ -136,3 +145,134 @@ def test_enable_figure_alt_text_keeps_the_image_and_adds_metadata():
     assert data["image/png"] == b"PNG bytes"
     assert metadata["image/png"] == {"alt": "Figure: Plot: t, y against x"}
     assert analysis.enable_figure_alt_text() is False  # not in IPython
+
+
+# --------------------------------------------------------------------------- Part 5
+
+
+def fake_report():
+    """A stored study in the structure of benchmarks/robustness.py, two controllers, seeds 0..2."""
+    def controller(success, lowest, constrained, p50):
+        return {"success_rate": float(np.mean(success)), "checks_rate": 1.0, "constrained": constrained,
+                "thrust_inside_rate": 1.0 if constrained else 0.0, "above_floor_rate": float(np.mean(np.array(lowest) >= -0.05)),
+                "lowest_altitude_m": {"min": min(lowest), "median": float(np.median(lowest))},
+                "ms_per_call": {"p50": p50, "p99": 2 * p50, "max": 3 * p50}, "mean_ms_per_step": p50,
+                "per_seed": {"success": success, "lowest_altitude_m": lowest},
+                "call_ms_histogram": {"bins": [0.0, 1.0, 2.0, 20.0], "counts": [90, 9, 1]}}
+    return {"seeds": [0, 2], "floor_m": -0.05, "limits_N": [0.0, 10.0],
+            "date": "2026-01-01 00:00:00", "commit": "abc1234", "machine": {"cpus": 2, "python": "3.11", "numpy": "2.0"},
+            "offline_s": {"plan": 0.5}, "reference": {"J": 3431.0, "iterations": 36, "thrust_range_N": [0.9, 7.9]},
+            "process_pool": {"serial_s": 90.0, "pool_s": 50.0, "workers": 2, "speedup": 1.8, "identical_results": True},
+            "oracle": {"failed": 2, "unreachable": 1, "per_seed": {"1": {"reachable": False}, "2": {"reachable": True}}},
+            "controllers": {"real-time MPC": controller([True, False, False], [-0.004, 0.0, -0.002], True, 0.7),
+                            "fixed-gain": controller([True, True, False], [-0.5, -0.6, -0.7], False, 0.003)}}
+
+
+def test_call_time_statistics_in_ms():
+    stats = analysis.call_time_statistics([0.003, 0.001, 0.002])
+    assert stats["p50"] == pytest.approx(2.0) and stats["max"] == pytest.approx(3.0)
+    assert stats["p99"] == pytest.approx(2.98)  # linear interpolation: rank 0.99 * 2
+    with pytest.raises(ValueError, match="empty"):
+        analysis.call_time_statistics([])
+
+
+def test_check_errors_agree_with_the_robustness_study():
+    target = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    checks = [study.SuccessCheck("mid", 40, target, 0.05, 0.1), study.SuccessCheck("end", 80, target, 0.05, 0.1, 0.05)]
+    make = functools.partial(lqr.hover_controller, 1.0, 1.0)
+    res = study.robustness_study(make, [0, 1], checks, z0=target, keep_trajectories=True)
+    for k, (_, z, _) in enumerate(res.trajectories):
+        for c in checks:
+            e = analysis.check_errors(z, c)
+            assert e["position"] == pytest.approx(res.errors[c.name]["position"][k], rel=1e-12)
+            assert e["angle"] == pytest.approx(res.errors[c.name]["angle"][k], rel=1e-12)
+            assert e["passed"] == bool(res.passed[c.name][k])
+        assert np.isnan(analysis.check_errors(z, checks[0])["velocity"])
+    z = np.zeros((6, 3))
+    z[:, 2] = [3.0, 0.2, 4.0, 0.0, 0.05, 0.0]
+    e = analysis.check_errors(z, study.SuccessCheck("c", 2, np.zeros(6), 5.0, 0.1, 0.1))
+    assert (e["position"], e["velocity"], e["passed"]) == (5.0, 0.2, False)  # the velocity fails it
+
+
+def test_constrained_plans_table_reports_each_solve():
+    z = np.zeros((6, 4))
+    z[2] = [0.0, -0.8, 0.5, 0.0]
+    res = SimpleNamespace(cost=3333.8157, iterations=32, solve_time=0.37, u=np.array([[0.0, 1.0, 7.99], [2.0, 3, 4]]), z=z)
+    table = analysis.constrained_plans_table({"0 <= u <= 10 N": res})
+    row = table.rows[0]
+    assert (row["J"], row["u_min"], row["u_max"], row["lowest"]) == (3333.8157, 0.0, 7.99, -0.8)
+    line = str(table).splitlines()[1]
+    assert line.split()[-6:] == ["3333.816", "32", "0.37", "0.00", "7.99", "-0.800"]
+
+
+def test_flight_table_scores_the_checks_and_the_call_times():
+    z = np.zeros((6, 3))
+    z[2] = [0.0, -0.01, 0.0]
+    z[:, 2] += [3.0, 0.0, 0.02, 0.3, 6.28, 0.0]
+    checks = [study.SuccessCheck("final", 2, np.array([3.0, 0, 0, 0, 6.28, 0]), 0.1, 0.1, 0.1)]
+    table = analysis.flight_table({"live": (z, np.array([[0.5, 9.5], [1.0, 2.0]]), [0.001, 0.002, 0.004])}, checks)
+    row = table.rows[0]
+    assert row["final_pos"] == pytest.approx(0.02) and row["final_vel"] == pytest.approx(0.3)
+    assert row["final_ok"] == "False"  # 0.3 m/s > 0.1
+    assert (row["lowest"], row["u_min"], row["u_max"], row["max"]) == (-0.01, 0.5, 9.5, pytest.approx(4.0))
+    no_times = analysis.flight_table({"plan": (z, np.ones((2, 2)), None)}, checks).rows[0]
+    assert np.isnan(no_times["p50"])
+    assert "final pos [m]" in str(table).splitlines()[0]
+
+
+def test_study_table_lists_every_stored_controller():
+    report = fake_report()
+    table = analysis.study_table(report)
+    assert table.column("name") == list(report["controllers"])
+    assert table.column("constrained") == ["yes", "no"]
+    lines = str(table).splitlines()
+    assert lines[0].startswith("3 seeds (0..2)")
+    assert lines[2].split()[:5] == ["real-time", "MPC", "yes", "33%", "100%"]
+    assert lines[3].split()[-3:] == ["0.003", "0.01", "0.0"]
+
+
+def test_live_check_table_counts_the_limits_and_the_floor_like_the_stored_study():
+    report = fake_report()
+    live = SimpleNamespace(seeds=[0, 1, 2], success=np.array([True, True, False]), u_min=np.array([0.1, 0.1, 0.1]),
+                           u_max=np.array([9.0, 10.5, 9.0]), lowest_altitude=np.array([-0.004, 0.0, -0.0021]),
+                           step_times=np.full((3, 5), 0.001))
+    table = analysis.live_check_table(live, report, "real-time MPC")
+    # seed 1 passed its checks but left the thrust limits: a failure, as stored
+    assert table.column("success") == ["True", "False", "False"]
+    assert table.column("match") == ["yes", "yes", "NO"]  # seed 2: 0.1 mm lower than stored
+    assert table.rows[0]["p50"] == pytest.approx(1.0)
+    live.lowest_altitude = np.array([-0.5, -0.6, -0.7])
+    unconstrained = analysis.live_check_table(live, report, "fixed-gain")
+    assert unconstrained.column("success") == ["True", "True", "False"]  # no limits for an unconstrained one
+    assert unconstrained.column("match") == ["yes", "yes", "yes"]
+
+
+def test_stored_study_summary_quotes_the_pool_and_the_oracle():
+    text = analysis.stored_study_summary(fake_report())
+    assert "commit abc1234" in text and "speed-up 1.80x" in text and "identical results: True" in text
+    assert "2 failed nominal real-time runs" in text and "misses it too in 1, meets it in 1 (seeds [2])" in text
+
+
+def test_plot_paths_and_thrusts_draw_every_plan_with_the_ground_and_the_limits():
+    before = plt.get_fignums()
+    u = np.vstack([np.linspace(0, 10, 5), np.linspace(10, 0, 5)])
+    z = np.zeros((6, 6))
+    z[0], z[2] = np.arange(6.0), [0, -0.8, -0.2, 1, 2, 0]
+    plans = {"a": SimpleNamespace(z=z, u=u), "b": SimpleNamespace(z=z + 1.0, u=u + 1.0)}
+    fig = analysis.plot_paths(plans)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "x [m]" and ax.get_ylabel() == "y [m]" and ax.get_title()
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), z[2])
+    assert "lowest y -0.80 m" in ax.lines[0].get_label()
+    assert any(list(line.get_ydata()) == [0.0, 0.0] for line in ax.lines)  # the ground
+    fig.savefig(io.BytesIO(), format="png")
+    fig = analysis.plot_thrusts(plans, dt=0.5, limits=(0.0, 10.0))
+    assert len(fig.axes) == 2
+    for j, ax in enumerate(fig.axes):
+        np.testing.assert_array_equal(ax.lines[1].get_ydata(), u[j] + 1.0)
+        np.testing.assert_allclose(ax.lines[0].get_xdata(), 0.5 * np.arange(5))
+        assert sorted(line.get_ydata()[0] for line in ax.lines[2:]) == [0.0, 10.0]
+        assert ax.get_xlabel() == "time [s]" and ax.get_ylabel().endswith("[N]") and ax.get_title()
+    fig.savefig(io.BytesIO(), format="png")
+    assert plt.get_fignums() == before  # not registered with pyplot
+    plt.close("all")
