@@ -319,3 +319,100 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
                             None if None in replans else np.array(replans),
                             [run.trajectory for run in runs] if keep_trajectories else None,
                             np.array([run.lowest_altitude for run in runs]))
+
+
+# ---------------------------------------------------------------------------
+# the stored study as a figure
+# ---------------------------------------------------------------------------
+def _short(name):
+    """A controller's name on a few lines, for tick labels."""
+    return name.replace(", ", "\n")
+
+
+def plot_study(report, fig=None, realtime=None, period_ms=10.0):
+    """The stored robustness study (``docs/robustness.json``) in three panels.
+
+    (a) success per controller (bars; hatched: unconstrained controllers, whose
+    success is the checks alone); (b) the lowest altitude of every run of each
+    constrained controller (one dot per seed, a symmetric-log axis) against the
+    study's floor ``report["floor_m"]`` and the ground; (c) the distribution of
+    the per-call time of the real-time controllers: the share of calls slower
+    than ``t`` against ``t`` on log axes (from ``call_ms_histogram``, at the
+    bins' upper edges; its last bin holds every slower call) with the control
+    period drawn.
+
+    Parameters
+    ----------
+    report : dict
+        The JSON of ``benchmarks/robustness.py`` (``controllers[name]`` with
+        ``success_rate``, ``constrained``, ``per_seed["lowest_altitude_m"]``,
+        ``call_ms_histogram``; ``floor_m``).
+    fig : matplotlib.figure.Figure, optional
+        Drawn into (cleared); default a new one, not registered with pyplot.
+    realtime : list of str, optional
+        Controllers of panel (c); default those whose name starts with ``"real-time"``.
+    period_ms : float
+        The control period [ms] drawn in (c).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    ValueError
+        A report without controllers, or a ``realtime`` name it does not have.
+    """
+    from matplotlib.figure import Figure
+
+    controllers = report.get("controllers") or {}
+    if not controllers:
+        raise ValueError("report has no controllers")
+    names = list(controllers)
+    realtime = [n for n in names if n.startswith("real-time")] if realtime is None else list(realtime)
+    unknown = [n for n in realtime if n not in controllers]
+    if unknown:
+        raise ValueError(f"realtime names {unknown} are not controllers of the report ({names})")
+    fig = Figure(figsize=(14, 4.8), layout="constrained") if fig is None else fig
+    fig.clear()
+    ax_s, ax_y, ax_t = fig.subplots(1, 3, width_ratios=(1.2, 1.5, 1))
+    seeds = report["seeds"][1] - report["seeds"][0] + 1
+
+    rates = [100 * controllers[n]["success_rate"] for n in names]
+    colors = [f"C{k % 10}" for k in range(len(names))]
+    bars = ax_s.barh(range(len(names)), rates, color=colors,
+                     hatch=["" if controllers[n].get("constrained") else "//" for n in names])
+    ax_s.bar_label(bars, fmt="%.0f%%", fontsize="small", padding=2)
+    ax_s.set_yticks(range(len(names)), names, fontsize="small")
+    ax_s.invert_yaxis()
+    ax_s.set(xlabel="runs that succeed [%]", xlim=(0, 115),
+             title=f"(a) success, {seeds} seeds (hatched: unconstrained)")
+
+    constrained = [n for n in names if controllers[n].get("constrained")]
+    rng = np.random.default_rng(0)  # jitter only
+    for k, n in enumerate(constrained):
+        low = np.asarray(controllers[n]["per_seed"]["lowest_altitude_m"], dtype=float)
+        ax_y.plot(k + rng.uniform(-0.25, 0.25, low.size), low, "o", ms=3, color=colors[names.index(n)], alpha=0.6)
+    floor = report["floor_m"]
+    ax_y.axhline(floor, color="r", lw=1.0, ls="--", label=f"floor y = {floor:g} m")
+    ax_y.axhline(0.0, color="saddlebrown", lw=1.0, label="ground y = 0")
+    ax_y.set_yscale("symlog", linthresh=0.01)
+    ax_y.set_ylim(top=0.01)
+    ax_y.set_xticks(range(len(constrained)), [_short(n) for n in constrained], fontsize="x-small")
+    ax_y.set(ylabel="lowest altitude of the run [m] (symlog)", xlabel="constrained controller",
+             title="(b) lowest altitude per run")
+    ax_y.legend(fontsize="small")
+
+    for n in realtime:
+        hist = controllers[n]["call_ms_histogram"]
+        edges, counts = np.asarray(hist["bins"], dtype=float), np.asarray(hist["counts"], dtype=float)
+        slower = 100 * (1 - np.cumsum(counts) / counts.sum())  # share of calls above each bin's upper edge
+        shown = slower > 0
+        ax_t.step(edges[1:][shown], slower[shown], where="post", color=colors[names.index(n)], label=n)
+    ax_t.axvline(period_ms, color="k", lw=1.0, ls="--", label=f"control period {period_ms:g} ms")
+    ax_t.set(xscale="log", yscale="log", xlabel="time per controller call t [ms]", ylabel="calls slower than t [%]",
+             title="(c) time per call (real-time MPC)", xlim=(0.1, max(30.0, 2 * period_ms)))
+    ax_t.legend(fontsize="x-small")
+    for ax in (ax_s, ax_y, ax_t):
+        ax.grid(True, which="major", alpha=0.3)
+    return fig

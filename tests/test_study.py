@@ -261,3 +261,63 @@ def test_task_checks_of_a_task_on_another_grid():
     wp, final = ilqr.task_checks(tasks.flip_cost(m))
     assert (wp.step, final.step) == (125, 250)
     np.testing.assert_array_equal(wp.target[[0, 2, 4]], [1.5, 3.0, np.pi])
+
+
+# ---------------------------------------------------------------------------
+# the stored study as a figure
+# ---------------------------------------------------------------------------
+def stored_report():
+    """The structure of benchmarks/robustness.py's report: two constrained controllers and one without limits."""
+    def controller(success, lowest, constrained, counts):
+        return {"success_rate": float(np.mean(success)), "constrained": constrained,
+                "per_seed": {"success": success, "lowest_altitude_m": lowest},
+                "call_ms_histogram": {"bins": [0.0, 0.5, 1.0, 5.0, 20.0], "counts": counts}}
+    return {"seeds": [0, 3], "floor_m": -0.05,
+            "controllers": {
+                "real-time MPC": controller([True, True, True, False], [-0.01, 0.0, -0.02, -0.003], True, [50, 40, 10, 0]),
+                "real-time MPC, no constraints": controller([True] * 4, [-0.5, -1.0, -0.2, -0.3], False, [80, 20, 0, 0]),
+                "fixed-gain, 0 <= u <= 10 N": controller([False, True, False, False], [-1.6, -0.1, -0.9, -1.0], True,
+                                                         [100, 0, 0, 0])}}
+
+
+def test_plot_study_draws_success_altitudes_and_call_times():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    report = stored_report()
+    fig = study.plot_study(report)
+    assert plt.get_fignums() == before  # not registered with pyplot
+    ax_s, ax_y, ax_t = fig.axes
+    widths = [patch.get_width() for patch in ax_s.patches]
+    assert widths == pytest.approx([75.0, 100.0, 25.0])
+    assert [patch.get_hatch() or "" for patch in ax_s.patches] == ["", "//", ""]  # hatched: unconstrained
+    # (b): one dot per run of each constrained controller, the floor drawn
+    dots = [line for line in ax_y.lines if line.get_marker() == "o"]
+    assert len(dots) == 2
+    np.testing.assert_array_equal(dots[1].get_ydata(), [-1.6, -0.1, -0.9, -1.0])
+    assert any(list(line.get_ydata()) == [-0.05, -0.05] for line in ax_y.lines)
+    assert [t.get_text() for t in ax_y.get_xticklabels()] == ["real-time MPC", "fixed-gain\n0 <= u <= 10 N"]
+    # (c): both real-time controllers; share of calls slower than each upper edge, the period at 10 ms
+    curves = [line for line in ax_t.lines if line.get_label().startswith("real-time")]
+    assert [c.get_label() for c in curves] == ["real-time MPC", "real-time MPC, no constraints"]
+    np.testing.assert_allclose(curves[0].get_xdata(), [0.5, 1.0])
+    np.testing.assert_allclose(curves[0].get_ydata(), [50.0, 10.0])
+    assert any(list(line.get_xdata()) == [10.0, 10.0] for line in ax_t.lines)
+    for ax in fig.axes:
+        assert ax.get_title() and ax.get_xlabel()
+    assert "[ms]" in ax_t.get_xlabel() and "[m]" in ax_y.get_ylabel() and "[%]" in ax_s.get_xlabel()
+    fig.savefig(__import__("io").BytesIO(), format="png")
+    again = study.plot_study(report, fig=fig, realtime=["real-time MPC"], period_ms=5.0)
+    assert again is fig and len(fig.axes) == 3
+    assert len([line for line in fig.axes[2].lines if line.get_label().startswith("real-time")]) == 1
+    plt.close("all")
+
+
+def test_plot_study_rejects_bad_reports():
+    with pytest.raises(ValueError, match="no controllers"):
+        study.plot_study({"controllers": {}})
+    with pytest.raises(ValueError, match="not controllers"):
+        study.plot_study(stored_report(), realtime=["MPC"])
