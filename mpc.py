@@ -5,7 +5,7 @@ Two controllers ``controller(z, i) -> u`` for :func:`quadrotor.simulate`:
 * :func:`mpc_controller` (the default): **real-time iteration** (Diehl, Bock &
   Schloeder 2005) on a fixed window of ``H`` steps.  Each call shifts the
   previous window solution by the elapsed steps, puts the measured state in
-  front and takes one Newton step of the window problem
+  front and takes a few (default 3) Newton steps of the window problem
 
       minimize   sum_{n=i}^{i+H-1} l_n(z_n, u_n) + V_{i+H}(z_{i+H})
                  - mu sum log(u - u_min) - mu sum log(u_max - u)        (hard thrust limits)
@@ -588,15 +588,15 @@ class RealTimeController:
         return u
 
 
-def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
-                   iterations=1, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, estimator=0.5,
+def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
+                   iterations=3, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, estimator=0.5,
                    **replanning):
     """A fresh real-time MPC controller ``controller(z, i)`` for :func:`quadrotor.simulate` (the default).
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
-    ``horizon`` steps: each call shifts the previous window solution, puts the
-    measured state in front and takes ``iterations`` Newton steps of the
-    window problem (:class:`_Newton`: multiple shooting, Gauss-Newton Hessian,
+    ``horizon`` steps (default 100, 1 s): each call shifts the previous window
+    solution, puts the measured state in front and takes ``iterations``
+    (default 3) Newton steps of the window problem (:class:`_Newton`: multiple shooting, Gauss-Newton Hessian,
     one banded solve), then applies the first control.  The window ends with
     the offline plan's cost-to-go, so a short window still knows where the
     task goes; near the end it shrinks to the task's own terminal cost.
@@ -614,11 +614,13 @@ def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=N
     Parameters
     ----------
     cost : QuadraticCost with a horizon (the task).
-    horizon : int >= 1, steps per window (default 50, 0.5 s).
+    horizon : None or int >= 1, steps per window (None: 100, 1 s at the course's time step).
     u_min, u_max, z_min, z_max : bounds (see above).
     model : the controller's model (``quadrotor.model(...)``); the plant may differ.
     z0 : (n,), the state the offline plan starts from (default the origin).
-    iterations : int >= 1, Newton steps per call.
+    iterations : int >= 1, Newton steps per call.  On the flip with the limits and the
+        ground (40 seeds) 3 steps on a 100-step window land 80 % of the runs, one step on
+        50 steps 68 %, at about 2.4 ms against 0.7 ms of CPU per call (p50).
     barrier, soft_weight, relaxation : the barriers' weights and the soft bounds'
         relaxation (see :class:`_Barrier`).
     reference : a :class:`Reference` from :func:`reference_plan` for the same
@@ -639,11 +641,10 @@ def mpc_controller(cost, horizon=50, u_min=None, u_max=None, z_min=None, z_max=N
         (named); when called, ``i`` outside ``0..N-1``.
     """
     if replanning:
-        return replanning_controller(cost, horizon=None if horizon == 50 else horizon, u_min=u_min, u_max=u_max,
-                                     model=model, **replanning)
+        return replanning_controller(cost, horizon=horizon, u_min=u_min, u_max=u_max, model=model, **replanning)
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
-    horizon = quadrotor.as_count(horizon, "horizon", 1)
+    horizon = 100 if horizon is None else quadrotor.as_count(horizon, "horizon", 1)
     iterations = quadrotor.as_count(iterations, "iterations", 1)
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     if reference is None:

@@ -13,8 +13,8 @@ those checks pass, every thrust lies in 0..10 N and the robot never goes below
 y = -0.05 m.  Controllers:
 
 * ``real-time MPC``: ``mpc.mpc_controller(flip_cost(), u_min=0, u_max=10,
-  z_min=ground)`` at its defaults (real-time iteration, 50-step window, one
-  Newton step per call), the offline reference built once (timed) and shared;
+  z_min=ground)`` at its defaults (real-time iteration, 100-step window, three
+  Newton steps per call), the offline reference built once (timed) and shared;
   flown on the model itself and on a plant 10 % heavier with 20 % more inertia;
   also without constraints, and on the 2025 course's robot (0.45 kg,
   0.09 kg m^2, 0.14 m, dt = 0.04 s);
@@ -137,6 +137,7 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="processes for the non-real-time studies")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
     args = parser.parse_args(argv)
+    commit = git_commit()  # the code this run uses, read before anyone can commit during it
     seeds = list(range(args.seeds))
     cost = ilqr.flip_cost()
     checks = study.task_checks(cost)
@@ -209,7 +210,7 @@ def main(argv=None):
 
     report = {
         "generated_by": "benchmarks/robustness.py",
-        "commit": git_commit(),
+        "commit": commit,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
                     "numpy": np.__version__},
