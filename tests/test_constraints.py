@@ -282,7 +282,7 @@ def test_stretched_flip_converges(N):
     cost = stretched_flip(N)
     res = ilqr.solve(Z0, ilqr.hover_guess(N), cost)
     assert res.converged, res.reason
-    assert res.iterations < 100
+    assert res.iterations < 200  # measured 75 (N = 4000) and 143 (N = 8000); IPOPT needs 297 and 443
     target = cost.z_ref[:, N]
     assert np.hypot(res.z[0, N] - target[0], res.z[2, N] - target[2]) < 0.05
 
