@@ -24,8 +24,9 @@ is reported too):
 
 Every J is the cost of a rollout of the returned controls; for constrained
 problems the rollout's worst ground violation and the controls' worst bound
-violation are reported too.  Timed runs are interleaved after one warm-up;
-the tables give medians.
+violation are reported too.  Timed runs are interleaved after one warm-up
+(the stretched flips, seconds to minutes each: one run, no warm-up); the
+tables give medians.
 """
 from __future__ import annotations
 
