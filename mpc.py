@@ -312,6 +312,26 @@ class _Barrier(NamedTuple):
     weight: float
     delta: float
 
+    def terms(self, start, U, Zs):
+        """Gradients and curvatures (the Hessians are diagonal) of the barriers at the controls
+        ``U (L, m)`` of steps ``start..start+L-1`` and the states ``Zs (L, n)`` of steps
+        ``start+1..start+L``: ``(g_u, h_u, g_z, h_z)``, None where there are no bounds."""
+        L = U.shape[0]
+        g_u = h_u = g_z = h_z = None
+        if self.lo is not None:
+            s_l, s_u = U - self.lo[start:start + L], self.hi[start:start + L] - U
+            g_u = self.mu * (1.0 / s_u - 1.0 / s_l)
+            h_u = self.mu * (1.0 / s_l**2 + 1.0 / s_u**2)
+        if self.z_lo is not None:
+            g_z, h_z = np.zeros(Zs.shape), np.zeros(Zs.shape)
+            for bound, sign in ((self.z_lo[start + 1:start + 1 + L], 1.0), (self.z_hi[start + 1:start + 1 + L], -1.0)):
+                finite = np.isfinite(bound)
+                if finite.any():
+                    d1, d2 = _relaxed_log(np.where(finite, sign * (Zs - bound), 1.0), self.delta)
+                    g_z += np.where(finite, self.weight * sign * d1, 0.0)
+                    h_z += np.where(finite, self.weight * d2, 0.0)
+        return g_u, h_u, g_z, h_z
+
 
 def _relaxed_log(s, delta):
     """First and second derivative of the relaxed barrier ``B(s)`` (elementwise)."""
@@ -376,26 +396,17 @@ class _Newton:
         diag = np.zeros(system.size)
         G = grad.reshape(-1)  # views in the stage layout [z_0, u_0, z_1, ...]
         stride = n + m
-        if c.lo is not None:
-            s_l, s_u = U - c.lo[start:stop], c.hi[start:stop] - U
-            gu = c.mu * (1.0 / s_u - 1.0 / s_l)
-            du = c.mu * (1.0 / s_l**2 + 1.0 / s_u**2)
+        g_u, h_u, g_z, h_z = c.terms(start, U, Z[1:])
+        if g_u is not None:
             for j in range(m):
-                G[n + j::stride] += gu[:, j]
-                diag[n + j::stride] += du[:, j]
-        if c.z_lo is not None:
-            gz, dz = np.zeros((L, n)), np.zeros((L, n))
-            for bound, sign in ((c.z_lo[start + 1:stop + 1], 1.0), (c.z_hi[start + 1:stop + 1], -1.0)):
-                finite = np.isfinite(bound)
-                if finite.any():
-                    d1, d2 = _relaxed_log(np.where(finite, sign * (Z[1:] - bound), 1.0), c.delta)
-                    gz += np.where(finite, c.weight * sign * d1, 0.0)
-                    dz += np.where(finite, c.weight * d2, 0.0)
+                G[n + j::stride] += g_u[:, j]
+                diag[n + j::stride] += h_u[:, j]
+        if g_z is not None:
             if stop < self.N:  # the cost-to-go that ends the window already holds the bound at its end
-                gz[-1], dz[-1] = 0.0, 0.0
+                g_z[-1], h_z[-1] = 0.0, 0.0
             for j in range(n):
-                G[stride + j::stride] += gz[:, j]
-                diag[stride + j::stride] += dz[:, j]
+                G[stride + j::stride] += g_z[:, j]
+                diag[stride + j::stride] += h_z[:, j]
         system.set_problem(hess, jac, diag)
         system.factorize(0.0)
         dx, _ = system.step(grad, defects)
@@ -403,7 +414,7 @@ class _Newton:
         alpha = 1.0
         if c.lo is not None:  # fraction to the boundary: the controls stay strictly inside their bounds
             tau = 0.995
-            for s, ds in ((s_l, dU), (s_u, -dU)):
+            for s, ds in ((U - c.lo[start:stop], dU), (c.hi[start:stop] - U, -dU)):
                 shrinking = ds < 0
                 if shrinking.any():
                     alpha = min(alpha, float((-tau * s[shrinking] / ds[shrinking]).min()))
@@ -421,6 +432,11 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
        inside its control bounds, by up to ``polish`` full-horizon Newton steps
        of the same kind the controller takes;
     3. one Riccati pass around it with the barriers' curvature: ``P, p, K``.
+
+    ``reserve`` (0..1): the share of the thrust range between the reference
+    control (hover) and each limit that the plan leaves unused, for the pushes
+    (the controller itself may use the whole range); ``polish``: at most this
+    many Newton steps in 2.
 
     Returns a :class:`Reference`; it pickles, so one plan can serve many
     controllers (``functools.partial(mpc_controller, cost, reference=ref)``).
@@ -461,17 +477,13 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     Rh = 2 * newton.R.copy()
     q = 2 * np.einsum("nij,nj->ni", Q, Z - zr)
     r = 2 * np.einsum("nij,nj->ni", newton.R, U - newton.ur)
-    c = constraints
-    if c.lo is not None:
-        s_l, s_u = U - c.lo, c.hi - U
-        r += c.mu * (1.0 / s_u - 1.0 / s_l)
-        Rh[:, np.arange(m), np.arange(m)] += c.mu * (1.0 / s_l**2 + 1.0 / s_u**2)
-    if c.z_lo is not None:
-        for bound, sign in ((c.z_lo[1:], 1.0), (c.z_hi[1:], -1.0)):
-            finite = np.isfinite(bound)
-            d1, d2 = _relaxed_log(np.where(finite, sign * (Z[1:] - bound), 1.0), c.delta)
-            q[1:] += np.where(finite, c.weight * sign * d1, 0.0)
-            Qh[1:, np.arange(n), np.arange(n)] += np.where(finite, c.weight * d2, 0.0)
+    g_u, h_u, g_z, h_z = constraints.terms(0, U, Z[1:])
+    if g_u is not None:
+        r += g_u
+        Rh[:, np.arange(m), np.arange(m)] += h_u
+    if g_z is not None:
+        q[1:] += g_z
+        Qh[1:, np.arange(n), np.arange(n)] += h_z
     sol = lqr.finite_horizon_lqr(A, B, Qh, Rh, q=q, r=r, check=False)
     return Reference(Z, U, sol.P, sol.p, sol.K, plan, time.perf_counter() - started)
 
