@@ -86,7 +86,7 @@ class BandedKKT:
         the last stage), constraint Jacobians ``J (N, n, 2n+m)`` = ``[A_n, B_n, -I]`` and an
         optional global diagonal ``D (n + N (n+m),)`` added to the Hessian, and assemble the
         banded matrix ``M = H + D + C'C / eps``."""
-        n, N = self.n, self.N
+        n = self.n
         self._J, self._Jt = J, np.ascontiguousarray(np.swapaxes(J, 1, 2))
         self._H = H
         self._D = np.zeros(self.size) if diagonal is None else np.asarray(diagonal, dtype=float)

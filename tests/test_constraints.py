@@ -52,7 +52,6 @@ def lq_problem(seed, N=8):
 
 def dense_objective(cost, z0, offset, Gamma, N):
     zr, Q, ur, R = cost.expanded(N)
-    n, m = cost.n, cost.m
     Wz = np.kron(np.eye(N), np.linalg.cholesky(Q[1]).T)
     Wu = np.kron(np.eye(N), np.linalg.cholesky(R[0]).T)
     # J = |Wz (offset + Gamma u - zr)|^2 + |Wu (u - ur)|^2 + const(z0)
@@ -105,10 +104,10 @@ def test_state_bounded_lq_matches_a_dense_qp(seed):
     assert np.all(res.z[0, 1:] <= z_max[0] + 1e-9) and np.all(res.z[0, 1:] >= z_min[0] - 1e-9)
 
 
-def sensitivities(z, u):
-    """dz_n/du_j of the rollout, stacked: (6 (N+1), 2 N), from the model's exact Jacobians."""
+def sensitivities(model, z, u):
+    """dz_n/du_j of the rollout, ``S (N+1, 6, 2 N)``, from the model's exact Jacobians."""
     N = u.shape[1]
-    A, B = quadrotor.get_linearization(z[:, :-1], u)
+    A, B = model.linearize(z[:, :-1], u)
     S = np.zeros((N + 1, 6, 2 * N))
     for i in range(N):
         S[i + 1] = A[i] @ S[i]
@@ -135,11 +134,7 @@ def test_kkt_conditions_of_a_constrained_optimum_from_outside(course_2025_flip):
     assert u.min() >= 0.0 and u.max() <= 6.0
     assert z[2, 1:].min() >= -1e-6
     # gradient of the rollout cost by forward sensitivities (independent of the solver's adjoint)
-    A, B = model.linearize(z[:, :-1], u)
-    S = np.zeros((N + 1, 6, 2 * N))
-    for i in range(N):
-        S[i + 1] = A[i] @ S[i]
-        S[i + 1][:, 2 * i:2 * i + 2] += B[i]
+    S = sensitivities(model, z, u)
     approx = cost.quadratic_approximation(z, u)
     grad = np.einsum("ni,nij->j", approx.q, S) + approx.r.ravel()
     # active sets (an interior point stops about mu / multiplier inside the bound)
