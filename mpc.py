@@ -495,11 +495,8 @@ def _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxat
     if z_lo is not None:
         z_lo, z_hi = z_lo.copy(), z_hi.copy()
         z_lo[0], z_hi[0] = -np.inf, np.inf  # the measured state is given
-    for name, value in (("barrier", barrier), ("soft_weight", soft_weight), ("relaxation", relaxation)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(value) or value <= 0:
-            raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return _Barrier(lo, hi, z_lo, z_hi, float(barrier), float(soft_weight), float(relaxation))
+    return _Barrier(lo, hi, z_lo, z_hi, quadrotor.as_positive(barrier, "barrier"),
+                    quadrotor.as_positive(soft_weight, "soft_weight"), quadrotor.as_positive(relaxation, "relaxation"))
 
 
 class RealTimeController:
@@ -663,7 +660,7 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.horizon_length, cost.m):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    if isinstance(estimator, bool) or not isinstance(estimator, (int, float, np.integer, np.floating)) \
-            or not 0 <= estimator <= 1:
+    estimator = quadrotor.as_positive(estimator, "estimator", allow_zero=True)
+    if estimator > 1:
         raise ValueError(f"estimator must be a number in [0, 1], got {estimator!r}")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations, float(estimator))
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations, estimator)

@@ -267,9 +267,7 @@ def state_guess(cost, z0, horizon_length, dt=None, model=None):
     model_dt = getattr(model, "dt", None)
     if dt is None:
         dt = quadrotor.DELTA_T if model_dt is None else model_dt
-    if not (isinstance(dt, (int, float, np.integer, np.floating)) and not isinstance(dt, (bool, np.bool_))
-            and np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number, got {dt!r}")
+    dt = quadrotor.as_positive(dt, "dt")
     if model_dt is not None and dt != model_dt:
         raise ValueError(f"dt ({dt}) disagrees with model.dt ({model_dt})")
     zr, Q, _, _ = cost.expanded(N)

@@ -193,8 +193,9 @@ def second_order_terms(z, u, lam, mass=MASS, inertia=INERTIA, length=LENGTH, gra
     return Fzz, Fuz, np.zeros((n, 2, 2))
 
 
-def _parameter(value, name, allow_zero=False):
-    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``."""
+def as_positive(value, name, allow_zero=False):
+    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``
+    otherwise (bools, strings, None and arrays rejected)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a real number, got {value!r}")
     value = float(value)
@@ -238,8 +239,8 @@ class QuadrotorModel:
 
     def __post_init__(self):
         for name in ("mass", "inertia", "length", "dt"):
-            object.__setattr__(self, name, _parameter(getattr(self, name), name))
-        object.__setattr__(self, "gravity", _parameter(self.gravity, "gravity", allow_zero=True))
+            object.__setattr__(self, name, as_positive(getattr(self, name), name))
+        object.__setattr__(self, "gravity", as_positive(self.gravity, "gravity", allow_zero=True))
 
     @property
     def parameters(self):
@@ -355,7 +356,7 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
         plant_step, dt = getattr(plant, "step", None), getattr(plant, "dt", None)
         if not callable(plant_step):
             raise ValueError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
-        dt = _parameter(dt, "plant.dt")
+        dt = as_positive(dt, "plant.dt")
     rng = np.random.default_rng(seed) if disturbance else None
     t = np.linspace(0.0, N * dt, N + 1)
     z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous

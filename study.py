@@ -67,10 +67,8 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     for n in waypoints:
         if quadrotor.as_count(n, "waypoints", 0) >= N:
             raise ValueError(f"waypoints must lie in 0..{N - 1}, got {n}")
-    for name, tol in (("position_tol", position_tol), ("angle_tol", angle_tol), ("velocity_tol", velocity_tol)):
-        if not (isinstance(tol, (int, float, np.floating, np.integer)) and not isinstance(tol, bool)
-                and np.isfinite(tol) and tol > 0):
-            raise ValueError(f"{name} must be a positive number, got {tol!r}")
+    position_tol, angle_tol, velocity_tol = (quadrotor.as_positive(tol, name) for name, tol in (
+        ("position_tol", position_tol), ("angle_tol", angle_tol), ("velocity_tol", velocity_tol)))
     checks = [SuccessCheck("waypoint" if len(waypoints) == 1 else f"waypoint {n}", int(n),
                            cost.z_ref[:, n].copy(), float(position_tol), float(angle_tol), None)
               for n in waypoints]

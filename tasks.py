@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+import quadrotor
 from ocp import QuadraticCost
 
 SPEC_PATH = Path(__file__).with_name("ocp_spec.json")
@@ -37,11 +38,8 @@ def task_grid(model=None, spec=None):
     N, n_wp = spec["N"], spec["n_waypoint"]
     if model is None:
         return N, n_wp, 1.0
-    dt = getattr(model, "dt", None)
-    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(dt) or dt <= 0:
-        raise ValueError(f"model must have a positive time step dt (e.g. quadrotor.model(dt=0.04)), got {model!r}")
-    scale = float(dt) / spec["model"]["dt"]
+    dt = quadrotor.as_positive(getattr(model, "dt", None), "model.dt (the time step, e.g. quadrotor.model(dt=0.04))")
+    scale = dt / spec["model"]["dt"]
     steps = []
     for count in (N, n_wp):
         exact = count / scale
