@@ -312,6 +312,15 @@ class _Barrier(NamedTuple):
     weight: float
     delta: float
 
+    def inside(self, U, start=0):
+        """The controls ``U (L, m)`` of steps ``start..`` moved strictly inside their bounds (by
+        0.05 N or 1 % of the range, whichever is less), where a barrier is finite."""
+        if self.lo is None:
+            return U
+        lo, hi = self.lo[start:start + len(U)], self.hi[start:start + len(U)]
+        margin = np.minimum(0.05, 0.01 * (hi - lo))
+        return np.clip(U, lo + margin, hi - margin)
+
     def terms(self, start, U, Zs):
         """Gradients and curvatures (the Hessians are diagonal) of the barriers at the controls
         ``U (L, m)`` of steps ``start..start+L-1`` and the states ``Zs (L, n)`` of steps
@@ -455,10 +464,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     plan = solve(z0, hover_guess(N, model if hasattr(model, "u_hover") else None), cost, model=model,
                  u_min=None if constraints.lo is None else constraints.lo.T,
                  u_max=None if constraints.hi is None else constraints.hi.T, z_min=z_min, z_max=z_max)
-    Z, U = plan.z.T.copy(), plan.u.T.copy()
-    if constraints.lo is not None:
-        margin = np.minimum(0.05, 0.01 * (constraints.hi - constraints.lo))
-        U = np.clip(U, constraints.lo + margin, constraints.hi - margin)
+    Z, U = plan.z.T.copy(), constraints.inside(plan.u.T)
     newton = _Newton(cost, model, constraints)
     zr, Q = newton.zr, newton.Q
     terminal = (2 * Q[N], zr[N], np.zeros(n))
@@ -518,9 +524,6 @@ class RealTimeController:
         self.estimator, self.push_threshold = estimator, push_threshold
         N = cost.horizon_length
         self._newton = _Newton(cost, model, constraints, range(1, min(horizon, N) + 1))
-        c = constraints
-        self._safe_lo = None if c.lo is None else c.lo + np.minimum(0.05, 0.01 * (c.hi - c.lo))
-        self._safe_hi = None if c.hi is None else c.hi - np.minimum(0.05, 0.01 * (c.hi - c.lo))
         self.reset()
 
     def reset(self):
@@ -584,9 +587,7 @@ class RealTimeController:
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
         if not ok:  # never crash in flight: fall back on the reference's feedback law and restart
-            u = ref.u[i] + ref.K[i] @ (z - ref.z[i])
-            if self.constraints.lo is not None:
-                u = np.clip(u, self._safe_lo[i], self._safe_hi[i])
+            u = self.constraints.inside((ref.u[i] + ref.K[i] @ (z - ref.z[i]))[None], i)[0]
             self._start = None
             self.call_times.append(time.perf_counter() - started)
             return u
