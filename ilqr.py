@@ -166,11 +166,12 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     if method == "sqp":
         Z = state_guess(cost, z0, N, model=model).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
         out = interior_point(problem, Z, U, max_iterations)
-        U, costs, history, iteration, converged, reason = out[:6]
-        Z, U = _open_loop(model.step, z0, U)
+        costs, history, iteration, converged, reason = out.costs, out.history, out.iterations, out.converged, out.reason
+        Z, U = _open_loop(model.step, z0, out.U)
         if Z is None:
             raise ValueError("the rollout of the solution overflows")
-        barrier = out[6:] if lo is not None or z_lo is not None else None
+        if lo is not None or z_lo is not None:
+            barrier = (out.sigma_z, out.sigma_u, out.grad_z, out.grad_u)
         sol = None
     else:
         if lo is not None:

@@ -385,11 +385,14 @@ def interior_point(problem, Z, U, max_iterations):
             break
 
     _, U = split(x)
+    sigma, g = np.zeros(size), np.zeros(size)
+    if bounded:  # the bounds' curvature and barrier gradient at the last iterate, for the gains
+        s_l, s_u = x[il] - lo_b, hi_b - x[iu]
+        sigma[il] += zl / s_l
+        sigma[iu] += zu / s_u
+        g[il] -= mu / s_l
+        g[iu] += mu / s_u
     sig_z, sig_u = split(sigma)
-    g = np.zeros(size)
-    if bounded:
-        g[il] -= mu / (x[il] - lo_b)
-        g[iu] += mu / (hi_b - x[iu])
     g_z, g_u = split(g)
     return Outcome(U.copy(), costs, history, iteration, converged, reason, sig_z.copy(), sig_u.copy(),
                    g_z.copy(), g_u.copy())
