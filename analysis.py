@@ -469,16 +469,9 @@ def check_errors(z, check):
         ``position`` [m], ``angle`` [rad], ``velocity`` (largest of the three velocity errors,
         m/s or rad/s; NaN when not checked) and ``passed`` (bool).
     """
-    zn = np.asarray(z, dtype=float)[:, check.step]
-    target = np.asarray(check.target, dtype=float)
-    position = float(np.hypot(zn[0] - target[0], zn[2] - target[2]))
-    angle = float(abs(zn[4] - target[4]))
-    passed = position <= check.position_tol and angle <= check.angle_tol
-    velocity = float("nan")
-    if check.velocity_tol is not None:
-        velocity = float(np.abs(zn[1::2] - target[1::2]).max())
-        passed = passed and velocity <= check.velocity_tol
-    return {"position": position, "angle": angle, "velocity": velocity, "passed": bool(passed)}
+    errors, passed = check._replace(target=np.asarray(check.target, dtype=float)).evaluate(np.asarray(z, dtype=float))
+    return {"position": float(errors["position"]), "angle": float(errors["angle"]),
+            "velocity": errors.get("velocity", float("nan")), "passed": passed}
 
 
 def constrained_plans_table(results):

@@ -44,6 +44,18 @@ class SuccessCheck(NamedTuple):
     angle_tol: float
     velocity_tol: Optional[float] = None
 
+    def evaluate(self, z):
+        """``(errors, passed)`` of the states ``z (6, N+1)`` at ``step``: ``errors`` has ``position``
+        (m), ``angle`` (rad) and, where checked, ``velocity`` (the largest of the three, m/s or rad/s)."""
+        zn = z[:, self.step]
+        errors = {"position": math.hypot(zn[0] - self.target[0], zn[2] - self.target[2]),
+                  "angle": abs(zn[4] - self.target[4])}
+        passed = errors["position"] <= self.position_tol and errors["angle"] <= self.angle_tol
+        if self.velocity_tol is not None:
+            errors["velocity"] = float(np.abs(zn[1::2] - self.target[1::2]).max())
+            passed = passed and errors["velocity"] <= self.velocity_tol
+        return errors, bool(passed)
+
 
 def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_tol=0.1):
     """Success checks of a benchmark task, read from its cost.
@@ -189,16 +201,7 @@ def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajecto
     steps = getattr(controller, "replan_steps", None)
     errors, passed = {}, {}
     for c in checks:
-        zn = z[:, c.step]
-        e_pos = math.hypot(zn[0] - c.target[0], zn[2] - c.target[2])
-        e_ang = abs(zn[4] - c.target[4])
-        ok = e_pos <= c.position_tol and e_ang <= c.angle_tol
-        errors[c.name] = {"position": e_pos, "angle": e_ang}
-        if c.velocity_tol is not None:
-            e_vel = float(np.abs(zn[1::2] - c.target[1::2]).max())
-            errors[c.name]["velocity"] = e_vel
-            ok = ok and e_vel <= c.velocity_tol
-        passed[c.name] = ok
+        errors[c.name], passed[c.name] = c.evaluate(z)
     return _Run(np.array(run_times), float(u.min()), float(u.max()), float(z[2].min()),
                 None if steps is None else len(steps), errors, passed, (t, z, u) if keep_trajectory else None)
 

@@ -109,7 +109,7 @@ def oracle(cost, res, checks, seeds):
     for seed, (t, z, u), ok in zip(seeds, res.trajectories, res.success):
         if ok:
             continue
-        failed = [c for c in checks if not _passes(c, z)]
+        failed = [c for c in checks if not c.evaluate(z)[1]]
         check = failed[-1] if failed else checks[-1]
         start = (check.step - 1) // 100 * 100 + 1  # the state right after the last push before the check
         window = cost.window(start, cost.horizon_length)
@@ -117,18 +117,9 @@ def oracle(cost, res, checks, seeds):
         Q[check.step - start] *= 1000.0
         heavy = ilqr.QuadraticCost(window.z_ref, Q, window.u_ref, window.R)
         best = ilqr.solve(z[:, start], ilqr.hover_guess(window.horizon_length), heavy, z_min=GROUND, **LIMITS)
-        verdicts[int(seed)] = {"check": check.name, "from_step": int(start), "reachable": bool(_passes(
-            check._replace(step=check.step - start), best.z)), "converged": bool(best.converged)}
+        verdicts[int(seed)] = {"check": check.name, "from_step": int(start), "reachable": check._replace(
+            step=check.step - start).evaluate(best.z)[1], "converged": bool(best.converged)}
     return verdicts
-
-
-def _passes(check, z):
-    zn = z[:, check.step]
-    ok = np.hypot(zn[0] - check.target[0], zn[2] - check.target[2]) <= check.position_tol
-    ok = ok and abs(zn[4] - check.target[4]) <= check.angle_tol
-    if check.velocity_tol is not None:
-        ok = ok and np.abs(zn[1::2] - check.target[1::2]).max() <= check.velocity_tol
-    return bool(ok)
 
 
 def main(argv=None):
