@@ -61,10 +61,12 @@ Stopping rules (``reason``):
   changed J by less than ``sqrt(tolerance)`` (quadratic convergence);
 * ``"infeasible: ..."``: the line search cannot lower the constraint violation
   any more although it is not zero (e.g. state bounds the dynamics cannot meet);
-* ``"regularization above 1e10"``; ``"maximum iterations reached"``.
+* ``"regularization above 1e10"`` (``"infeasible: regularization above 1e10 ..."``
+  if the iterate is not feasible); ``"maximum iterations reached"``.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -167,7 +169,10 @@ def interior_point(problem, Z, U, max_iterations):
         return g
 
     def evaluate(x):
-        """J, the defects c (N, n) and theta = |c|_1 at x (non-finite: None)."""
+        """J, the defects c (N, n) and theta = |c|_1 at x (non-finite, or a bound reached in
+        rounding after many fraction-to-boundary steps: None, a trial to reject)."""
+        if not ((x[il] > lo_b).all() and (x[iu] < hi_b).all()):
+            return None
         Zt, Ut = split(x)
         with np.errstate(all="ignore"):
             c = model.step_batch(Zt[:-1].T, Ut.T).T - Zt[1:]
@@ -280,7 +285,7 @@ def interior_point(problem, Z, U, max_iterations):
                 if not reg.increase():
                     break
         if reg.mu > _MU_MAX:
-            reason = "regularization above 1e10"
+            reason = _regularization_failure(infeasibility)
             break
         g_bar = grad.copy()
         g_bar[il] -= mu / s_l
@@ -313,7 +318,7 @@ def interior_point(problem, Z, U, max_iterations):
             theta_t = evaluated[2]
             if not (np.isfinite(phi_t) and theta_t <= theta_max and _acceptable(theta_t, phi_t, filter_entries, noise)):
                 return False, False, evaluated + (phi_t,)
-            switching = slope < 0 and alpha * (-slope) ** S_PHI > DELTA_SWITCH * theta**S_THETA
+            switching = _switching(alpha, slope, theta)
             armijo = phi_t <= phi + ETA_PHI * alpha * slope + noise
             if theta <= theta_min and switching:
                 return armijo, True, evaluated + (phi_t,)
@@ -362,7 +367,7 @@ def interior_point(problem, Z, U, max_iterations):
                 reg.mu, moved = 0.0, True
                 continue
             if not reg.increase():
-                reason = "regularization above 1e10"
+                reason = _regularization_failure(infeasibility)
                 break
             continue
         if not f_type:
@@ -396,6 +401,24 @@ def interior_point(problem, Z, U, max_iterations):
     g_z, g_u = split(g)
     return Outcome(U.copy(), costs, history, iteration, converged, reason, sig_z.copy(), sig_u.copy(),
                    g_z.copy(), g_u.copy())
+
+
+def _regularization_failure(infeasibility):
+    """The reason of a stop at the regularization ceiling: "infeasible: ..." if the iterate still is."""
+    if infeasibility > _FEASIBLE:
+        return (f"infeasible: regularization above 1e10 with the constraint violation at {infeasibility:.1e} "
+                "(the bounds may be inconsistent with the dynamics)")
+    return "regularization above 1e10"
+
+
+def _switching(alpha, slope, theta):
+    """IPOPT's switching condition ``alpha (-slope)^s_phi > delta theta^s_theta``, in logarithms
+    (a steep slope far from feasibility overflows the powers)."""
+    if slope >= 0:
+        return False
+    if theta <= 0:
+        return True
+    return math.log(alpha) + S_PHI * math.log(-slope) > math.log(DELTA_SWITCH) + S_THETA * math.log(theta)
 
 
 def _largest_step(s, ds, tau):

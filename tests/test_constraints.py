@@ -9,6 +9,8 @@ optima against the values CasADi + IPOPT reach (benchmarks/benchmark.py).
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -317,3 +319,36 @@ def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum():
     assert fastest == "ipopt hover, monotone" and ratio_fastest == pytest.approx(0.5 / 0.2)
     assert gap == pytest.approx(1e-5 / (100.0 - 1e-5))
     assert verdict({"ours": (1.0, 1, True, 0.0, 1.0)})[0] is None
+
+
+def _late_push_problem(y0, floor, push, tol):
+    """From the flip's target at height ``y0`` with ``push`` on (vx, vy, omega), 0.99 s to end
+    within ``tol (6,)`` of the target, above ``floor``, with 0 <= u <= 10 N."""
+    window = ilqr.flip_cost().window(901, 1000)
+    L = window.horizon_length
+    z_min, z_max = np.full((6, L + 1), -INF), np.full((6, L + 1), INF)
+    z_min[2] = floor
+    target = np.array([3.0, 0.0, 0.0, 0.0, 2 * np.pi, 0.0])
+    z_min[:, -1], z_max[:, -1] = target - tol, target + tol
+    z_min[2, -1] = max(floor, -tol[2])
+    z0 = target.copy()
+    z0[2] = y0
+    z0[1::2] += push
+    return z0, window, {"u_min": 0.0, "u_max": 10.0, "z_min": z_min, "z_max": z_max}
+
+
+@pytest.mark.parametrize("y0, floor, push, tol, plant", [
+    # its slacks once reached 0 in rounding (log(0) warnings), and it stopped at the regularization ceiling
+    (0.02, 0.0, [0.55, -0.94, 0.41], [0.07, 0.1, 0.07, 0.1, 0.1, 0.1], None),
+    # its filter's switching condition once overflowed
+    (0.1, -0.05, [-0.91, 0.94, 0.22], [0.0995, 0.0995, 0.01, 0.0995, 0.0995, 0.0995], {"mass": 0.66, "inertia": 0.18}),
+])
+def test_an_uncorrectable_late_push_is_reported_infeasible_without_warnings(y0, floor, push, tol, plant):
+    z0, window, bounds = _late_push_problem(y0, floor, np.array(push), np.array(tol))
+    model = ilqr.QUADROTOR if plant is None else quadrotor.model(**plant)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = ilqr.solve(z0, ilqr.hover_guess(window.horizon_length), window, model=model, **bounds)
+    assert not res.converged and res.reason.startswith("infeasible"), res.reason
+    assert np.isfinite(res.u).all() and np.isfinite(res.z).all()
+    assert res.u.min() >= 0.0 and res.u.max() <= 10.0
