@@ -74,6 +74,7 @@ import numpy as np
 import kkt
 from ocp import _MU_MAX, IterationRecord, _Regularization
 
+CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anyway
 _FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
 TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
 MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
@@ -181,6 +182,15 @@ def interior_point(problem, Z, U, max_iterations):
             return None
         return J, c, float(np.abs(c).sum())
 
+    def bound_curvature(zl, s_l, zu, s_u):
+        """The diagonal ``zl / s_l + zu / s_u`` (Sigma), capped at ``CURVATURE_MAX``: a slack
+        shrunk to ~1e-300 by many fraction-to-boundary steps overflows the ratio."""
+        sigma = np.zeros(size)
+        with np.errstate(over="ignore", divide="ignore"):
+            sigma[il] += np.minimum(zl / s_l, CURVATURE_MAX)
+            sigma[iu] += np.minimum(zu / s_u, CURVATURE_MAX)
+        return sigma
+
     def barrier(x, J):
         return J - mu * (np.log(x[il] - lo_b).sum() + np.log(hi_b - x[iu]).sum())
 
@@ -194,9 +204,8 @@ def interior_point(problem, Z, U, max_iterations):
             A, B = problem.linearize(Zt, Ut)
             jac[:, :, :n], jac[:, :, n:n + m] = A, B
             s_l, s_u = x[il] - lo_b, hi_b - x[iu]
-            weight = np.ones(size)  # proximity to x, and the bounds' curvature keeps the step inside
-            weight[il] += zl / s_l
-            weight[iu] += zu / s_u
+            # proximity to x, and the bounds' curvature keeps the step inside
+            weight = 1.0 + bound_curvature(zl, s_l, zu, s_u)
             system.set_problem(zero, jac, weight)
             system.factorize(0.0)
             dx, _ = system.step(np.zeros(size), c)
@@ -272,9 +281,7 @@ def interior_point(problem, Z, U, max_iterations):
             hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
             hess[:, n:n + m, n:n + m] += Fuu
         if bounded or moved:
-            sigma = np.zeros(size)
-            sigma[il] += zl / s_l
-            sigma[iu] += zu / s_u
+            sigma = bound_curvature(zl, s_l, zu, s_u)
             system.set_problem(hess, jac, sigma if bounded else None)
         moved = False
         while True:
@@ -393,8 +400,7 @@ def interior_point(problem, Z, U, max_iterations):
     sigma, g = np.zeros(size), np.zeros(size)
     if bounded:  # the bounds' curvature and barrier gradient at the last iterate, for the gains
         s_l, s_u = x[il] - lo_b, hi_b - x[iu]
-        sigma[il] += zl / s_l
-        sigma[iu] += zu / s_u
+        sigma = bound_curvature(zl, s_l, zu, s_u)
         g[il] -= mu / s_l
         g[iu] += mu / s_u
     sig_z, sig_u = split(sigma)

@@ -342,6 +342,8 @@ def _late_push_problem(y0, floor, push, tol):
     (0.02, 0.0, [0.55, -0.94, 0.41], [0.07, 0.1, 0.07, 0.1, 0.1, 0.1], None),
     # its filter's switching condition once overflowed
     (0.1, -0.05, [-0.91, 0.94, 0.22], [0.0995, 0.0995, 0.01, 0.0995, 0.0995, 0.0995], {"mass": 0.66, "inertia": 0.18}),
+    # a slack of ~1e-300 once overflowed the bounds' curvature in the restoration
+    (0.0, -0.05, [1.1261836922539217, -0.21414583072447613, -0.626605401859677], [0.1] * 6, None),
 ])
 def test_an_uncorrectable_late_push_is_reported_infeasible_without_warnings(y0, floor, push, tol, plant):
     z0, window, bounds = _late_push_problem(y0, floor, np.array(push), np.array(tol))
