@@ -635,7 +635,8 @@ def stored_study_summary(report):
     str
         Lines: date, commit and machine; the offline times; the real-time reference plan;
         the process pool's speed-up (and whether its results equal the serial ones); the
-        oracle's verdict on the failed runs of the nominal real-time controller.
+        oracle's verdict on the failed runs of the nominal real-time controller; the bound on any
+        controller's success (``push_bound``, if the report has one).
     """
     m, pool, oracle, ref = report["machine"], report["process_pool"], report["oracle"], report["reference"]
     lines = [f"docs/robustness.json: {report['date']}, commit {report['commit']}, {m['cpus']} CPUs, "
@@ -648,8 +649,13 @@ def stored_study_summary(report):
     reached = [int(s) for s, v in oracle["per_seed"].items() if v["reachable"]]
     seeds = f" (seeds {reached})" if reached else ""
     lines.append(f"oracle: {oracle['failed']} failed nominal real-time runs; from the state after the last push "
-                 f"before the failed check, the bounded optimum (that check weighted 1000-fold) misses it too in "
-                 f"{oracle['unreachable']}, meets it in {len(reached)}{seeds}")
+                 f"before the failed check, no thrust in the limits could have met it in {oracle['unreachable']}, "
+                 f"some could in {len(reached)}{seeds}")
+    for name, bound in report.get("push_bound", {}).items():
+        best = bound["heights_m"][f"{bound['best_height_m']:g}"]
+        lines.append(f"bound ({name}): from rest on the target before the push at t = 9 s, "
+                     f"{100 * bound['bound']:.0f}% of the seeds' pushes can be corrected; not seeds "
+                     f"{best['uncorrectable_seeds']}")
     return "\n".join(lines)
 
 

@@ -28,10 +28,16 @@ other core; the others run on a ``ProcessPoolExecutor`` (``--workers``).  The
 speed-up of the pool is measured on the nominal real-time study (the same
 seeds serially and on the pool, results compared seed by seed).  For every
 failed run of the nominal real-time controller an oracle checks whether any
-controller could have met the failed check: the bounded optimal control from
-the state right after the last push before it, solved to convergence with
-that check's weight raised 1000-fold.  Writes ``docs/robustness.json``, which
-Part 5 of ``project1.ipynb`` reads.
+controller could have met the failed check from the state right after the
+last push before it (``ilqr.solve`` with the check's tolerance box as hard
+state bounds: feasible or not).  The same test bounds the success of *any*
+controller (``push_bound``): from rest on the target just before the push at
+t = 9 s (the best a controller that cannot foresee the push can do), which
+of the seeds' pushes can still be corrected, on the model and on the heavier
+plant (known exactly); CasADi + IPOPT, if installed, confirms each verdict
+of "no" independently (the smallest achievable check error, scaled by the
+tolerances, above 1).  Writes ``docs/robustness.json``, which Part 5 of
+``project1.ipynb`` reads.
 """
 from __future__ import annotations
 
@@ -103,23 +109,127 @@ def run(name, factory, seeds, checks, constrained, executor=None, plant=None, ho
     return res, summary
 
 
+def last_push_step(check):
+    """The first step after the last push before ``check`` (pushes follow steps i % 100 == 0)."""
+    return (check.step - 1) // 100 * 100 + 1
+
+
+def correctable(cost, check, z_start, start, model, floor=FLOOR):
+    """Could any thrust in 0..10 N, keeping y >= ``floor``, take the robot from ``z_start`` at step
+    ``start`` into the box around ``check`` at its step?  ``(feasible, reason)`` of ``ilqr.solve``
+    with that box as hard state bounds at the check's step.
+
+    The box (every tolerance of the check on its component, the position disc inside
+    x +- tol, y +- tol) contains the check, so an infeasible box is a check no
+    controller could have met from there: a necessary condition, the bound is sound.
+    """
+    window = cost.window(start, check.step)
+    L = window.horizon_length
+    tol = np.full(6, INF)
+    tol[[0, 2]], tol[4] = check.position_tol, check.angle_tol
+    if check.velocity_tol is not None:
+        tol[[1, 3, 5]] = check.velocity_tol
+    z_min, z_max = np.full((6, L + 1), -INF), np.full((6, L + 1), INF)
+    z_min[2] = floor
+    z_min[:, -1] = np.maximum(z_min[:, -1], check.target - tol)
+    z_max[:, -1] = check.target + tol
+    res = ilqr.solve(z_start, ilqr.hover_guess(L, model), window, model=model, z_min=z_min, z_max=z_max, **LIMITS)
+    return bool(res.converged), res.reason
+
+
 def oracle(cost, res, checks, seeds):
-    """For every failed run: could the bounded optimum from the state after the last push have met its check?"""
+    """For every failed run: could any controller have met its (last) failed check from the state
+    right after the last push before it (:func:`correctable`)?"""
     verdicts = {}
     for seed, (t, z, u), ok in zip(seeds, res.trajectories, res.success):
         if ok:
             continue
         failed = [c for c in checks if not c.evaluate(z)[1]]
         check = failed[-1] if failed else checks[-1]
-        start = (check.step - 1) // 100 * 100 + 1  # the state right after the last push before the check
-        window = cost.window(start, cost.horizon_length)
-        Q = window.Q.copy()
-        Q[check.step - start] *= 1000.0
-        heavy = ilqr.QuadraticCost(window.z_ref, Q, window.u_ref, window.R)
-        best = ilqr.solve(z[:, start], ilqr.hover_guess(window.horizon_length), heavy, z_min=GROUND, **LIMITS)
-        verdicts[int(seed)] = {"check": check.name, "from_step": int(start), "reachable": check._replace(
-            step=check.step - start).evaluate(best.z)[1], "converged": bool(best.converged)}
+        start = last_push_step(check)
+        reachable, reason = correctable(cost, check, z[:, start], start, ilqr.QUADROTOR)
+        verdicts[int(seed)] = {"check": check.name, "from_step": int(start), "reachable": reachable,
+                               "reason": reason}
     return verdicts
+
+
+def pushes(seeds, step, N, plant):
+    """The push ``quadrotor.simulate`` adds after step ``step - 1`` for every seed: flown at hover
+    thrust, read off as the jump of the state beyond one step of the plant."""
+    out = {}
+    for seed in seeds:
+        _, z, _ = quadrotor.simulate(np.zeros(6), lambda zi, i: plant.u_hover, N, disturbance=True, seed=seed,
+                                     plant=plant)
+        out[seed] = z[:, step] - plant.step(z[:, step - 1], plant.u_hover)
+    return out
+
+
+def push_bound(cost, check, seeds, plant, heights=(0.0, 0.05, 0.1, 0.2)):
+    """How many seeds' last push before ``check`` any controller could correct, from rest above the
+    check's target at each of ``heights`` (m) right before the push, knowing the plant exactly.
+
+    A controller cannot foresee the push, so the best it can do before it is to wait at
+    rest on the target; the share of correctable pushes from there bounds its success.
+    """
+    start = last_push_step(check)
+    drawn = pushes(seeds, start, cost.horizon_length, plant)
+    out = {"check": check.name, "push_after_step": start - 1, "heights_m": {}}
+
+    def rest(h):
+        z = check.target.copy()
+        z[[1, 3, 5]] = 0.0
+        z[2] += h
+        return z
+
+    for h in heights:
+        missed = [int(s) for s in seeds if not correctable(cost, check, rest(h) + drawn[s], start, plant)[0]]
+        out["heights_m"][f"{h:g}"] = {"correctable_rate": 1 - len(missed) / len(seeds), "uncorrectable_seeds": missed}
+    best = max(heights, key=lambda h: out["heights_m"][f"{h:g}"]["correctable_rate"])
+    missed = out["heights_m"][f"{best:g}"]["uncorrectable_seeds"]
+    out["best_height_m"], out["bound"] = best, out["heights_m"][f"{best:g}"]["correctable_rate"]
+    out["ipopt_worst_scaled_error"] = ipopt_cross_check(check, start, plant, {s: rest(best) + drawn[s] for s in missed})
+    return out
+
+
+def ipopt_cross_check(check, start, plant, starts):
+    """An independent verdict on the uncorrectable pushes: CasADi + IPOPT minimizes the largest
+    check error, each scaled by its tolerance, from each start (> 1: the check cannot be met).
+    None if CasADi is not installed (it is optional)."""
+    try:
+        import casadi as ca
+    except ImportError:
+        return None
+    L = check.step - start
+    m, inertia, r, g, dt = plant.mass, plant.inertia, plant.length, plant.gravity, plant.dt
+    out = {}
+    for seed, z0 in starts.items():
+        opti = ca.Opti()
+        Z, U, s = opti.variable(6, L + 1), opti.variable(2, L), opti.variable()
+        opti.subject_to(Z[:, 0] == z0)
+        thrust = U[0, :] + U[1, :]
+        th = Z[4, :L]
+        f = ca.vertcat(Z[1, :L], -thrust * ca.sin(th) / m, Z[3, :L], thrust * ca.cos(th) / m - g, Z[5, :L],
+                       r * (U[0, :] - U[1, :]) / inertia)
+        opti.subject_to(Z[:, 1:] == Z[:, :L] + dt * f)
+        opti.subject_to(opti.bounded(LIMITS["u_min"], U, LIMITS["u_max"]))
+        opti.subject_to(Z[2, 1:] >= FLOOR)
+        zN, target = Z[:, L], check.target
+        opti.subject_to((zN[0] - target[0]) ** 2 + (zN[2] - target[2]) ** 2 <= (s * check.position_tol) ** 2)
+        opti.subject_to(opti.bounded(-s * check.angle_tol, zN[4] - target[4], s * check.angle_tol))
+        if check.velocity_tol is not None:
+            for j in (1, 3, 5):
+                opti.subject_to(opti.bounded(-s * check.velocity_tol, zN[j] - target[j], s * check.velocity_tol))
+        opti.subject_to(s >= 0)
+        opti.minimize(s)
+        opti.set_initial(U, plant.u_hover[0])
+        opti.set_initial(Z, np.tile(np.asarray(z0)[:, None], (1, L + 1)))
+        opti.set_initial(s, 2.0)
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 3000})
+        try:
+            out[int(seed)] = round(float(opti.solve().value(s)), 4)
+        except RuntimeError:
+            out[int(seed)] = None  # IPOPT did not converge
+    return out
 
 
 def main(argv=None):
@@ -197,7 +307,13 @@ def main(argv=None):
     verdicts = oracle(cost, studies["real-time MPC"], checks, seeds)
     unreachable = sum(not v["reachable"] for v in verdicts.values())
     print(f"oracle: of {len(verdicts)} failed nominal real-time runs, {unreachable} could not have met the failed "
-          "check from the state after the last push (bounded optimum, check weight x1000)", flush=True)
+          "check from the state after the last push (any thrust in 0..10 N, above the floor)", flush=True)
+    bounds = {}
+    for name, plant in (("real-time MPC", quadrotor.model()), ("real-time MPC, heavier plant", quadrotor.model(**HEAVY))):
+        bounds[name] = bound = push_bound(cost, checks[-1], seeds, plant)
+        print(f"bound ({name}): from rest {bound['best_height_m']:g} m above the target before the push at "
+              f"t = 9 s, {100 * bound['bound']:.0f}% of the pushes can be corrected; IPOPT's smallest scaled "
+              f"error on the others: {bound['ipopt_worst_scaled_error']}", flush=True)
 
     report = {
         "generated_by": "benchmarks/robustness.py",
@@ -216,6 +332,7 @@ def main(argv=None):
                       "thrust_range_N": [float(reference.u.min()), float(reference.u.max())]},
         "process_pool": speedup,
         "oracle": {"failed": len(verdicts), "unreachable": unreachable, "per_seed": verdicts},
+        "push_bound": bounds,
         "controllers": results,
         "notes": "success of a constrained controller = the checks pass, every thrust in 0..10 N and the lowest "
                  "altitude >= -0.05 m; checks_rate = the checks alone; per_seed lists follow the seeds; "

@@ -164,6 +164,8 @@ def fake_report():
             "offline_s": {"plan": 0.5}, "reference": {"J": 3431.0, "iterations": 36, "thrust_range_N": [0.9, 7.9]},
             "process_pool": {"serial_s": 90.0, "pool_s": 50.0, "workers": 2, "speedup": 1.8, "identical_results": True},
             "oracle": {"failed": 2, "unreachable": 1, "per_seed": {"1": {"reachable": False}, "2": {"reachable": True}}},
+            "push_bound": {"real-time MPC": {"best_height_m": 0.0, "bound": 0.5, "heights_m": {
+                "0": {"correctable_rate": 0.5, "uncorrectable_seeds": [1]}}}},
             "controllers": {"real-time MPC": controller([True, False, False], [-0.004, 0.0, -0.002], True, 0.7),
                             "fixed-gain": controller([True, True, False], [-0.5, -0.6, -0.7], False, 0.003)}}
 
@@ -247,10 +249,15 @@ def test_live_check_table_counts_the_limits_and_the_floor_like_the_stored_study(
     assert unconstrained.column("match") == ["yes", "yes", "yes"]
 
 
-def test_stored_study_summary_quotes_the_pool_and_the_oracle():
+def test_stored_study_summary_quotes_the_pool_the_oracle_and_the_bound():
     text = analysis.stored_study_summary(fake_report())
+    fake_report_without_bound = fake_report()
     assert "commit abc1234" in text and "speed-up 1.80x" in text and "identical results: True" in text
-    assert "2 failed nominal real-time runs" in text and "misses it too in 1, meets it in 1 (seeds [2])" in text
+    assert "2 failed nominal real-time runs" in text and "could have met it in 1, some could in 1 (seeds [2])" in text
+    assert "bound (real-time MPC): from rest on the target before the push at t = 9 s, 50% of the seeds' pushes " \
+           "can be corrected; not seeds [1]" in text
+    del fake_report_without_bound["push_bound"]  # an older report: no bound line
+    assert "bound (" not in analysis.stored_study_summary(fake_report_without_bound)
 
 
 def test_plot_paths_and_thrusts_draw_every_plan_with_the_ground_and_the_limits():
