@@ -15,8 +15,10 @@ Two controllers ``controller(z, i) -> u`` for :func:`quadrotor.simulate`:
   where ``l_n`` is the task's running cost, ``V`` the offline plan's cost-to-go
   (one Riccati pass; the task's own terminal cost once the window reaches N),
   ``B`` the relaxed log barrier (finite everywhere, so a bound crossed by a push
-  never makes the problem infeasible) and ``d`` the estimated control error of
-  the plant (offset-free MPC).  The step is one banded solve of the
+  never makes the problem infeasible), ``F`` the model with the plant's mass
+  and inertia as estimated in flight (recursive least squares on the measured
+  accelerations) and ``d`` the remaining control error (offset-free MPC).
+  The step is one banded solve of the
   Gauss-Newton KKT system (:mod:`kkt`), shortened only by the fraction-to-
   boundary rule, so every call costs about the same.  The offline part,
   :func:`reference_plan`, solves the task with the bounds as hard constraints
@@ -371,14 +373,16 @@ class _Newton:
         # the banded systems of every window length, built before the first call (offline)
         self._systems = {L: kkt.BandedKKT(L, self.n, self.m, refinements=1) for L in lengths}
 
-    def step(self, start, Z, U, terminal, offset=None):
+    def step(self, start, Z, U, terminal, offset=None, model=None):
         """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` measured), ``U (L, m)``; returns the new pair.
 
         ``terminal = (H (n, n), z_t (n,), g_t (n,))``: the end term's Hessian and
         its gradient ``g_t + H (z - z_t)``;  ``offset (m,)``: the controller's
-        estimate of the plant's control error, the model is run at ``u + offset``.
+        estimate of the plant's control error, the model is run at ``u + offset``;
+        ``model``: the model to predict with (default the one given at construction).
         """
         n, m, c = self.n, self.m, self.c
+        model = self.model if model is None else model
         L = U.shape[0]
         stop = start + L
         system = self._systems.get(L)
@@ -386,11 +390,11 @@ class _Newton:
             system = self._systems[L] = kkt.BandedKKT(L, n, m, refinements=1)
         width = 2 * n + m
         V = U if offset is None else U + offset  # what the plant makes of the commanded controls
-        A, B = self.model.linearize(Z[:-1].T, V.T)
+        A, B = model.linearize(Z[:-1].T, V.T)
         jac = np.zeros((L, n, width))
         jac[:, :, :n], jac[:, :, n:n + m] = A, B
         jac[:, :, n + m:] = -np.eye(n)
-        defects = self.model.step_batch(Z[:-1].T, V.T).T - Z[1:]
+        defects = model.step_batch(Z[:-1].T, V.T).T - Z[1:]
         Q, R = self.Q[start:stop], self.R[start:stop]
         hess = np.zeros((L, width, width))
         hess[:, :n, :n] = 2 * Q
@@ -431,7 +435,7 @@ class _Newton:
 
 
 def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
-                   barrier=1e-2, soft_weight=1.0, relaxation=0.01, polish=40, reserve=0.3):
+                   barrier=1e-2, soft_weight=0.3, relaxation=0.01, polish=40, reserve=0.3):
     """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
 
     1. ``ilqr.solve`` with the bounds as hard constraints, from the hover guess;
@@ -505,6 +509,46 @@ def _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxat
                     quadrotor.as_positive(soft_weight, "soft_weight"), quadrotor.as_positive(relaxation, "relaxation"))
 
 
+class _MassAndInertia:
+    """Recursive least squares of the plant's ``1 / mass`` and ``1 / inertia`` from its measured
+    accelerations, for a :class:`quadrotor.QuadrotorModel` (arm, gravity and time step known).
+
+    One Euler step gives ``(dvx, dvy + g dt) / dt = (u1 + u2) (-sin theta, cos theta) / mass``
+    and ``domega / dt = r (u1 - u2) / inertia``: two scalar regressions, each a pair of
+    sums with forgetting factor ``forgetting`` per step (memory about 1 / (1 - forgetting)
+    steps).  Each starts from the controller's model with the weight of ``prior`` steps of
+    hover-sized excitation and never drops below that weight (held at the current
+    estimate), so a stretch without excitation (``u1 = u2`` for the inertia) keeps the
+    estimate instead of letting it wander.  Estimates stay within a factor 2 of the model.
+    ``model``: the controller's model with the current estimates.
+    """
+
+    def __init__(self, model, forgetting=0.99, prior=10.0):
+        self.base, self.forgetting = model, forgetting
+        # excitation of one hover step: thrust m g (translation), 1 N of differential thrust (rotation)
+        self.floor = prior * np.array([(model.mass * model.gravity) ** 2, model.length ** 2])
+        self.s_aa = self.floor.copy()
+        self.s_ab = self.floor / np.array([model.mass, model.inertia])
+        self.model = model
+
+    def update(self, z_prev, u, z):
+        """Add the step ``z_prev --u--> z`` (measured) and refresh :attr:`model`."""
+        base = self.base
+        dt, thrust, theta = base.dt, u[0] + u[1], z_prev[4]
+        a_lin = thrust * np.array([-np.sin(theta), np.cos(theta)])
+        b_lin = np.array([z[1] - z_prev[1], z[3] - z_prev[3] + base.gravity * dt]) / dt
+        a_rot, b_rot = base.length * (u[0] - u[1]), (z[5] - z_prev[5]) / dt
+        estimate = self.s_ab / self.s_aa
+        self.s_aa = self.forgetting * self.s_aa + np.array([a_lin @ a_lin, a_rot * a_rot])
+        self.s_ab = self.forgetting * self.s_ab + np.array([a_lin @ b_lin, a_rot * b_rot])
+        short = self.s_aa < self.floor  # too little excitation in memory: hold the estimate
+        self.s_ab[short] += (self.floor[short] - self.s_aa[short]) * estimate[short]
+        self.s_aa[short] = self.floor[short]
+        nominal = np.array([1.0 / base.mass, 1.0 / base.inertia])
+        inverse = np.clip(self.s_ab / self.s_aa, 0.5 * nominal, 2.0 * nominal)
+        self.model = quadrotor.model(1.0 / inverse[0], 1.0 / inverse[1], base.length, base.gravity, dt)
+
+
 class RealTimeController:
     """Real-time iteration MPC ``controller(z, i) -> u`` (built by :func:`mpc_controller`).
 
@@ -515,42 +559,64 @@ class RealTimeController:
     a line search or a regularization loop, so every call costs about the same.
 
     ``call_times``: seconds of every call;  ``reference``: the offline
-    :class:`Reference`;  ``reset()`` forgets the window (to start another run).
+    :class:`Reference`;  ``offset``: the control-error estimate (N per rotor);
+    ``prediction_model``: the model the windows predict with (with the estimated
+    mass and inertia if ``adapt``);  ``reset()`` forgets the window and the
+    estimates (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, horizon, iterations, estimator=0.5, push_threshold=0.1):
+    def __init__(self, cost, model, constraints, reference, horizon, iterations, estimator=0.5, push_threshold=0.1,
+                 adapt=True):
         self.cost, self.model, self.constraints = cost, model, constraints
         self.reference, self.horizon, self.iterations = reference, horizon, iterations
         self.estimator, self.push_threshold = estimator, push_threshold
+        self.adapt = adapt and isinstance(model, quadrotor.QuadrotorModel)
         N = cost.horizon_length
         self._newton = _Newton(cost, model, constraints, range(1, min(horizon, N) + 1))
         self.reset()
 
     def reset(self):
-        """Forget the window solution, the model-error estimate and the timings."""
+        """Forget the window solution, the model estimates and the timings."""
         self._start, self._Z, self._U = None, None, None
         self._last = None  # (i, z, u) of the last call
         self.offset = np.zeros(self.cost.m)
+        self.parameters = _MassAndInertia(self.model) if self.adapt else None
         self.call_times = []
 
+    @property
+    def prediction_model(self):
+        """The model the windows predict with: the controller's, with the estimated mass and
+        inertia if it adapts (``mass``, ``inertia`` attributes)."""
+        return self.model if self.parameters is None else self.parameters.model
+
     def _estimate(self, z, i):
-        """Offset-free MPC: estimate the plant's control error from the one-step prediction error.
+        """Learn the plant from the one-step prediction error of the last call.
 
         A plant heavier than the model (or with more inertia) turns a commanded
-        thrust into less acceleration than predicted.  The error of each step,
-        ``e = z - F(z_prev, u_prev + offset)``, is mapped to the controls by the
-        least-squares inverse of ``B = dF/du`` (so it rotates with the thrust)
-        and ``offset`` moves by ``estimator`` times that; the windows then
-        predict with ``u + offset``.  Errors above ``push_threshold`` in any
-        component are pushes, not model error, and are left out.
+        thrust into less acceleration than predicted.  With ``adapt`` the mass
+        and inertia are estimated (:class:`_MassAndInertia`: the structure of
+        that error, a gain on the thrusts); what remains, ``e = z - F(z_prev,
+        u_prev + offset)`` with the estimated model, is mapped to the controls
+        by the least-squares inverse of ``B = dF/du`` and ``offset`` moves by
+        ``estimator`` times that (offset-free MPC); the windows then predict
+        with the estimated model at ``u + offset``.  Errors above
+        ``push_threshold`` in any component are pushes, not model error, and
+        are left out of both.
         """
         last, self._last = self._last, None
-        if last is None or last[0] != i - 1 or not self.estimator:
+        if last is None or last[0] != i - 1:
             return
-        z_prev, u_prev = last[1], last[2] + self.offset
-        error = z - self.model.step(z_prev, u_prev)
-        if np.abs(error).max() <= self.push_threshold:
-            _, B = self.model.linearize(z_prev[:, None], u_prev[:, None])
+        z_prev, u_prev = last[1], last[2]
+        model = self.prediction_model
+        error = z - model.step(z_prev, u_prev + self.offset)
+        if np.abs(error).max() > self.push_threshold:
+            return
+        if self.parameters is not None:
+            self.parameters.update(z_prev, u_prev, z)
+            model = self.parameters.model
+            error = z - model.step(z_prev, u_prev + self.offset)
+        if self.estimator:
+            _, B = model.linearize(z_prev[:, None], (u_prev + self.offset)[:, None])
             self.offset += self.estimator * np.linalg.lstsq(B[0], error, rcond=None)[0]
 
     def _terminal(self, stop):
@@ -582,7 +648,7 @@ class RealTimeController:
         try:
             with np.errstate(all="raise"):
                 for _ in range(self.iterations):
-                    Z, U = self._newton.step(i, Z, U, terminal, self.offset)
+                    Z, U = self._newton.step(i, Z, U, terminal, self.offset, self.prediction_model)
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
@@ -599,8 +665,8 @@ class RealTimeController:
 
 
 def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
-                   iterations=3, barrier=1e-2, soft_weight=1.0, relaxation=0.01, reference=None, estimator=0.5,
-                   **replanning):
+                   iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, estimator=0.5,
+                   adapt=True, **replanning):
     """A fresh real-time MPC controller ``controller(z, i)`` for :func:`quadrotor.simulate` (the default).
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -632,9 +698,20 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
         ground (40 seeds) 3 steps on a 100-step window land 80 % of the runs, one step on
         50 steps 68 %, at about 2.4 ms against 0.7 ms of CPU per call (p50).
     barrier, soft_weight, relaxation : the barriers' weights and the soft bounds'
-        relaxation (see :class:`_Barrier`).
+        relaxation (see :class:`_Barrier`).  The state barrier ``-w log(y)`` rewards
+        height at every step, so a heavy one keeps the flip high until late and lands
+        it hard: on the flip with the limits and the ground (100 seeds) ``soft_weight``
+        1 lands 84 % on the model and 68 % on the heavier plant, 0.3 (default) 85 % and
+        71 %, 0.01 lets pushes press the robot 15 cm into the ground.
     reference : a :class:`Reference` from :func:`reference_plan` for the same
         cost, model and constraints (then no offline work here).
+    estimator : number in [0, 1], the gain of the control-error (offset) estimate per step
+        (0: none).
+    adapt : bool, estimate the plant's mass and inertia in flight and predict with them
+        (:class:`_MassAndInertia`; for a ``quadrotor.model``, ignored for other models).
+        On the flip with the limits and the ground, flown on a plant 10 % heavier with
+        20 % more inertia (100 seeds), it lifts the success from 58 % to 68 %; the
+        controller given that plant as its model lands 73 %.
     **replanning : ``replan_every``, ``max_iterations``, ``u_init``,
         ``first_iterations`` or solve options: with any of them the previous,
         re-planning iLQR controller is built instead (:func:`replanning_controller`,
@@ -664,4 +741,4 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
     estimator = quadrotor.as_positive(estimator, "estimator", allow_zero=True)
     if estimator > 1:
         raise ValueError(f"estimator must be a number in [0, 1], got {estimator!r}")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations, estimator)
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations, estimator, adapt=bool(adapt))

@@ -170,21 +170,64 @@ def test_bad_calls_are_named(coarse_flip):
         ctrl(np.zeros(5), 0)
 
 
-def test_the_model_error_estimate_recovers_a_heavier_plant(coarse_flip):
+def test_the_control_error_estimate_recovers_a_heavier_plant(coarse_flip):
     cost, ref = coarse_flip
     heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
     runs = {}
     for gain in (0.0, 0.5):
-        ctrl = make(cost, ref, estimator=gain)
+        ctrl = make(cost, ref, estimator=gain, adapt=False)
         runs[gain] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
     # the plant turns u into the thrust the model gives for about u / 1.1: the estimated control error
     # is negative, about 9 % of the thrust on both rotors
     ctrl, (t, z, u) = runs[0.5]
     ratio = ctrl.offset / u[:, -1]
     assert np.all(ratio < -0.03) and np.all(ratio > -0.2), ratio
-    # and the waypoint (1.5 m, 3 m, pi) at t = 5 s, which the heavier robot reaches late without it, is met
-    waypoint = {g: runs[g][1][1][[0, 2, 4], 125] - [1.5, 3.0, np.pi] for g in runs}
-    assert np.hypot(*waypoint[0.5][:2]) < 0.6 * np.hypot(*waypoint[0.0][:2]), waypoint
-    assert abs(waypoint[0.5][2]) < 0.5 * abs(waypoint[0.0][2]), waypoint
+    # and it flies the heavier robot closer to the task: a lower cost, and a smaller miss at the end
+    final = {g: np.abs(runs[g][1][1][:, 250] - cost.z_ref[:, 250]).max() for g in runs}
+    assert final[0.5] < 0.5 * final[0.0], final
     assert cost.total(runs[0.5][1][1], runs[0.5][1][2]) < cost.total(runs[0.0][1][1], runs[0.0][1][2])
     assert np.all(runs[0.0][0].offset == 0.0)
+
+
+def test_the_mass_and_inertia_estimate_finds_the_plant_from_its_own_flight():
+    # oracle: a plant with other parameters, excited by random thrusts (noise-free Euler steps, so
+    # the least-squares estimate is exact once the prior has been forgotten)
+    plant = quadrotor.model(mass=0.66, inertia=0.18)
+    estimate = mpc._MassAndInertia(quadrotor.model())
+    rng = np.random.default_rng(0)
+    z = np.zeros(6)
+    for _ in range(2000):
+        u = rng.uniform(0.0, 10.0, 2)
+        z_next = plant.step(z, u)
+        estimate.update(z, u, z_next)
+        z = z_next
+    assert estimate.model.mass == pytest.approx(0.66, rel=1e-6)
+    assert estimate.model.inertia == pytest.approx(0.18, rel=1e-6)
+    assert estimate.model.length == plant.length and estimate.model.dt == plant.dt
+    # without differential thrust there is nothing to learn the inertia from: it stays where it was
+    for _ in range(2000):
+        u = np.full(2, rng.uniform(2.0, 4.0))
+        z_next = plant.step(z, u)
+        estimate.update(z, u, z_next)
+        z = z_next
+    assert estimate.model.inertia == pytest.approx(0.18, rel=1e-6)
+
+
+def test_the_adaptive_controller_learns_the_heavier_plant_in_flight(coarse_flip):
+    cost, ref = coarse_flip
+    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
+    runs = {}
+    for adapt in (False, True):
+        ctrl = make(cost, ref, estimator=0.0, adapt=adapt)
+        runs[adapt] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
+    learned = runs[True][0].prediction_model
+    assert learned.mass == pytest.approx(0.66, rel=1e-3) and learned.inertia == pytest.approx(0.18, rel=1e-2)
+    assert runs[False][0].prediction_model is runs[False][0].model  # nothing learned without adapt
+    waypoint = {a: runs[a][1][1][[0, 2, 4], 125] - [1.5, 3.0, np.pi] for a in runs}
+    assert np.hypot(*waypoint[True][:2]) < 0.5 * np.hypot(*waypoint[False][:2]), waypoint
+    assert cost.total(runs[True][1][1], runs[True][1][2]) < cost.total(runs[False][1][1], runs[False][1][2])
+    # on the model itself the estimate stays the model
+    ctrl = make(cost, ref)
+    fly(ctrl)
+    assert ctrl.prediction_model.mass == pytest.approx(COARSE.mass, rel=1e-9)
+    assert ctrl.prediction_model.inertia == pytest.approx(COARSE.inertia, rel=1e-9)
