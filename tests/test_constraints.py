@@ -295,19 +295,8 @@ def test_constrained_stretched_flip_8000_converges():
     assert res.cost <= 26277.793284 * (1 + 1e-6)  # IPOPT from the state guess (273-812 iterations)
 
 
-def benchmark_module():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "benchmark.py"
-    spec = importlib.util.spec_from_file_location("benchmark_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum():
-    verdict = benchmark_module().verdict
+def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum(benchmark_script):
+    verdict = benchmark_script("benchmark").verdict
     # (J, iterations, converged, violation, median seconds)
     rows = {"ours": (100.0, 10, True, 0.0, 0.5),
             "ipopt hover, monotone": (150.0, 20, True, 0.0, 0.2),        # fastest, worse local optimum

@@ -2,12 +2,10 @@
 
 Oracles: the course's push schedule rebuilt from numpy's generator (the k-th
 ``uniform(-1, 1, 3)`` draw of ``default_rng(seed)`` follows step 100 k), and
-pushes whose verdict physics settles (none at all; 5 m/s sideways, which
-0.99 s of thrust inside 0..10 N cannot stop within 10 cm).
+pushes whose verdict is not close: none at all, and 5 m/s sideways (CasADi +
+IPOPT: the smallest final check error reachable within 0..10 N is 16 times
+its tolerance).
 """
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -17,12 +15,8 @@ import study
 
 
 @pytest.fixture(scope="module")
-def robustness():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "robustness.py"
-    spec = importlib.util.spec_from_file_location("robustness_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def robustness(benchmark_script):
+    return benchmark_script("robustness")
 
 
 @pytest.fixture(scope="module")
