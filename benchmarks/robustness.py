@@ -1,6 +1,6 @@
 """Robustness study: the flip under random pushes, inside the robot's limits, every call timed.
 
-Run from the repository root (about 20 minutes on 2 cores)::
+Run from the repository root (about 15 minutes on 2 cores)::
 
     python benchmarks/robustness.py [--seeds 100] [--workers 2] [--output docs/robustness.json]
 
