@@ -710,8 +710,9 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
     adapt : bool, estimate the plant's mass and inertia in flight and predict with them
         (:class:`_MassAndInertia`; for a ``quadrotor.model``, ignored for other models).
         On the flip with the limits and the ground, flown on a plant 10 % heavier with
-        20 % more inertia (100 seeds), it lifts the success from 58 % to 68 %; the
-        controller given that plant as its model lands 73 %.
+        20 % more inertia (100 seeds), it lifts the success from 58 % to 68 % at
+        ``soft_weight`` 1 (the controller given that plant as its model: 73 %), to 71 %
+        at the default 0.3 (76 %).
     **replanning : ``replan_every``, ``max_iterations``, ``u_init``,
         ``first_iterations`` or solve options: with any of them the previous,
         re-planning iLQR controller is built instead (:func:`replanning_controller`,

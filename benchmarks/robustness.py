@@ -121,7 +121,8 @@ def correctable(cost, check, z_start, start, model, floor=FLOOR):
 
     The box (every tolerance of the check on its component, the position disc inside
     x +- tol, y +- tol) contains the check, so an infeasible box is a check no
-    controller could have met from there: a necessary condition, the bound is sound.
+    controller could have met from there.  The solver is local: its "infeasible"
+    is a verdict, which :func:`ipopt_cross_check` confirms independently.
     """
     window = cost.window(start, check.step)
     L = window.horizon_length
