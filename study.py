@@ -334,7 +334,8 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
     """The stored robustness study (``docs/robustness.json``) in three panels.
 
     (a) success per controller (bars; hatched: unconstrained controllers, whose
-    success is the checks alone); (b) the lowest altitude of every run of each
+    success is the checks alone), with the bound on any controller's success
+    (``report["push_bound"][name]["bound"]``, a black tick) where the report has one; (b) the lowest altitude of every run of each
     constrained controller (one dot per seed, a symmetric-log axis) against the
     study's floor ``report["floor_m"]`` and the ground; (c) the distribution of
     the per-call time of the real-time controllers: the share of calls slower
@@ -383,10 +384,20 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
     colors = [f"C{k % 10}" for k in range(len(names))]
     bars = ax_s.barh(range(len(names)), rates, color=colors,
                      hatch=["" if controllers[n].get("constrained") else "//" for n in names])
-    ax_s.bar_label(bars, fmt="%.0f%%", fontsize="small", padding=2)
+    bounds = {n: 100 * b["bound"] for n, b in (report.get("push_bound") or {}).items() if n in controllers}
+    ax_s.bar_label(bars, labels=["" if n in bounds else f"{r:.0f}%" for n, r in zip(names, rates)],
+                   fontsize="small", padding=2)
+    for k, n in enumerate(names):
+        if n in bounds:  # the bound as a tick on the bar's row, both numbers right of it
+            ax_s.text(max(rates[k], bounds[n]) + 2, k, f"{rates[k]:.0f}% (bound {bounds[n]:.0f}%)",
+                      va="center", fontsize="small")
+    if bounds:
+        ax_s.plot(list(bounds.values()), [names.index(n) for n in bounds], "k|", ms=16, mew=2.5,
+                  label="bound for any controller")
+        ax_s.legend(fontsize="small", loc="lower right")
     ax_s.set_yticks(range(len(names)), names, fontsize="small")
     ax_s.invert_yaxis()
-    ax_s.set(xlabel="runs that succeed [%]", xlim=(0, 115),
+    ax_s.set(xlabel="runs that succeed [%]", xlim=(0, 135),
              title=f"(a) success, {seeds} seeds (hatched: unconstrained)")
 
     constrained = [n for n in names if controllers[n].get("constrained")]

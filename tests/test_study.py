@@ -272,7 +272,7 @@ def stored_report():
         return {"success_rate": float(np.mean(success)), "constrained": constrained,
                 "per_seed": {"success": success, "lowest_altitude_m": lowest},
                 "call_ms_histogram": {"bins": [0.0, 0.5, 1.0, 5.0, 20.0], "counts": counts}}
-    return {"seeds": [0, 3], "floor_m": -0.05,
+    return {"seeds": [0, 3], "floor_m": -0.05, "push_bound": {"real-time MPC": {"bound": 0.9}},
             "controllers": {
                 "real-time MPC": controller([True, True, True, False], [-0.01, 0.0, -0.02, -0.003], True, [50, 40, 10, 0]),
                 "real-time MPC, no constraints": controller([True] * 4, [-0.5, -1.0, -0.2, -0.3], False, [80, 20, 0, 0]),
@@ -294,6 +294,9 @@ def test_plot_study_draws_success_altitudes_and_call_times():
     widths = [patch.get_width() for patch in ax_s.patches]
     assert widths == pytest.approx([75.0, 100.0, 25.0])
     assert [patch.get_hatch() or "" for patch in ax_s.patches] == ["", "//", ""]  # hatched: unconstrained
+    ticks = [line for line in ax_s.lines if line.get_label() == "bound for any controller"]
+    assert len(ticks) == 1 and list(ticks[0].get_xdata()) == [90.0] and list(ticks[0].get_ydata()) == [0]
+    assert "75% (bound 90%)" in [text.get_text() for text in ax_s.texts]
     # (b): one dot per run of each constrained controller, the floor drawn
     dots = [line for line in ax_y.lines if line.get_marker() == "o"]
     assert len(dots) == 2
@@ -312,6 +315,8 @@ def test_plot_study_draws_success_altitudes_and_call_times():
     fig.savefig(__import__("io").BytesIO(), format="png")
     again = study.plot_study(report, fig=fig, realtime=["real-time MPC"], period_ms=5.0)
     assert again is fig and len(fig.axes) == 3
+    del report["push_bound"]  # an older report: no bound drawn
+    assert not [line for line in study.plot_study(report).axes[0].lines]
     assert len([line for line in fig.axes[2].lines if line.get_label().startswith("real-time")]) == 1
     plt.close("all")
 
