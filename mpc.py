@@ -41,6 +41,7 @@ import lqr
 import quadrotor
 from ilqr import solve
 from ocp import QUADROTOR, QuadraticCost, _forward, _open_loop, box, hover_guess
+from sqp import _largest_step
 
 
 def shift_controls(u, steps, length, fill=None):
@@ -426,12 +427,12 @@ class _Newton:
         dZ, dU = system.split(dx)
         alpha = 1.0
         if c.lo is not None:  # fraction to the boundary: the controls stay strictly inside their bounds
-            tau = 0.995
-            for s, ds in ((U - c.lo[start:stop], dU), (c.hi[start:stop] - U, -dU)):
-                shrinking = ds < 0
-                if shrinking.any():
-                    alpha = min(alpha, float((-tau * s[shrinking] / ds[shrinking]).min()))
+            alpha = min(_largest_step(U - c.lo[start:stop], dU, 0.995), _largest_step(c.hi[start:stop] - U, -dU, 0.995))
         return Z + alpha * dZ, U + alpha * dU
+
+    def task_terminal(self):
+        """The window end term at ``N``: the task's own terminal cost, ``(2 Q_N, z_ref_N, 0)``."""
+        return 2 * self.Q[self.N], self.zr[self.N], np.zeros(self.n)
 
 
 def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
@@ -471,7 +472,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     Z, U = plan.z.T.copy(), constraints.inside(plan.u.T)
     newton = _Newton(cost, model, constraints)
     zr, Q = newton.zr, newton.Q
-    terminal = (2 * Q[N], zr[N], np.zeros(n))
+    terminal = newton.task_terminal()
     for _ in range(quadrotor.as_count(polish, "polish", 0)):
         Zn, Un = newton.step(0, Z, U, terminal)
         change = np.abs(Un - U).max()
@@ -620,9 +621,8 @@ class RealTimeController:
             self.offset += self.estimator * np.linalg.lstsq(B[0], error, rcond=None)[0]
 
     def _terminal(self, stop):
-        N = self.cost.horizon_length
-        if stop == N:
-            return 2 * self._newton.Q[N], self._newton.zr[N], np.zeros(self.cost.n)
+        if stop == self.cost.horizon_length:
+            return self._newton.task_terminal()
         ref = self.reference
         return ref.P[stop], ref.z[stop], ref.p[stop]
 
@@ -652,14 +652,13 @@ class RealTimeController:
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
-        if not ok:  # never crash in flight: fall back on the reference's feedback law and restart
+        if ok:
+            self._start, self._Z, self._U = i, Z, U
+            u = U[0].copy()
+            self._last = (i, z, u)
+        else:  # never crash in flight: fall back on the reference's feedback law and restart
             u = self.constraints.inside((ref.u[i] + ref.K[i] @ (z - ref.z[i]))[None], i)[0]
             self._start = None
-            self.call_times.append(time.perf_counter() - started)
-            return u
-        self._start, self._Z, self._U = i, Z, U
-        u = U[0].copy()
-        self._last = (i, z, u)
         self.call_times.append(time.perf_counter() - started)
         return u
 
