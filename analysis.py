@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import quadrotor
+import study
 
 
 # --------------------------------------------------------------------------- metrics
@@ -446,11 +447,7 @@ def call_time_statistics(call_times):
     ValueError
         No call times.
     """
-    ms = 1e3 * np.asarray(call_times, dtype=float).ravel()
-    if ms.size == 0:
-        raise ValueError("call_times is empty: the controller was never called")
-    p50, p99 = np.percentile(ms, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(ms.max())}
+    return study.call_time_statistics(1e3 * np.asarray(call_times, dtype=float))
 
 
 def check_errors(z, check):

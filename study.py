@@ -89,6 +89,16 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     return checks
 
 
+def call_time_statistics(seconds):
+    """``{"p50", "p99", "max"}`` of controller call times (any shape, in the unit given; numpy's
+    default linear interpolation).  Raises ``ValueError`` if there are none."""
+    times = np.asarray(seconds, dtype=float).ravel()
+    if times.size == 0:
+        raise ValueError("call_times is empty: the controller was never called")
+    p50, p99 = np.percentile(times, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(times.max())}
+
+
 def _statistics(values):
     """``median``, ``p90`` (numpy's default linear interpolation) and ``max`` of a sample."""
     values = np.asarray(values, dtype=float)
@@ -144,11 +154,8 @@ class RobustnessResult:
 
     @property
     def call_time_statistics(self):
-        """Seconds per controller call over all calls of all runs: ``{"p50", "p99", "max"}``
-        (numpy's default linear interpolation)."""
-        times = self.step_times.ravel()
-        p50, p99 = np.percentile(times, [50, 99])
-        return {"p50": float(p50), "p99": float(p99), "max": float(times.max())}
+        """Seconds per controller call over all calls of all runs (:func:`call_time_statistics`)."""
+        return call_time_statistics(self.step_times)
 
     def summary(self):
         """JSON-ready dict of the rates, error statistics, lowest altitudes (m) and timings (ms)."""
@@ -335,8 +342,8 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
 
     (a) success per controller (bars; hatched: unconstrained controllers, whose
     success is the checks alone), with the bound on any controller's success
-    (``report["push_bound"][name]["bound"]``, a black tick) where the report has one; (b) the lowest altitude of every run of each
-    constrained controller (one dot per seed, a symmetric-log axis) against the
+    (``report["push_bound"][name]["bound"]``, a black tick) where the report has one;
+    (b) the lowest altitude of every run of each constrained controller (one dot per seed, a symmetric-log axis) against the
     study's floor ``report["floor_m"]`` and the ground; (c) the distribution of
     the per-call time of the real-time controllers: the share of calls slower
     than ``t`` against ``t`` on log axes (from ``call_ms_histogram``, at the
