@@ -310,7 +310,8 @@ def main(argv=None):
     print(f"oracle: of {len(verdicts)} failed nominal real-time runs, {unreachable} could not have met the failed "
           "check from the state after the last push (any thrust in 0..10 N, above the floor)", flush=True)
     bounds = {}
-    for name, plant in (("real-time MPC", quadrotor.model()), ("real-time MPC, heavier plant", quadrotor.model(**HEAVY))):
+    for name, plant in (("real-time MPC", quadrotor.model()),
+                        ("real-time MPC, heavier plant", quadrotor.model(**HEAVY))):
         bounds[name] = bound = push_bound(cost, checks[-1], seeds, plant)
         print(f"bound ({name}): from rest {bound['best_height_m']:g} m above the target before the push at "
               f"t = 9 s, {100 * bound['bound']:.0f}% of the pushes can be corrected; IPOPT's smallest scaled "
