@@ -6,14 +6,16 @@ Unknowns, stacked stage by stage (``n`` states, ``m`` controls, ``N`` steps)::
 
 QP (the SQP subproblem; ``H`` is the Hessian of the Lagrangian)::
 
-    minimize    sum_n 1/2 [dz_n; du_n]' H_n [dz_n; du_n] + g_n'[dz_n; du_n] + 1/2 dz_N'H_N dz_N + g_N'dz_N
+    minimize    sum_n 1/2 [dz_n; du_n]' H_n [dz_n; du_n] + g'w + 1/2 dz_N'H_N dz_N
     subject to  A_n dz_n + B_n du_n - dz_{n+1} + c_n = 0,    dz_0 = 0.
 
+The Hessian is block diagonal in this order (the cost is a sum over stages and
+the defect ``F(z_n, u_n) - z_{n+1}`` is nonlinear in ``(z_n, u_n)`` only).
 Written ``min 1/2 w'H w + g'w s.t. C w + c = 0``, its KKT system
 ``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` is symmetric but indefinite.  The
 regularized system ``[[H, C'], [C, -eps I]]`` eliminates ``lam = (C w + c) / eps``
 and leaves ``M w = -g - C'c / eps`` with ``M = H + C'C / eps``: banded (each
-stage couples ``dz_n, du_n, dz_{n+1}``, ``2n + m`` consecutive unknowns) and
+defect couples ``dz_n, du_n, dz_{n+1}``, ``2n + m`` consecutive unknowns) and
 positive definite exactly when ``H`` is positive definite on the null space
 of ``C`` (for small ``eps``), so a banded Cholesky factorization both solves
 the step and tests the curvature.  Iterative refinement on the exact KKT
@@ -22,11 +24,20 @@ system removes the ``O(eps)`` error.
 Bounds on the unknowns (the interior point of :mod:`sqp`) enter as a
 diagonal ``D`` added to ``H``, the regularization ``delta`` as ``delta I``:
 both change only the diagonal of the band, never its width.
+
+The kernels (band assembly, banded Cholesky factorization, refined solve)
+are compiled with Numba: they are short loops over the nonzeros of each
+stage (a row of ``[A_n, B_n]`` has a few), which NumPy could only express as
+batched dense products and gathers (measured on the flip with limits and
+ground: 4.2 ms a Newton step in NumPy, about 1.5 ms compiled).  The band is
+stored by columns, ``band[j, i] = M[j + i, j]`` (LAPACK's lower band storage,
+transposed so that a column is contiguous), and only the envelope of each
+column (:func:`_reach`) is touched.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dpbtrf, dpbtrs
+from numba import njit
 
 
 class BandedKKT:
@@ -46,66 +57,47 @@ class BandedKKT:
         self.stride = n + m
         self.width = 2 * n + m
         self.size = n + N * self.stride
-        a, b = np.tril_indices(self.width)
-        # Lower band storage ab[i - j, j] = M[i, j], filled by flat index.  Every lower
-        # entry of stage n's local matrix goes in, except its (dz_{n+1}, dz_{n+1}) block,
-        # which is first added to stage n+1's (dz, dz) block (the last stage keeps it).
-        own = ~((a >= self.stride) & (b >= self.stride))
-        local_flat = a * self.width + b
-        cols = self.stride * np.arange(N)[:, None] + b
-        band_flat = (a - b) * self.size + cols
-        # flat indices into the whole (N, width, width) array: stages 0..N-2 keep their own entries
-        self._gather_own = (self.width**2 * np.arange(N - 1)[:, None] + local_flat[own]).ravel()
-        self._gather_last = self.width**2 * (N - 1) + local_flat
-        self._scatter_own = band_flat[:-1, own].ravel()
-        self._scatter_last = band_flat[-1]
 
-    # -- gather / scatter between the global vector and the stage-local vectors --
-    def local(self, x):
-        """``(N, 2n + m)`` stage-local views ``[dz_n, du_n, dz_{n+1}]`` of a global vector."""
+    # -- between the global vector and the stages --
+    def stack(self, z_part, u_part):
+        """The global vector of ``z_part (N+1, n)`` and ``u_part (N, m)`` (either may be a scalar)."""
         X = np.zeros((self.N + 1, self.stride))
-        X.ravel()[: self.size] = x
-        return np.concatenate([X[:-1], X[1:, : self.n]], axis=1)
-
-    def assemble(self, y_local):
-        """Global vector from stage-local contributions ``(N, 2n + m)`` (overlaps summed)."""
-        Y = np.zeros((self.N + 1, self.stride))
-        Y[:-1] += y_local[:, : self.stride]
-        Y[1:, : self.n] += y_local[:, self.stride:]
-        return Y.ravel()[: self.size]
+        X[:, : self.n], X[:-1, self.n:] = z_part, u_part
+        return X.reshape(-1)[: self.size].copy()
 
     def split(self, w):
-        """``(dz (N+1, n), du (N, m))`` from a global vector."""
+        """``(dz (N+1, n), du (N, m))`` from a global vector (views of a copy)."""
         W = np.zeros((self.N + 1, self.stride))
-        W.ravel()[: self.size] = w
+        W.reshape(-1)[: self.size] = w
         return W[:, : self.n], W[:-1, self.n:]
 
+    def transposed_product(self, AB, lam):
+        """``C'lam`` (global) for the linearized dynamics ``AB (N, n, n+m)`` and multipliers
+        ``lam (N, n)`` of the defects."""
+        out = np.zeros(self.size)
+        _add_transposed_product(out, _constraint_nonzeros(np.ascontiguousarray(AB, dtype=float), self.n),
+                                np.ascontiguousarray(lam, dtype=float).reshape(-1))
+        return out
+
     # -- the step --
-    def set_problem(self, H, J, diagonal=None):
-        """Store the stage-local Lagrangian Hessians ``H (N, 2n+m, 2n+m)`` (the terminal block in
-        the last stage), constraint Jacobians ``J (N, n, 2n+m)`` = ``[A_n, B_n, -I]`` and an
-        optional global diagonal ``D (n + N (n+m),)`` added to the Hessian, and assemble the
-        banded matrix ``M = H + D + C'C / eps``."""
-        n = self.n
-        self._J, self._Jt = J, np.ascontiguousarray(np.swapaxes(J, 1, 2))
-        self._H = H
-        self._D = np.zeros(self.size) if diagonal is None else np.asarray(diagonal, dtype=float)
-        # scale of the Hessian from its diagonal (the largest entry of a positive semidefinite matrix)
-        self._inv_eps = max(1.0, np.abs(np.einsum("nii->ni", H)).max()) / self.eps
-        Mloc = self._Jt @ J
-        Mloc *= self._inv_eps
-        Mloc += H
-        Mloc[1:, :n, :n] += Mloc[:-1, self.stride:, self.stride:]
-        flat = Mloc.reshape(-1)
-        ab = np.zeros((self.width, self.size))
-        band = ab.reshape(-1)
-        band[self._scatter_own] = flat.take(self._gather_own)
-        band[self._scatter_last] = flat.take(self._gather_last)
-        if diagonal is not None:
-            ab[0] += self._D
-        ab[:, :n] = 0.0  # dz_0 = 0: decouple it
-        ab[0, :n] = 1.0
-        self._band = ab
+    def set_problem(self, H, AB, diagonal=None):
+        """Store the Hessian blocks ``H (N+1, n+m, n+m)`` of ``[dz_n, du_n]`` (the last block's
+        ``dz`` part is the terminal Hessian, its control rows and columns are ignored), the
+        linearized dynamics ``AB (N, n, n+m)`` = ``[A_n, B_n]`` and an optional global diagonal
+        ``D (n + N (n+m),)`` added to the Hessian, and assemble the banded matrix
+        ``M = H + D + C'C / eps``."""
+        H = np.ascontiguousarray(H, dtype=float)
+        AB = np.ascontiguousarray(AB, dtype=float)
+        if H.shape != (self.N + 1, self.stride, self.stride) or AB.shape != (self.N, self.n, self.stride):
+            raise ValueError(f"H must be {(self.N + 1, self.stride, self.stride)} and AB "
+                             f"{(self.N, self.n, self.stride)}, got {H.shape} and {AB.shape}")
+        self._D = np.zeros(self.size) if diagonal is None else np.ascontiguousarray(diagonal, dtype=float)
+        self._h = _hessian_nonzeros(H, self.size)
+        self._j = _constraint_nonzeros(AB, self.n)
+        # the scale of H from its diagonal (the largest entry of a positive semidefinite matrix)
+        scale = max(1.0, float(np.abs(np.einsum("nii->ni", H)).max()))
+        self._band, self._inv_eps = _assemble_band(self._h, self._j, self._D, scale / self.eps, self.n,
+                                                   self.width)
 
     def factorize(self, regularization=0.0):
         """Cholesky factorization of ``M + delta I``.
@@ -115,67 +107,208 @@ class BandedKKT:
         numpy.linalg.LinAlgError
             ``H + delta I`` is not positive definite on the null space of ``C``.
         """
-        ab = self._band
-        if regularization:
-            ab = ab.copy()
-            ab[0, self.n:] += regularization
-        factor, info = dpbtrf(ab, lower=1)
-        if info > 0:
-            raise np.linalg.LinAlgError(f"{info}-th leading minor not positive definite")
-        if info < 0:
-            raise ValueError(f"LAPACK dpbtrf: illegal argument {-info}")
+        factor, failed = _cholesky(self._band, float(regularization), self.n, self.stride)
+        if failed:
+            raise np.linalg.LinAlgError(f"{failed}-th leading minor not positive definite")
         self._factor = factor
-        self._mu = regularization
+        self._mu = float(regularization)
 
     def step(self, g, c, refinements=None):
         """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` for the stored,
         factorized problem, the global cost gradient ``g (n + N (n+m),)`` and the defects
         ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps, default
         the constructor's)."""
-        n, H, J, Jt, inv_eps = self.n, self._H, self._J, self._Jt, self._inv_eps
-        diagonal = self._D + self._mu
-        diagonal[:n] = 0.0
-        factor = self._factor
+        sweeps = self.refinements if refinements is None else refinements
+        w, lam = _refined_step(self._factor, self._h, self._j, self._D, self._mu, self._inv_eps,
+                               np.ascontiguousarray(g, dtype=float),
+                               np.ascontiguousarray(c, dtype=float).reshape(-1), self.n, self.stride, sweeps)
+        return w, lam.reshape(self.N, self.n)
 
-        def matvec(M, x):
-            return (M @ x[:, :, None])[:, :, 0]
-
-        def solve(rhs):
-            rhs[:n] = 0.0
-            out, info = dpbtrs(factor, rhs, lower=1)
-            if info:
-                raise ValueError(f"LAPACK dpbtrs: illegal argument {-info}")
-            return out
-
-        # Iterative refinement x <- x + K_eps^{-1} (b - K x) on the exact KKT system
-        # K = [[H + D + delta I, C'], [C, 0]], b = (-g, -c), with the regularized K_eps applied as
-        # dw = M^{-1} (r1 + C'r2 / eps), dlam = (C dw - r2) / eps, where r1 + C'r2 / eps =
-        # -g - (H + D + delta I) w - C'(lam - r2 / eps): C'lam and C'(lam - r2 / eps) in one product.
-        # From x = 0:
-        w = solve(-g - inv_eps * self.assemble(matvec(Jt, c)))
-        wl = self.local(w)
-        Cw = matvec(J, wl)
-        lam = inv_eps * (Cw + c)
-        size1 = np.abs(g).max() + 1e-300
-        size2 = np.abs(c).max() + 1e-300
-        for _ in range(self.refinements if refinements is None else refinements):
-            r2 = -c - Cw
-            both = Jt @ np.stack([lam, lam - inv_eps * r2], axis=2)
-            base = -g - self.assemble(matvec(H, wl)) - diagonal * w
-            r1 = base - self.assemble(both[:, :, 0])
-            r1[:n] = 0.0
-            if np.abs(r1).max() <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
-                break
-            dw = solve(base - self.assemble(both[:, :, 1]))
-            dwl = self.local(dw)
-            Cdw = matvec(J, dwl)
-            w, wl, Cw = w + dw, wl + dwl, Cw + Cdw
-            lam = lam + inv_eps * (Cdw - r2)
-        return w, lam
-
-    def solve(self, H, J, g, c, regularization=0.0, diagonal=None):
-        """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call, with stage-local
-        cost gradients ``g (N, 2n+m)`` (terminal in the last stage)."""
-        self.set_problem(H, J, diagonal)
+    def solve(self, H, AB, g, c, regularization=0.0, diagonal=None):
+        """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
+        self.set_problem(H, AB, diagonal)
         self.factorize(regularization)
-        return self.step(self.assemble(g), c)
+        return self.step(g, c)
+
+
+# ---------------------------------------------------------------------------
+# compiled kernels.  Sparse matrices are triples (rows, cols, values) in global
+# coordinates; unknowns 0..n-1 are dz_0, fixed at 0 and decoupled as identity rows.
+# ---------------------------------------------------------------------------
+@njit(cache=True)
+def _hessian_nonzeros(H, size):
+    """The nonzeros of the block-diagonal Hessian with blocks ``H (N+1, s, s)``, inside ``size``."""
+    blocks, s = H.shape[0], H.shape[1]
+    rows, cols, values = np.empty(H.size, np.int64), np.empty(H.size, np.int64), np.empty(H.size)
+    e = 0
+    for k in range(blocks):
+        for i in range(s):
+            for j in range(s):
+                v = H[k, i, j]
+                if v != 0.0 and k * s + i < size and k * s + j < size:
+                    rows[e], cols[e], values[e] = k * s + i, k * s + j, v
+                    e += 1
+    return rows[:e], cols[:e], values[:e]
+
+
+@njit(cache=True)
+def _constraint_nonzeros(AB, n):
+    """The nonzeros of ``C``, row by row with increasing columns: defect row ``k n + r`` holds
+    row ``r`` of ``[A_k, B_k]`` at columns ``k s ..`` and ``-1`` at column ``(k+1) s + r``."""
+    N, _, s = AB.shape
+    count = AB.size + N * n
+    rows, cols, values = np.empty(count, np.int64), np.empty(count, np.int64), np.empty(count)
+    e = 0
+    for k in range(N):
+        for r in range(n):
+            for i in range(s):
+                v = AB[k, r, i]
+                if v != 0.0:
+                    rows[e], cols[e], values[e] = k * n + r, k * s + i, v
+                    e += 1
+            rows[e], cols[e], values[e] = k * n + r, (k + 1) * s + r, -1.0
+            e += 1
+    return rows[:e], cols[:e], values[:e]
+
+
+@njit(cache=True)
+def _reach(j, size, n, stride):
+    """The last row of column ``j`` of ``M`` (and of its Cholesky factor, which keeps the envelope
+    since the reach grows with ``j``): the end of the last defect window that holds column ``j``."""
+    return min(size - 1, (j // stride + 1) * stride + n - 1)
+
+
+@njit(cache=True)
+def _assemble_band(h, j, D, inv_eps, n, width):
+    """The lower band of ``M = H + D + inv_eps C'C`` by columns, from the nonzeros ``h`` of ``H``
+    and ``j`` of ``C``; ``C'C`` summed defect row by defect row."""
+    h_rows, h_cols, h_vals = h
+    j_rows, j_cols, j_vals = j
+    size = D.shape[0]
+    band = np.zeros((size, width))
+    for e in range(h_vals.shape[0]):
+        row, col = h_rows[e], h_cols[e]
+        if row >= col:
+            band[col, row - col] += h_vals[e]
+    start, count = 0, j_vals.shape[0]
+    while start < count:  # one defect row: entries start..stop-1, columns increasing
+        stop = start + 1
+        while stop < count and j_rows[stop] == j_rows[start]:
+            stop += 1
+        for a in range(start, stop):
+            va = inv_eps * j_vals[a]
+            for b in range(a, stop):
+                band[j_cols[a], j_cols[b] - j_cols[a]] += va * j_vals[b]
+        start = stop
+    for i in range(size):
+        band[i, 0] += D[i]
+    for i in range(n):
+        for r in range(width):
+            band[i, r] = 0.0
+        band[i, 0] = 1.0
+    return band, inv_eps
+
+
+@njit(cache=True)
+def _cholesky(band, shift, n, stride):
+    """``((L, 1 / diag L), failed)``: the banded Cholesky factor of ``M + shift I`` (the shift on
+    unknowns ``n..``; the fixed ``dz_0`` keeps its identity rows) in the same storage, inside
+    the envelope of :func:`_reach`, and its reciprocal pivots (a solve multiplies by them: a
+    division's latency would dominate its short loops); ``failed`` is the 1-based index of
+    the first non-positive pivot, 0 on success."""
+    size = band.shape[0]
+    L = band.copy()
+    inverse = np.empty(size)
+    for j in range(n, size):
+        L[j, 0] += shift
+    for j in range(size):
+        d = L[j, 0]
+        if not d > 0.0:
+            return (L, inverse), j + 1
+        d = np.sqrt(d)
+        L[j, 0] = d
+        inverse[j] = 1.0 / d
+        last = _reach(j, size, n, stride) - j if j >= n else 0
+        for i in range(1, last + 1):
+            L[j, i] *= inverse[j]
+        for c in range(1, last + 1):
+            lc = L[j, c]
+            for r in range(c, last + 1):
+                L[j + c, r - c] -= L[j, r] * lc
+    return (L, inverse), 0
+
+
+@njit(cache=True)
+def _cholesky_solve(factor, b, n, stride):
+    """``x`` with ``L L' x = b`` for ``factor = (L, 1 / diag L)``, the fixed unknowns ``0..n-1``
+    set to 0 (b is overwritten)."""
+    L, inverse = factor
+    size = L.shape[0]
+    for j in range(n):
+        b[j] = 0.0
+    for j in range(n, size):
+        xj = b[j] * inverse[j]
+        b[j] = xj
+        for i in range(1, _reach(j, size, n, stride) - j + 1):
+            b[j + i] -= L[j, i] * xj
+    for j in range(size - 1, n - 1, -1):
+        s = b[j]
+        for i in range(1, _reach(j, size, n, stride) - j + 1):
+            s -= L[j, i] * b[j + i]
+        b[j] = s * inverse[j]
+    return b
+
+
+@njit(cache=True)
+def _add_product(out, a, x):
+    """``out += A x`` for the sparse ``a``."""
+    rows, cols, values = a
+    for e in range(values.shape[0]):
+        out[rows[e]] += values[e] * x[cols[e]]
+
+
+@njit(cache=True)
+def _add_transposed_product(out, a, y):
+    """``out += A'y`` for the sparse ``a``."""
+    rows, cols, values = a
+    for e in range(values.shape[0]):
+        out[cols[e]] += values[e] * y[rows[e]]
+
+
+@njit(cache=True)
+def _refined_step(factor, h, j, D, mu, inv_eps, g, c, n, stride, sweeps):
+    """The step of :meth:`BandedKKT.step` from the factor (:func:`_cholesky`) and the nonzeros ``h`` of ``H``
+    and ``j`` of ``C``: solve, then iterative refinement ``x <- x + K_eps^{-1} (b - K x)`` on the
+    exact KKT system ``K = [[H + D + mu I, C'], [C, 0]]``, ``b = (-g, -c)``, with ``K_eps``
+    applied as ``dw = M^{-1} (r1 + C'r2 / eps)``, ``dlam = (C dw - r2) / eps``, where
+    ``r1 + C'r2 / eps = base - C'(lam - r2 / eps)``, ``base = -g - (H + D + mu I) w``."""
+    size = g.shape[0]
+    rhs = -g
+    _add_transposed_product(rhs, j, -inv_eps * c)
+    w = _cholesky_solve(factor, rhs, n, stride)
+    Cw = np.zeros(c.shape[0])
+    _add_product(Cw, j, w)
+    lam = inv_eps * (Cw + c)
+    size1 = np.abs(g).max() + 1e-300
+    size2 = np.abs(c).max() + 1e-300
+    for _ in range(sweeps):
+        r2 = -c - Cw
+        base = -g
+        for i in range(n, size):
+            base[i] -= (D[i] + mu) * w[i]
+        _add_product(base, (h[0], h[1], -h[2]), w)
+        r1 = base.copy()
+        _add_transposed_product(r1, j, -lam)
+        worst = 0.0
+        for i in range(n, size):
+            worst = max(worst, abs(r1[i]))
+        if worst <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
+            break
+        _add_transposed_product(base, j, inv_eps * r2 - lam)
+        dw = _cholesky_solve(factor, base, n, stride)
+        Cdw = np.zeros(c.shape[0])
+        _add_product(Cdw, j, dw)
+        w += dw
+        Cw += Cdw
+        lam += inv_eps * (Cdw - r2)
+    return w, lam

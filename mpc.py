@@ -389,24 +389,20 @@ class _Newton:
         system = self._systems.get(L)
         if system is None:
             system = self._systems[L] = kkt.BandedKKT(L, n, m, refinements=1)
-        width = 2 * n + m
         V = U if offset is None else U + offset  # what the plant makes of the commanded controls
         A, B = model.linearize(Z[:-1].T, V.T)
-        jac = np.zeros((L, n, width))
-        jac[:, :, :n], jac[:, :, n:n + m] = A, B
-        jac[:, :, n + m:] = -np.eye(n)
+        jac = np.concatenate([A, B], axis=2)
         defects = model.step_batch(Z[:-1].T, V.T).T - Z[1:]
         Q, R = self.Q[start:stop], self.R[start:stop]
-        hess = np.zeros((L, width, width))
-        hess[:, :n, :n] = 2 * Q
-        hess[:, n:n + m, n:n + m] = 2 * R
         H_t, z_t, g_t = terminal
-        hess[-1, n + m:, n + m:] = H_t
-        local = np.zeros((L, width))
-        local[:, :n] = 2 * np.einsum("nij,nj->ni", Q, Z[:-1] - self.zr[start:stop])
-        local[:, n:n + m] = 2 * np.einsum("nij,nj->ni", R, U - self.ur[start:stop])
-        local[-1, n + m:] = g_t + H_t @ (Z[-1] - z_t)
-        grad = system.assemble(local)
+        hess = np.zeros((L + 1, n + m, n + m))
+        hess[:L, :n, :n] = 2 * Q
+        hess[:L, n:, n:] = 2 * R
+        hess[L, :n, :n] = H_t
+        grad_z = np.empty((L + 1, n))
+        grad_z[:L] = 2 * np.einsum("nij,nj->ni", Q, Z[:-1] - self.zr[start:stop])
+        grad_z[L] = g_t + H_t @ (Z[-1] - z_t)
+        grad = system.stack(grad_z, 2 * np.einsum("nij,nj->ni", R, U - self.ur[start:stop]))
         diag = np.zeros(system.size)
         G = grad.reshape(-1)  # views in the stage layout [z_0, u_0, z_1, ...]
         stride = n + m

@@ -118,20 +118,11 @@ def interior_point(problem, Z, U, max_iterations):
     """
     N, n, m = problem.N, problem.n, problem.m
     model = problem.model
-    stride, width = n + m, 2 * n + m
+    stride = n + m
     system = kkt.BandedKKT(N, n, m)
     size = system.size
 
-    def stacked(z_part, u_part):
-        X = np.zeros((N + 1, stride))
-        X[:, :n], X[:-1, n:] = z_part, u_part
-        return X.ravel()[:size].copy()
-
-    def split(x):
-        X = np.zeros((N + 1, stride))
-        X.ravel()[:size] = x
-        return X[:, :n], X[:-1, n:]
-
+    stacked, split = system.stack, system.split
     inf = np.inf
     z_lo = np.full((N + 1, n), -inf) if problem.z_lo is None else problem.z_lo.copy()
     z_hi = np.full((N + 1, n), inf) if problem.z_hi is None else problem.z_hi.copy()
@@ -155,19 +146,15 @@ def interior_point(problem, Z, U, max_iterations):
     mu = MU_INIT if bounded else 0.0
     mu_min = TOLERANCE_KKT / 10
 
-    # constant parts of the stage-local Hessian and the constraint Jacobian [A, B, -I]
-    jac = np.zeros((N, n, width))
-    jac[:, :, n + m:] = -np.eye(n)
-    hess_cost = np.zeros((N, width, width))
-    hess_cost[:, :n, :n] = 2 * problem.Q[:N]
-    hess_cost[:, n:n + m, n:n + m] = 2 * problem.R
-    hess_cost[-1, n + m:, n + m:] += 2 * problem.Q[N]
+    # the cost's Hessian blocks of [z_n, u_n] (the terminal one in the last), and [A_n, B_n]
+    hess_cost = np.zeros((N + 1, stride, stride))
+    hess_cost[:, :n, :n] = 2 * problem.Q
+    hess_cost[:N, n:, n:] = 2 * problem.R
+    hess = hess_cost.copy()
+    jac = np.zeros((N, n, stride))
 
     def gradient(Zt, Ut):
-        qz, ru = problem.gradients(Zt, Ut)
-        g = system.assemble(np.concatenate([qz[:N], ru, np.zeros((N, n))], axis=1))
-        g[-n:] += qz[N]
-        return g
+        return stacked(*problem.gradients(Zt, Ut))
 
     def evaluate(x):
         """J, the defects c (N, n) and theta = |c|_1 at x (non-finite, or a bound reached in
@@ -197,12 +184,12 @@ def interior_point(problem, Z, U, max_iterations):
     def restore(x, c, theta, zl, zu):
         """Gauss-Newton steps on the defects from x, inside the bounds: ``(x, (J, c, theta))`` of a
         point with at most 0.9 of the violation that the filter accepts, or None."""
-        zero = np.zeros((N, width, width))
+        zero = np.zeros((N + 1, stride, stride))
         start = theta
         for _ in range(MAX_RESTORATION):
             Zt, Ut = split(x)
             A, B = problem.linearize(Zt, Ut)
-            jac[:, :, :n], jac[:, :, n:n + m] = A, B
+            jac[:, :, :n], jac[:, :, n:] = A, B
             s_l, s_u = x[il] - lo_b, hi_b - x[iu]
             # proximity to x, and the bounds' curvature keeps the step inside
             weight = 1.0 + bound_curvature(zl, s_l, zu, s_u)
@@ -242,11 +229,11 @@ def interior_point(problem, Z, U, max_iterations):
         Zt, Ut = split(x)
         if moved:
             A, B = problem.linearize(Zt, Ut)
-            jac[:, :, :n], jac[:, :, n:n + m] = A, B
+            jac[:, :, :n], jac[:, :, n:] = A, B
             grad = gradient(Zt, Ut)
         s_l, s_u = x[il] - lo_b, hi_b - x[iu]
         # optimality error of the barrier problem (IPOPT's E_mu, scaled by the multipliers' size)
-        dual = grad + system.assemble(np.einsum("nji,nj->ni", jac, lam))
+        dual = grad + system.transposed_product(jac, lam)
         dual[il] -= zl
         dual[iu] += zu
         dual[:n] = 0.0
@@ -275,11 +262,11 @@ def interior_point(problem, Z, U, max_iterations):
 
         if moved:
             Fzz, Fuz, Fuu = model.second_order(Zt[:-1].T, Ut.T, lam)
-            hess = hess_cost.copy()
-            hess[:, :n, :n] += Fzz
-            hess[:, n:n + m, :n] += Fuz
-            hess[:, :n, n:n + m] += np.swapaxes(Fuz, 1, 2)
-            hess[:, n:n + m, n:n + m] += Fuu
+            hess[:N] = hess_cost[:N]
+            hess[:N, :n, :n] += Fzz
+            hess[:N, n:, :n] += Fuz
+            hess[:N, :n, n:] += np.swapaxes(Fuz, 1, 2)
+            hess[:N, n:, n:] += Fuu
         if bounded or moved:
             sigma = bound_curvature(zl, s_l, zu, s_u)
             system.set_problem(hess, jac, sigma if bounded else None)

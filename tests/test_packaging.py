@@ -34,7 +34,7 @@ def test_every_root_module_and_the_spec_are_in_the_wheel():
 def test_dependencies_match_requirements_txt():
     project = pyproject()["project"]
     runtime = requirement_names(project["dependencies"])
-    assert runtime == {"numpy", "scipy", "matplotlib", "sympy", "pillow"}
+    assert runtime == {"numpy", "scipy", "matplotlib", "sympy", "numba", "pillow"}
     extras = set().union(*(requirement_names(v) for v in project["optional-dependencies"].values()))
     required = requirement_names((REPO_ROOT / "requirements.txt").read_text(encoding="utf-8").splitlines())
     assert runtime | extras == required

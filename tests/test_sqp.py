@@ -13,35 +13,44 @@ BEST = {"vertical": 512.993116103, "flip": 3197.306570818}  # IPOPT and converge
 
 
 def random_stage_problem(rng, N, n, m, definite=True):
-    width = 2 * n + m
-    H = np.zeros((N, width, width))
+    """Hessian blocks H (N+1, n+m, n+m) (terminal: the last block's dz part), dynamics
+    [A, B] (N, n, n+m), a global gradient and defects."""
+    s = n + m
+    H = np.zeros((N + 1, s, s))
     for i in range(N):
-        X = rng.normal(size=(n + m, n + m))
-        H[i, : n + m, : n + m] = X @ X.T + (0.1 if definite else -0.5) * np.eye(n + m)
+        X = rng.normal(size=(s, s))
+        H[i] = X @ X.T + (0.1 if definite else -0.5) * np.eye(s)
     X = rng.normal(size=(n, n))
-    H[-1, n + m:, n + m:] = X @ X.T
-    J = np.zeros((N, n, width))
-    J[:, :, :n] = rng.normal(size=(N, n, n))
-    J[:, :, n: n + m] = rng.normal(size=(N, n, m))
-    J[:, :, n + m:] = -np.eye(n)
-    return H, J, rng.normal(size=(N, width)), rng.normal(size=(N, n))
+    H[N, :n, :n] = X @ X.T
+    AB = rng.normal(size=(N, n, s))
+    return H, AB, rng.normal(size=n + N * s), rng.normal(size=(N, n))
 
 
-def dense_kkt(system, H, J, g, c, regularization=0.0):
-    """The same QP as one dense KKT system (dz_0 eliminated)."""
-    N, n, m = system.N, system.n, system.m
-    size, width, stride = system.size, 2 * n + m, n + m
-    Hd, Cd, gd = np.zeros((size, size)), np.zeros((N * n, size)), np.zeros(size)
+def dense_matrices(N, n, m, H, AB):
+    """The Hessian and the constraint Jacobian of the QP as dense matrices (no dz_0 elimination)."""
+    s = n + m
+    size = n + N * s
+    Hd, Cd = np.zeros((size, size)), np.zeros((N * n, size))
+    for i in range(N + 1):
+        idx = np.arange(i * s, min(i * s + s, size))
+        Hd[np.ix_(idx, idx)] = H[i][: idx.size, : idx.size]
     for i in range(N):
-        idx = np.arange(i * stride, i * stride + width)
-        Hd[np.ix_(idx, idx)] += H[i]
-        Cd[i * n:(i + 1) * n, idx] = J[i]
-        gd[idx] += g[i]
+        Cd[i * n:(i + 1) * n, i * s:i * s + s] = AB[i]
+        Cd[i * n:(i + 1) * n, (i + 1) * s:(i + 1) * s + n] = -np.eye(n)
+    return Hd, Cd
+
+
+def dense_kkt(N, n, m, H, AB, g, c, regularization=0.0, diagonal=None):
+    """The same QP as one dense KKT system (dz_0 eliminated), solved by numpy."""
+    Hd, Cd = dense_matrices(N, n, m, H, AB)
+    size = Hd.shape[0]
+    if diagonal is not None:
+        Hd = Hd + np.diag(diagonal)
     keep = np.arange(n, size)
     Hk = Hd[np.ix_(keep, keep)] + regularization * np.eye(keep.size)
     Ck = Cd[:, keep]
     K = np.block([[Hk, Ck.T], [Ck, np.zeros((N * n, N * n))]])
-    sol = np.linalg.solve(K, np.concatenate([-gd[keep], -c.ravel()]))
+    sol = np.linalg.solve(K, np.concatenate([-g[keep], -c.ravel()]))
     w = np.zeros(size)
     w[keep] = sol[: keep.size]
     return w, sol[keep.size:].reshape(N, n)
@@ -52,15 +61,43 @@ def test_banded_kkt_matches_dense_kkt(seed):
     rng = np.random.default_rng(seed)
     N, n, m = int(rng.integers(1, 7)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
     system = kkt.BandedKKT(N, n, m)
-    H, J, g, c = random_stage_problem(rng, N, n, m)
+    H, AB, g, c = random_stage_problem(rng, N, n, m)
     mu = 0.0 if seed % 2 else 0.3
-    w, lam = system.solve(H, J, g, c, regularization=mu)
-    w_ref, lam_ref = dense_kkt(system, H, J, g, c, regularization=mu)
+    w, lam = system.solve(H, AB, g, c, regularization=mu)
+    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=mu)
     np.testing.assert_allclose(w, w_ref, atol=1e-9)
     np.testing.assert_allclose(lam, lam_ref, atol=1e-8)
     dz, du = system.split(w)
     np.testing.assert_array_equal(dz[0], 0.0)
     assert dz.shape == (N + 1, n) and du.shape == (N, m)
+    np.testing.assert_array_equal(system.stack(dz, du), w)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_banded_factor_and_products_match_dense_linear_algebra(seed):
+    # The compiled band (H + D + C'C / eps), its Cholesky factor and the product C'lam against
+    # numpy's dense matrices and LAPACK's banded Cholesky (scipy.linalg.cholesky_banded).
+    from scipy.linalg import cholesky_banded
+
+    rng = np.random.default_rng(100 + seed)
+    N, n, m = int(rng.integers(2, 9)), int(rng.integers(1, 7)), int(rng.integers(1, 3))
+    H, AB, g, c = random_stage_problem(rng, N, n, m)
+    AB[rng.random(AB.shape) < 0.4] = 0.0  # sparse rows, as the quadrotor's
+    system = kkt.BandedKKT(N, n, m, eps=1e-3)
+    D = rng.uniform(0.0, 2.0, system.size)
+    system.set_problem(H, AB, D)
+    system.factorize(0.5)
+    Hd, Cd = dense_matrices(N, n, m, H, AB)
+    M = Hd + np.diag(D) + Cd.T @ Cd * system._inv_eps + 0.5 * np.eye(system.size)
+    M[:n, :], M[:, :n] = 0.0, 0.0
+    M[np.arange(n), np.arange(n)] = 1.0
+    kd = system.width - 1
+    lower = np.zeros((kd + 1, system.size))  # LAPACK lower band storage of M
+    for i in range(kd + 1):
+        lower[i, : system.size - i] = np.diag(M, -i)
+    np.testing.assert_allclose(system._factor[0].T, cholesky_banded(lower, lower=True), rtol=1e-10, atol=1e-8)
+    lam = rng.normal(size=(N, n))
+    np.testing.assert_allclose(system.transposed_product(AB, lam), Cd.T @ lam.ravel(), atol=1e-12)
 
 
 def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal():
@@ -68,31 +105,15 @@ def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal(
     # system (with the bounds' diagonal D and delta I) must shrink the error towards the dense solve.
     rng = np.random.default_rng(11)
     N, n, m = 5, 3, 2
-    H, J, g, c = random_stage_problem(rng, N, n, m)
+    H, AB, g, c = random_stage_problem(rng, N, n, m)
     system = kkt.BandedKKT(N, n, m, eps=1e-2)
     D = rng.uniform(0.0, 3.0, system.size)
-    system.set_problem(H, J, D)
+    system.set_problem(H, AB, D)
     system.factorize(0.2)
-    keep = system.size - n
-    # the dense KKT system with H, D and delta I, dz_0 eliminated
-    Hd = np.zeros((system.size, system.size))
-    stride, width = n + m, 2 * n + m
-    for i in range(N):
-        idx = np.arange(i * stride, i * stride + width)
-        Hd[np.ix_(idx, idx)] += H[i]
-    Hd += np.diag(D) + 0.2 * np.eye(system.size)
-    Cd = np.zeros((N * n, system.size))
-    for i in range(N):
-        Cd[i * n:(i + 1) * n, i * stride:i * stride + width] = J[i]
-    idx = np.arange(n, system.size)
-    K = np.block([[Hd[np.ix_(idx, idx)], Cd[:, idx].T], [Cd[:, idx], np.zeros((N * n, N * n))]])
-    sol = np.linalg.solve(K, np.concatenate([-system.assemble(g)[idx], -c.ravel()]))
-    w_ref = np.zeros(system.size)
-    w_ref[idx] = sol[:keep]
-    lam_ref = sol[keep:].reshape(N, n)
+    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=0.2, diagonal=D)
     errors = []
     for sweeps in range(9):
-        w, lam = system.step(system.assemble(g), c, refinements=sweeps)
+        w, lam = system.step(g, c, refinements=sweeps)
         errors.append(max(np.abs(w - w_ref).max(), np.abs(lam - lam_ref).max()))
     assert errors[0] > 1e-4  # the regularized solve alone is off by O(eps)
     assert all(b < 0.1 * a for a, b in zip(errors, errors[1:]) if a > 1e-11)
@@ -103,11 +124,11 @@ def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
     # H indefinite in the full space but positive on the null space of C: still a minimum.
     N, n, m = 1, 1, 1
     system = kkt.BandedKKT(N, n, m)
-    H = np.zeros((1, 3, 3))
-    H[0, 1, 1], H[0, 2, 2] = 1.0, 1.0      # du, dz_1
+    H = np.zeros((2, 2, 2))
+    H[0, 1, 1], H[1, 0, 0] = 1.0, 1.0      # du_0, dz_1
     H[0, 0, 0] = -5.0                      # dz_0 is fixed: its curvature is irrelevant
-    J = np.array([[[1.0, 1.0, -1.0]]])     # dz_1 = dz_0 + du + c
-    w, lam = system.solve(H, J, np.zeros((1, 3)), np.array([[1.0]]))
+    AB = np.array([[[1.0, 1.0]]])          # dz_1 = dz_0 + du + c
+    w, lam = system.solve(H, AB, np.zeros(system.size), np.array([[1.0]]))
     dz, du = system.split(w)
     # minimize 1/2 du^2 + 1/2 dz1^2 with dz1 = du + 1: du = -1/2
     np.testing.assert_allclose([du[0, 0], dz[1, 0]], [-0.5, 0.5], atol=1e-12)
@@ -116,10 +137,17 @@ def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
 def test_banded_kkt_rejects_negative_curvature_on_the_constraints():
     rng = np.random.default_rng(3)
     system = kkt.BandedKKT(4, 2, 1)
-    H, J, g, c = random_stage_problem(rng, 4, 2, 1, definite=False)
-    H[:, 2, 2] = -10.0  # the control direction is free of the constraints' null space restriction
+    H, AB, g, c = random_stage_problem(rng, 4, 2, 1, definite=False)
+    H[:4, 2, 2] = -10.0  # the control direction is free of the constraints' null space restriction
     with pytest.raises(np.linalg.LinAlgError):
-        system.solve(H, J, g, c)
+        system.solve(H, AB, g, c)
+
+
+def test_banded_kkt_rejects_blocks_of_the_wrong_shape():
+    system = kkt.BandedKKT(3, 2, 1)
+    H, AB, g, c = random_stage_problem(np.random.default_rng(0), 3, 2, 1)
+    with pytest.raises(ValueError, match="H must be"):
+        system.set_problem(H[:3], AB)
 
 
 @pytest.fixture(scope="module", params=["vertical", "flip"])
