@@ -25,9 +25,11 @@ after eliminating the bound multipliers,::
 
 with ``H`` the exact Hessian of the Lagrangian (the cost's plus the dynamics'
 curvature weighted by ``lam``).  The bounds add only the diagonal ``Sigma``,
-so every iteration is one banded Cholesky factorization of the same band as
-without bounds (:class:`kkt.BandedKKT`); a failed factorization means the
-curvature is not positive on the null space of ``C`` and raises the
+so every iteration is one factorization of the same banded KKT system as
+without bounds: the exact Riccati recursion (:class:`kkt.RiccatiKKT`), or,
+once a state is bounded, the banded Cholesky factorization of its regularized
+form (:class:`kkt.BandedKKT`; :mod:`kkt` says why).  A failed factorization
+means the curvature is not positive on the null space of ``C`` and raises the
 regularization ``delta`` (by decades from 1e-4, at most 1e10).
 
 Step size: the fraction-to-boundary rule keeps every iterate strictly inside
@@ -119,14 +121,15 @@ def interior_point(problem, Z, U, max_iterations):
     N, n, m = problem.N, problem.n, problem.m
     model = problem.model
     stride = n + m
-    system = kkt.BandedKKT(N, n, m)
-    size = system.size
-
-    stacked, split = system.stack, system.split
     inf = np.inf
     z_lo = np.full((N + 1, n), -inf) if problem.z_lo is None else problem.z_lo.copy()
     z_hi = np.full((N + 1, n), inf) if problem.z_hi is None else problem.z_hi.copy()
     z_lo[0], z_hi[0] = -inf, inf  # z_0 is given
+    # the exact Riccati factorization unless a state is bounded (kkt's docstring: why)
+    state_bounded = np.isfinite(z_lo).any() or np.isfinite(z_hi).any()
+    system = (kkt.BandedKKT if state_bounded else kkt.RiccatiKKT)(N, n, m)
+    size = system.size
+    stacked, split = system.stack, system.split
     lower = stacked(z_lo, -inf if problem.lo is None else problem.lo)
     upper = stacked(z_hi, inf if problem.hi is None else problem.hi)
     il, iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
@@ -284,8 +287,8 @@ def interior_point(problem, Z, U, max_iterations):
         g_bar = grad.copy()
         g_bar[il] -= mu / s_l
         g_bar[iu] += mu / s_u
-        # far from feasibility an inexact Newton step is as good: one refinement sweep
-        dx, lam_new = system.step(g_bar, c, refinements=1 if infeasibility > 1e-3 else 2)
+        # far from feasibility an inexact Newton step is as good: at most one refinement sweep
+        dx, lam_new = system.step(g_bar, c, refinements=min(1, system.refinements) if infeasibility > 1e-3 else None)
         dlam = lam_new - lam
         dzl = mu / s_l - zl - zl / s_l * dx[il]
         dzu = mu / s_u - zu + zu / s_u * dx[iu]

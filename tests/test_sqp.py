@@ -56,15 +56,20 @@ def dense_kkt(N, n, m, H, AB, g, c, regularization=0.0, diagonal=None):
     return w, sol[keep.size:].reshape(N, n)
 
 
+SOLVERS = [kkt.RiccatiKKT, kkt.BandedKKT]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("seed", range(8))
-def test_banded_kkt_matches_dense_kkt(seed):
+def test_kkt_solvers_match_dense_kkt(solver, seed):
     rng = np.random.default_rng(seed)
     N, n, m = int(rng.integers(1, 7)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
-    system = kkt.BandedKKT(N, n, m)
+    system = solver(N, n, m)
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     mu = 0.0 if seed % 2 else 0.3
-    w, lam = system.solve(H, AB, g, c, regularization=mu)
-    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=mu)
+    D = rng.uniform(0.0, 2.0, system.size) if seed % 3 == 0 else None
+    w, lam = system.solve(H, AB, g, c, regularization=mu, diagonal=D)
+    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=mu, diagonal=D)
     np.testing.assert_allclose(w, w_ref, atol=1e-9)
     np.testing.assert_allclose(lam, lam_ref, atol=1e-8)
     dz, du = system.split(w)
@@ -100,6 +105,37 @@ def test_banded_factor_and_products_match_dense_linear_algebra(seed):
     np.testing.assert_allclose(system.transposed_product(AB, lam), Cd.T @ lam.ravel(), atol=1e-12)
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("seed", range(12))
+def test_factorization_fails_exactly_when_the_reduced_hessian_is_not_positive_definite(solver, seed):
+    # Oracle: the eigenvalues of Z'HZ for a basis Z of the null space of C (dz_0 = 0), by scipy.
+    from scipy.linalg import null_space
+
+    rng = np.random.default_rng(200 + seed)
+    N, n, m = int(rng.integers(1, 5)), int(rng.integers(1, 4)), int(rng.integers(1, 3))
+    H, AB, g, c = random_stage_problem(rng, N, n, m)
+
+    def reduced_smallest():
+        Hd, Cd = dense_matrices(N, n, m, H, AB)
+        keep = np.arange(n, Hd.shape[0])
+        Z = null_space(Cd[:, keep])
+        return np.linalg.eigvalsh(Z.T @ Hd[np.ix_(keep, keep)] @ Z).min()
+
+    # shift every unknown's curvature so that half the problems are definite on the null space
+    shift = -reduced_smallest() + (0.5 if seed % 2 else -0.5) * rng.uniform(0.1, 1.0)
+    H[:N] += shift * np.eye(n + m)
+    H[N, :n, :n] += shift * np.eye(n)
+    smallest = reduced_smallest()
+    assert abs(smallest) > 0.04
+    system = solver(N, n, m)
+    system.set_problem(H, AB)
+    if smallest > 0:
+        system.factorize(0.0)
+    else:
+        with pytest.raises(np.linalg.LinAlgError):
+            system.factorize(0.0)
+
+
 def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal():
     # A coarse eps makes the first solve visibly wrong; each refinement sweep on the exact KKT
     # system (with the bounds' diagonal D and delta I) must shrink the error towards the dense solve.
@@ -107,7 +143,7 @@ def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal(
     N, n, m = 5, 3, 2
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     system = kkt.BandedKKT(N, n, m, eps=1e-2)
-    D = rng.uniform(0.0, 3.0, system.size)
+    D = rng.uniform(0.0, 3.0, system.size)  # (the exact RiccatiKKT has no regularization error)
     system.set_problem(H, AB, D)
     system.factorize(0.2)
     w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=0.2, diagonal=D)
@@ -120,10 +156,11 @@ def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal(
     assert errors[-1] < 1e-9
 
 
-def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_kkt_accepts_curvature_that_is_negative_off_the_constraints(solver):
     # H indefinite in the full space but positive on the null space of C: still a minimum.
     N, n, m = 1, 1, 1
-    system = kkt.BandedKKT(N, n, m)
+    system = solver(N, n, m)
     H = np.zeros((2, 2, 2))
     H[0, 1, 1], H[1, 0, 0] = 1.0, 1.0      # du_0, dz_1
     H[0, 0, 0] = -5.0                      # dz_0 is fixed: its curvature is irrelevant
@@ -134,20 +171,44 @@ def test_banded_kkt_accepts_curvature_that_is_negative_off_the_constraints():
     np.testing.assert_allclose([du[0, 0], dz[1, 0]], [-0.5, 0.5], atol=1e-12)
 
 
-def test_banded_kkt_rejects_negative_curvature_on_the_constraints():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_kkt_rejects_negative_curvature_on_the_constraints(solver):
     rng = np.random.default_rng(3)
-    system = kkt.BandedKKT(4, 2, 1)
+    system = solver(4, 2, 1)
     H, AB, g, c = random_stage_problem(rng, 4, 2, 1, definite=False)
     H[:4, 2, 2] = -10.0  # the control direction is free of the constraints' null space restriction
     with pytest.raises(np.linalg.LinAlgError):
         system.solve(H, AB, g, c)
 
 
-def test_banded_kkt_rejects_blocks_of_the_wrong_shape():
-    system = kkt.BandedKKT(3, 2, 1)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorization(solver):
+    system = solver(3, 2, 1)
     H, AB, g, c = random_stage_problem(np.random.default_rng(0), 3, 2, 1)
     with pytest.raises(ValueError, match="H must be"):
         system.set_problem(H[:3], AB)
+    with pytest.raises(ValueError, match="diagonal must be"):
+        system.set_problem(H, AB, np.ones(3))
+    system.set_problem(H, AB)
+    with pytest.raises(RuntimeError, match="factorize"):
+        system.step(g, c)
+
+
+def test_riccati_refinement_leaves_the_exact_solve_unchanged():
+    # The Riccati solve has no regularization error: a refinement sweep on the exact KKT
+    # system may only change it at rounding level, and both match the dense solve.
+    rng = np.random.default_rng(5)
+    N, n, m = 30, 6, 2
+    H, AB, g, c = random_stage_problem(rng, N, n, m)
+    system = kkt.RiccatiKKT(N, n, m)
+    system.set_problem(H, AB)
+    system.factorize(0.0)
+    w0, lam0 = system.step(g, c)
+    w1, lam1 = system.step(g, c, refinements=1)
+    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c)
+    scale = np.abs(w_ref).max()
+    assert np.abs(w0 - w_ref).max() < 1e-8 * scale and np.abs(w1 - w_ref).max() < 1e-8 * scale
+    np.testing.assert_allclose(lam1, lam_ref, atol=1e-8 * np.abs(lam_ref).max())
 
 
 @pytest.fixture(scope="module", params=["vertical", "flip"])
