@@ -12,46 +12,38 @@ QP (the SQP subproblem; ``H`` is the Hessian of the Lagrangian)::
 The Hessian is block diagonal in this order (the cost is a sum over stages and
 the defect ``F(z_n, u_n) - z_{n+1}`` is nonlinear in ``(z_n, u_n)`` only).
 Written ``min 1/2 w'H w + g'w s.t. C w + c = 0``, the KKT system
-``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` ordered stage by stage is banded.
-Bounds on the unknowns (the interior point of :mod:`sqp`) enter as a diagonal
-``D`` added to ``H``, the regularization ``delta`` as ``delta I``: neither
-changes the structure.  Two factorizations of this band, one class each, with
-the same methods:
+``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` ordered stage by stage is banded
+(block tridiagonal).  Bounds on the unknowns (the interior point of
+:mod:`sqp`) enter as a diagonal ``D`` added to ``H``, the regularization
+``delta`` as ``delta I``: neither changes the structure.
 
-:class:`RiccatiKKT`, exact: the block elimination from the last stage back,
-which is the Riccati recursion::
+The system is factorized exactly, without regularizing the constraints, by
+its block elimination from the last stage back, the Riccati recursion::
 
     P_N = H_N,    for n = N-1 .. 0:
         Q_zz = H_zz + A'P A,   Q_uz = H_uz + B'P A,   Q_uu = H_uu + B'P B   (P = P_{n+1})
         Q_uu = L L'  (Cholesky),   K_n = -Q_uu^{-1} Q_uz,   P_n = Q_zz + Q_uz' K_n,
 
-solved for any right-hand side by one backward and one forward vector pass
-(``du_n = K_n dz_n + k_n``; the defects' multipliers are the cost-to-go
+and solved for any right-hand side by one backward and one forward vector
+pass (``du_n = K_n dz_n + k_n``; the defects' multipliers are the cost-to-go
 gradients ``lam_n = P_{n+1} dz_{n+1} + p_{n+1}``).  Every ``Q_uu`` is positive
 definite exactly when ``H`` is positive definite on the null space of ``C``
-(with ``dz_0 = 0``), so the factorization also tests the curvature.
+(with ``dz_0 = 0``), so the factorization also tests the curvature and names
+the stage where it fails.
 
-:class:`BandedKKT`, for bounds on states: the regularized system
-``[[H, C'], [C, -eps I]]`` eliminates ``lam = (C w + c) / eps`` and leaves
-``M w = -g - C'c / eps`` with ``M = H + C'C / eps``, banded (each defect
-couples ``2n + m`` consecutive unknowns) and positive definite exactly when
-``H`` is positive definite on the null space of ``C`` (for small ``eps``),
-factorized by a banded Cholesky factorization from the first stage on;
-iterative refinement on the exact KKT system removes most of the ``O(eps)``
-error.  Why two: an active state bound puts a curvature of 1e12 to 1e20 on one
-state (the ground at ``y_n``).  The backward recursion carries it into
-``A'P A`` as a stiff rank-one term in ``(y, vy)`` beside a curvature of 0.2 in
-``vy``, which rounding then loses (measured on the flip with the ground: steps
-wrong by 100 %, 72 iterations to a worse point instead of 32); the forward
-elimination pivots on the pinned state itself and keeps it.  A control bound
-only enters ``Q_uu``, which the recursion inverts directly: without state
-bounds the Riccati factorization is exact and the faster one (it reads half
-the memory, measured 15-30 % less time a solve on the spec problems).
+It replaced a banded Cholesky factorization of ``H + C'C / eps`` (the
+constraints regularized by ``eps``, the error removed by iterative
+refinement): with the ground active that refinement contracted by only 0.8 a
+sweep, and the band read twice the memory.  Measured on the spec problems and
+20 random waypoint tasks with limits and ground, both reach the same J; the
+recursion takes 30-55 % less time.  A bound's curvature that grows without
+limit (a state that the dynamics pin to its bound: no interior) would make
+``A'P A`` lose the neighbouring curvature to rounding; :mod:`sqp` relaxes state
+bounds by 1e-8 as IPOPT does, which keeps it finite.
 
 The kernels are compiled with Numba: loops over ``N`` stages of products of
-blocks of at most ``2n + m`` entries (a row of ``[A_n, B_n]`` has a few
-nonzeros), which NumPy could only run as batched dense products, gathers and
-a Python loop over the stages.
+``n x n`` and ``n x m`` blocks, which NumPy could only run as batched products
+inside a Python loop over the stages.
 """
 from __future__ import annotations
 
@@ -59,17 +51,22 @@ import numpy as np
 from numba import njit
 
 
-class _StagedKKT:
-    """What both factorizations share: the sizes, the stage layout of the global vector, the
-    checks of the stored problem."""
+class RiccatiKKT:
+    """The KKT system above for a fixed ``(N, n, m)``, factorized by the Riccati recursion.
 
-    def __init__(self, N, n, m, refinements):
+    ``refinements``: iterative refinement sweeps on the KKT system in every
+    :meth:`step`, none by default (the solve has no regularization error; on the
+    spec problems a sweep changes the step by less than 1e-12).
+    """
+
+    def __init__(self, N, n, m, refinements=0):
         self.N, self.n, self.m = N, n, m
         self.refinements = refinements
         self.stride = n + m
-        self.width = 2 * n + m
         self.size = n + N * self.stride
-        self._mu = None
+        self._mu = None  # the regularization of the last successful factorization
+        self._D = np.zeros((N + 1, self.stride))
+        self._factor = (np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n)))  # P, L, K
 
     # -- between the global vector and the stages --
     def stack(self, z_part, u_part):
@@ -88,26 +85,56 @@ class _StagedKKT:
         """``C'lam`` (global) for the linearized dynamics ``AB (N, n, n+m)`` and multipliers
         ``lam (N, n)`` of the defects."""
         out = np.zeros(self.size)
-        _add_dynamics_transposed_product(out, np.ascontiguousarray(AB, dtype=float),
-                                         np.ascontiguousarray(lam, dtype=float))
+        _add_transposed_product(out, np.ascontiguousarray(AB, dtype=float), np.ascontiguousarray(lam, dtype=float))
         return out
 
-    def _checked(self, H, AB, diagonal):
+    # -- the step --
+    def set_problem(self, H, AB, diagonal=None):
+        """Store the Hessian blocks ``H (N+1, n+m, n+m)`` of ``[dz_n, du_n]`` (the last block's
+        ``dz`` part is the terminal Hessian, its control rows and columns are ignored), the
+        linearized dynamics ``AB (N, n, n+m)`` = ``[A_n, B_n]`` and an optional diagonal
+        ``D (n + N (n+m),)`` added to the Hessian (the bounds' curvature)."""
         H = np.ascontiguousarray(H, dtype=float)
         AB = np.ascontiguousarray(AB, dtype=float)
         if H.shape != (self.N + 1, self.stride, self.stride) or AB.shape != (self.N, self.n, self.stride):
             raise ValueError(f"H must be {(self.N + 1, self.stride, self.stride)} and AB "
                              f"{(self.N, self.n, self.stride)}, got {H.shape} and {AB.shape}")
-        D = np.zeros(self.size) if diagonal is None else np.ascontiguousarray(diagonal, dtype=float)
-        if D.shape != (self.size,):
-            raise ValueError(f"diagonal must be ({self.size},), got {D.shape}")
-        self._mu = None
-        return H, AB, D
+        if diagonal is None:
+            self._D[:] = 0.0
+        else:
+            D = np.asarray(diagonal, dtype=float)
+            if D.shape != (self.size,):
+                raise ValueError(f"diagonal must be ({self.size},), got {D.shape}")
+            self._D.reshape(-1)[: self.size] = D
+            self._D[0, : self.n] = 0.0  # dz_0 is fixed
+        self._H, self._AB, self._mu = H, AB, None
 
-    def _ready(self, refinements):
+    def factorize(self, regularization=0.0):
+        """The Riccati recursion with ``H + D + delta I`` (``delta`` = ``regularization``).
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            ``H + D + delta I`` is not positive definite on the null space of ``C``.
+        """
+        self._mu = None
+        failed = _factor(self._H, self._AB, self._D, float(regularization), *self._factor)
+        if failed:
+            raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
+        self._mu = float(regularization)
+
+    def step(self, g, c, refinements=None):
+        """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` of the stored,
+        factorized problem for the cost gradient ``g (n + N (n+m),)`` and the defects ``c (N, n)``
+        (``refinements`` sweeps, default the constructor's)."""
         if self._mu is None:
             raise RuntimeError("step() needs a successful factorize() of the stored problem")
-        return self.refinements if refinements is None else refinements
+        sweeps = self.refinements if refinements is None else refinements
+        G = np.zeros((self.N + 1, self.stride))
+        G.reshape(-1)[: self.size] = g
+        W, lam = _refined_step(self._factor, self._H, self._AB, self._D, self._mu, G,
+                               np.ascontiguousarray(c, dtype=float), sweeps)
+        return W.reshape(-1)[: self.size].copy(), lam
 
     def solve(self, H, AB, g, c, regularization=0.0, diagonal=None):
         """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
@@ -116,123 +143,11 @@ class _StagedKKT:
         return self.step(g, c)
 
 
-class RiccatiKKT(_StagedKKT):
-    """The exact KKT solve by the Riccati recursion (module docstring) for a fixed ``(N, n, m)``.
-
-    Methods: :meth:`set_problem` (Hessian blocks ``H (N+1, n+m, n+m)`` of
-    ``[dz_n, du_n]``, the last block's ``dz`` part the terminal Hessian and its
-    control part ignored; ``AB (N, n, n+m)`` = ``[A_n, B_n]``; an optional
-    diagonal ``D (n + N (n+m),)`` added to ``H``), :meth:`factorize`
-    (``regularization`` ``delta``), :meth:`step` (gradient ``g``, defects
-    ``c (N, n)``: the step ``w`` and the multipliers ``lam (N, n)``), as for
-    :class:`BandedKKT`.  ``refinements``: iterative refinement sweeps on the exact
-    KKT system, none by default (the solve has no regularization error; measured
-    on the spec problems, a sweep changes the step by less than 1e-12).
-    """
-
-    def __init__(self, N, n, m, refinements=0):
-        super().__init__(N, n, m, refinements)
-        s = self.stride
-        self._D = np.zeros((N + 1, s))
-        self._factor = (np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n)))
-
-    def set_problem(self, H, AB, diagonal=None):
-        """Store the problem (class docstring)."""
-        self._H, self._AB, D = self._checked(H, AB, diagonal)
-        self._D.reshape(-1)[: self.size] = D
-        self._D[0, : self.n] = 0.0  # dz_0 is fixed
-
-    def factorize(self, regularization=0.0):
-        """The Riccati recursion with ``H + D + delta I``.
-
-        Raises
-        ------
-        numpy.linalg.LinAlgError
-            ``H + D + delta I`` is not positive definite on the null space of ``C``.
-        """
-        self._mu = None
-        failed = _riccati_factor(self._H, self._AB, self._D, float(regularization), *self._factor)
-        if failed:
-            raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
-        self._mu = float(regularization)
-
-    def step(self, g, c, refinements=None):
-        """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` for the stored,
-        factorized problem, the global cost gradient ``g (n + N (n+m),)`` and the defects
-        ``c (N, n)``."""
-        sweeps = self._ready(refinements)
-        G = np.zeros((self.N + 1, self.stride))
-        G.reshape(-1)[: self.size] = g
-        W, lam = _riccati_refined_step(self._factor, self._H, self._AB, self._D, self._mu, G,
-                                       np.ascontiguousarray(c, dtype=float), sweeps)
-        return W.reshape(-1)[: self.size].copy(), lam
-
-
-class BandedKKT(_StagedKKT):
-    """The regularized KKT solve by a banded Cholesky factorization (module docstring) for a
-    fixed ``(N, n, m)``; the same methods as :class:`RiccatiKKT`.
-
-    Parameters
-    ----------
-    N, n, m : horizon, states, controls.
-    eps : constraint regularization relative to the largest Hessian entry.
-    refinements : at most this many iterative refinement sweeps on the exact KKT
-        system (fewer once the residual is at rounding level, 1e-15 of the right-hand side).
-    """
-
-    def __init__(self, N, n, m, eps=1e-7, refinements=2):
-        super().__init__(N, n, m, refinements)
-        self.eps = eps
-        # workspaces, reused by every call (fresh arrays of this size cost page faults each time)
-        self._band = np.zeros((self.size, self.width))
-        self._factor = (np.zeros((self.size, self.width)), np.zeros(self.size))
-        h_max, j_max = (N + 1) * self.stride**2, N * n * (self.stride + 1)
-        self._h_buffer = (np.empty(h_max, np.int64), np.empty(h_max, np.int64), np.empty(h_max))
-        self._j_buffer = (np.empty(j_max, np.int64), np.empty(j_max, np.int64), np.empty(j_max))
-
-    def set_problem(self, H, AB, diagonal=None):
-        """Store the problem (:class:`RiccatiKKT`) and assemble the band of ``M = H + D + C'C / eps``."""
-        H, AB, self._D = self._checked(H, AB, diagonal)
-        count = _hessian_nonzeros(H, self.size, *self._h_buffer)
-        self._h = tuple(b[:count] for b in self._h_buffer)
-        count = _constraint_nonzeros(AB, self.n, *self._j_buffer)
-        self._j = tuple(b[:count] for b in self._j_buffer)
-        # the scale of H from its diagonal (the largest entry of a positive semidefinite matrix)
-        scale = max(1.0, float(np.abs(np.einsum("nii->ni", H)).max()))
-        self._inv_eps = scale / self.eps
-        _assemble_band(self._h, self._j, self._D, self._inv_eps, self.n, self._band)
-
-    def factorize(self, regularization=0.0):
-        """Cholesky factorization of ``M + delta I``.
-
-        Raises
-        ------
-        numpy.linalg.LinAlgError
-            ``H + D + delta I`` is not positive definite on the null space of ``C``.
-        """
-        self._mu = None
-        failed = _cholesky(self._band, float(regularization), self.n, self.stride, *self._factor)
-        if failed:
-            raise np.linalg.LinAlgError(f"{failed}-th leading minor not positive definite")
-        self._mu = float(regularization)
-
-    def step(self, g, c, refinements=None):
-        """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` for the stored,
-        factorized problem, the global cost gradient ``g (n + N (n+m),)`` and the defects
-        ``c (N, n)``; refined on the exact KKT system (at most ``refinements`` sweeps, default
-        the constructor's)."""
-        sweeps = self._ready(refinements)
-        w, lam = _refined_step(self._factor, self._h, self._j, self._D, self._mu, self._inv_eps,
-                               np.ascontiguousarray(g, dtype=float),
-                               np.ascontiguousarray(c, dtype=float).reshape(-1), self.n, self.stride, sweeps)
-        return w, lam.reshape(self.N, self.n)
-
-
 # ---------------------------------------------------------------------------
 # compiled kernels
 # ---------------------------------------------------------------------------
 @njit(cache=True)
-def _add_dynamics_transposed_product(out, AB, lam):
+def _add_transposed_product(out, AB, lam):
     """``out += C'lam`` (global vector) for ``C = [.. A_k, B_k, -I ..]`` and ``lam (N, n)``."""
     N, n, s = AB.shape
     for k in range(N):
@@ -246,9 +161,8 @@ def _add_dynamics_transposed_product(out, AB, lam):
             out[o + s + r] -= lam[k, r]
 
 
-# -- RiccatiKKT --
 @njit(cache=True)
-def _riccati_factor(H, AB, D, mu, P, L, K):
+def _factor(H, AB, D, mu, P, L, K):
     """The cost-to-go Hessians ``P (N+1, n, n)``, Cholesky factors ``L (N, m, m)`` of ``Q_uu``
     and gains ``K (N, m, n)`` of the KKT system with ``H + D + mu I``, written in place;
     returns 1 + the first stage whose ``Q_uu`` is not positive definite, 0 on success.
@@ -315,9 +229,9 @@ def _riccati_factor(H, AB, D, mu, P, L, K):
 
 
 @njit(cache=True)
-def _riccati_solve(factor, AB, G, c):
+def _solve(factor, AB, G, c):
     """``(W (N+1, s), lam (N, n))``: the KKT solution for the gradient ``G`` and defects ``c``
-    with the factorization ``factor`` (:func:`_riccati_factor`)."""
+    with the factorization ``factor`` (:func:`_factor`)."""
     P, L, K = factor
     N, n, s = AB.shape
     m = s - n
@@ -374,11 +288,11 @@ def _riccati_solve(factor, AB, G, c):
 
 
 @njit(cache=True)
-def _riccati_refined_step(factor, H, AB, D, mu, G, c, sweeps):
-    """:func:`_riccati_solve`, then iterative refinement ``x <- x + K^{-1} (b - K x)`` on the
+def _refined_step(factor, H, AB, D, mu, G, c, sweeps):
+    """:func:`_solve`, then iterative refinement ``x <- x + K^{-1} (b - K x)`` on the
     KKT system ``K = [[H + D + mu I, C'], [C, 0]]``, ``b = (-g, -c)`` (dz_0 = 0 fixed)."""
     N, n, s = AB.shape
-    W, lam = _riccati_solve(factor, AB, G, c)
+    W, lam = _solve(factor, AB, G, c)
     size1 = np.abs(G).max() + 1e-300
     size2 = np.abs(c).max() + 1e-300
     r1 = np.empty((N + 1, s))
@@ -410,185 +324,7 @@ def _riccati_refined_step(factor, H, AB, D, mu, G, c, sweeps):
         worst1, worst2 = np.abs(r1).max(), np.abs(r2).max()
         if worst1 <= 1e-15 * size1 and worst2 <= 1e-15 * size2:
             break
-        dW, dlam = _riccati_solve(factor, AB, -r1, -r2)
+        dW, dlam = _solve(factor, AB, -r1, -r2)
         W += dW
         lam += dlam
     return W, lam
-
-
-# -- BandedKKT: sparse matrices are triples (rows, cols, values) in global coordinates;
-# unknowns 0..n-1 are dz_0, fixed at 0 and decoupled as identity rows --
-@njit(cache=True)
-def _hessian_nonzeros(H, size, rows, cols, values):
-    """The nonzeros of the block-diagonal Hessian with blocks ``H (N+1, s, s)``, inside ``size``,
-    written to ``rows, cols, values``; returns their count."""
-    blocks, s = H.shape[0], H.shape[1]
-    e = 0
-    for k in range(blocks):
-        for i in range(s):
-            for j in range(s):
-                v = H[k, i, j]
-                if v != 0.0 and k * s + i < size and k * s + j < size:
-                    rows[e], cols[e], values[e] = k * s + i, k * s + j, v
-                    e += 1
-    return e
-
-
-@njit(cache=True)
-def _constraint_nonzeros(AB, n, rows, cols, values):
-    """The nonzeros of ``C``, row by row with increasing columns: defect row ``k n + r`` holds
-    row ``r`` of ``[A_k, B_k]`` at columns ``k s ..`` and ``-1`` at column ``(k+1) s + r``;
-    written to ``rows, cols, values``, returns their count."""
-    N, _, s = AB.shape
-    e = 0
-    for k in range(N):
-        for r in range(n):
-            for i in range(s):
-                v = AB[k, r, i]
-                if v != 0.0:
-                    rows[e], cols[e], values[e] = k * n + r, k * s + i, v
-                    e += 1
-            rows[e], cols[e], values[e] = k * n + r, (k + 1) * s + r, -1.0
-            e += 1
-    return e
-
-
-@njit(cache=True)
-def _reach(j, size, n, stride):
-    """The last row of column ``j`` of ``M`` (and of its Cholesky factor, which keeps the envelope
-    since the reach grows with ``j``): the end of the last defect window that holds column ``j``."""
-    return min(size - 1, (j // stride + 1) * stride + n - 1)
-
-
-@njit(cache=True)
-def _assemble_band(h, j, D, inv_eps, n, band):
-    """The lower band of ``M = H + D + inv_eps C'C`` by columns into ``band``, from the nonzeros
-    ``h`` of ``H`` and ``j`` of ``C``; ``C'C`` summed defect row by defect row."""
-    h_rows, h_cols, h_vals = h
-    j_rows, j_cols, j_vals = j
-    size, width = band.shape
-    band[:] = 0.0
-    for e in range(h_vals.shape[0]):
-        row, col = h_rows[e], h_cols[e]
-        if row >= col:
-            band[col, row - col] += h_vals[e]
-    start, count = 0, j_vals.shape[0]
-    while start < count:  # one defect row: entries start..stop-1, columns increasing
-        stop = start + 1
-        while stop < count and j_rows[stop] == j_rows[start]:
-            stop += 1
-        for a in range(start, stop):
-            va = inv_eps * j_vals[a]
-            for b in range(a, stop):
-                band[j_cols[a], j_cols[b] - j_cols[a]] += va * j_vals[b]
-        start = stop
-    for i in range(size):
-        band[i, 0] += D[i]
-    for i in range(n):
-        for r in range(width):
-            band[i, r] = 0.0
-        band[i, 0] = 1.0
-
-
-@njit(cache=True)
-def _cholesky(band, shift, n, stride, L, inverse):
-    """The banded Cholesky factor ``L`` of ``M + shift I`` (the shift on unknowns ``n..``; the
-    fixed ``dz_0`` keeps its identity rows) in the same storage, inside the envelope of
-    :func:`_reach`, and its reciprocal pivots ``inverse`` (a solve multiplies by them: a
-    division's latency would dominate its short loops), both written in place; returns
-    the 1-based index of the first non-positive pivot, 0 on success."""
-    size = band.shape[0]
-    L[:] = band
-    for j in range(n, size):
-        L[j, 0] += shift
-    for j in range(size):
-        d = L[j, 0]
-        if not d > 0.0:
-            return j + 1
-        d = np.sqrt(d)
-        L[j, 0] = d
-        inverse[j] = 1.0 / d
-        last = _reach(j, size, n, stride) - j if j >= n else 0
-        for i in range(1, last + 1):
-            L[j, i] *= inverse[j]
-        for c in range(1, last + 1):
-            lc = L[j, c]
-            for r in range(c, last + 1):
-                L[j + c, r - c] -= L[j, r] * lc
-    return 0
-
-
-@njit(cache=True)
-def _cholesky_solve(factor, b, n, stride):
-    """``x`` with ``L L' x = b`` for ``factor = (L, 1 / diag L)``, the fixed unknowns ``0..n-1``
-    set to 0 (b is overwritten)."""
-    L, inverse = factor
-    size = L.shape[0]
-    for j in range(n):
-        b[j] = 0.0
-    for j in range(n, size):
-        xj = b[j] * inverse[j]
-        b[j] = xj
-        for i in range(1, _reach(j, size, n, stride) - j + 1):
-            b[j + i] -= L[j, i] * xj
-    for j in range(size - 1, n - 1, -1):
-        s = b[j]
-        for i in range(1, _reach(j, size, n, stride) - j + 1):
-            s -= L[j, i] * b[j + i]
-        b[j] = s * inverse[j]
-    return b
-
-
-@njit(cache=True)
-def _add_product(out, a, x):
-    """``out += A x`` for the sparse ``a``."""
-    rows, cols, values = a
-    for e in range(values.shape[0]):
-        out[rows[e]] += values[e] * x[cols[e]]
-
-
-@njit(cache=True)
-def _add_transposed_product(out, a, y):
-    """``out += A'y`` for the sparse ``a``."""
-    rows, cols, values = a
-    for e in range(values.shape[0]):
-        out[cols[e]] += values[e] * y[rows[e]]
-
-
-@njit(cache=True)
-def _refined_step(factor, h, j, D, mu, inv_eps, g, c, n, stride, sweeps):
-    """The step of :meth:`BandedKKT.step` from the factor (:func:`_cholesky`) and the nonzeros ``h`` of ``H``
-    and ``j`` of ``C``: solve, then iterative refinement ``x <- x + K_eps^{-1} (b - K x)`` on the
-    exact KKT system ``K = [[H + D + mu I, C'], [C, 0]]``, ``b = (-g, -c)``, with ``K_eps``
-    applied as ``dw = M^{-1} (r1 + C'r2 / eps)``, ``dlam = (C dw - r2) / eps``, where
-    ``r1 + C'r2 / eps = base - C'(lam - r2 / eps)``, ``base = -g - (H + D + mu I) w``."""
-    size = g.shape[0]
-    rhs = -g
-    _add_transposed_product(rhs, j, -inv_eps * c)
-    w = _cholesky_solve(factor, rhs, n, stride)
-    Cw = np.zeros(c.shape[0])
-    _add_product(Cw, j, w)
-    lam = inv_eps * (Cw + c)
-    size1 = np.abs(g).max() + 1e-300
-    size2 = np.abs(c).max() + 1e-300
-    for _ in range(sweeps):
-        r2 = -c - Cw
-        base = -g
-        for i in range(n, size):
-            base[i] -= (D[i] + mu) * w[i]
-        _add_product(base, (h[0], h[1], -h[2]), w)
-        r1 = base.copy()
-        _add_transposed_product(r1, j, -lam)
-        worst = 0.0
-        for i in range(n, size):
-            worst = max(worst, abs(r1[i]))
-        if worst <= 1e-15 * size1 and np.abs(r2).max() <= 1e-15 * size2:
-            break
-        _add_transposed_product(base, j, inv_eps * r2 - lam)
-        dw = _cholesky_solve(factor, base, n, stride)
-        Cdw = np.zeros(c.shape[0])
-        _add_product(Cdw, j, dw)
-        w += dw
-        Cw += Cdw
-        lam += inv_eps * (Cdw - r2)
-    return w, lam

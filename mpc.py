@@ -360,7 +360,7 @@ class _Newton:
     Unknowns: the controls and the states after the first (multiple shooting, the
     measured state fixed); running cost from the task, the terminal term at the
     window's end the task's own (at ``N``) or the reference's cost-to-go.  The
-    step is one banded solve (:class:`kkt.BandedKKT`) of the Gauss-Newton
+    step is one banded KKT solve (:class:`kkt.RiccatiKKT`) of the Gauss-Newton
     Hessian (positive definite: no regularization loop, a fixed cost per call)
     plus the barriers' diagonal; it is taken in full, shortened only by the
     fraction-to-boundary rule for the controls.
@@ -372,7 +372,7 @@ class _Newton:
         self.n, self.m = cost.n, cost.m
         self.N = cost.horizon_length
         # the banded systems of every window length, built before the first call (offline)
-        self._systems = {L: kkt.BandedKKT(L, self.n, self.m, refinements=1) for L in lengths}
+        self._systems = {L: kkt.RiccatiKKT(L, self.n, self.m) for L in lengths}
 
     def step(self, start, Z, U, terminal, offset=None, model=None):
         """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` measured), ``U (L, m)``; returns the new pair.
@@ -388,7 +388,7 @@ class _Newton:
         stop = start + L
         system = self._systems.get(L)
         if system is None:
-            system = self._systems[L] = kkt.BandedKKT(L, n, m, refinements=1)
+            system = self._systems[L] = kkt.RiccatiKKT(L, n, m)
         V = U if offset is None else U + offset  # what the plant makes of the commanded controls
         A, B = model.linearize(Z[:-1].T, V.T)
         jac = np.concatenate([A, B], axis=2)

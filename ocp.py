@@ -203,7 +203,9 @@ class QuadraticCost:
 
     @staticmethod
     def _total(dz, Q, du, R):
-        return float(np.einsum("ni,nij,nj->", dz, Q, dz) + np.einsum("ni,nij,nj->", du, R, du))
+        # two contractions: numpy's three-operand einsum takes twice as long (measured, N = 1000)
+        return float(np.einsum("ni,ni->", dz, np.einsum("nij,nj->ni", Q, dz))
+                     + np.einsum("ni,ni->", du, np.einsum("nij,nj->ni", R, du)))
 
     def quadratic_approximation(self, z, u):
         """Exact second-order expansion of J along ``z (n, N+1)``, ``u (m, N)``.
@@ -484,9 +486,18 @@ def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
 
 def _open_loop(step, z0, U):
     """Rollout of the controls ``U (N, m)`` from ``z0``: ``(Z (N+1, n), U)``, or ``(None, None)`` on overflow."""
-    N, m = U.shape
-    n = np.size(z0)
-    return _forward(step, z0, np.zeros((N + 1, n)), U, np.zeros((N, m, n)), np.zeros((N, m)), 0.0, None, None)
+    N = U.shape[0]
+    Z = np.empty((N + 1, np.size(z0)))
+    Z[0] = x = z0
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            for i in range(N):
+                Z[i + 1] = x = step(x, U[i])
+        except (FloatingPointError, ValueError, OverflowError):
+            return None, None
+    if not np.isfinite(Z).all():
+        return None, None
+    return Z, U
 
 
 def cost_gradient(z0, u, cost, model=QUADROTOR):

@@ -26,11 +26,12 @@ after eliminating the bound multipliers,::
 with ``H`` the exact Hessian of the Lagrangian (the cost's plus the dynamics'
 curvature weighted by ``lam``).  The bounds add only the diagonal ``Sigma``,
 so every iteration is one factorization of the same banded KKT system as
-without bounds: the exact Riccati recursion (:class:`kkt.RiccatiKKT`), or,
-once a state is bounded, the banded Cholesky factorization of its regularized
-form (:class:`kkt.BandedKKT`; :mod:`kkt` says why).  A failed factorization
-means the curvature is not positive on the null space of ``C`` and raises the
-regularization ``delta`` (by decades from 1e-4, at most 1e10).
+without bounds, by the Riccati recursion (:class:`kkt.RiccatiKKT`); a failed
+factorization means the curvature is not positive on the null space of ``C``
+and raises the regularization ``delta`` (by decades from 1e-4, at most 1e10).
+State bounds are relaxed by 1e-8 (IPOPT's ``bound_relax_factor``): the dynamics
+fix the parts of ``z_1`` that ``u_0`` does not move, so a bound touching them
+leaves no interior (``z0`` on the ground: ``y_1 = 0``).
 
 Step size: the fraction-to-boundary rule keeps every iterate strictly inside
 the bounds (``tau = max(0.99, 1 - mu)``), for ``x`` and for ``zl, zu``
@@ -80,6 +81,7 @@ CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anywa
 _FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
 TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
 MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
+BOUND_RELAX = 1e-8  # state bounds are relaxed by this (relative; IPOPT's bound_relax_factor)
 BOUND_PUSH = 1e-2  # the start is moved at least this far inside the bounds (relative, IPOPT's bound_push)
 ALPHA_MIN = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
 # filter constants (Waechter & Biegler 2006, section 3.1)
@@ -125,9 +127,14 @@ def interior_point(problem, Z, U, max_iterations):
     z_lo = np.full((N + 1, n), -inf) if problem.z_lo is None else problem.z_lo.copy()
     z_hi = np.full((N + 1, n), inf) if problem.z_hi is None else problem.z_hi.copy()
     z_lo[0], z_hi[0] = -inf, inf  # z_0 is given
-    # the exact Riccati factorization unless a state is bounded (kkt's docstring: why)
-    state_bounded = np.isfinite(z_lo).any() or np.isfinite(z_hi).any()
-    system = (kkt.BandedKKT if state_bounded else kkt.RiccatiKKT)(N, n, m)
+    # IPOPT's bound_relax_factor, for the states: the dynamics fix the parts of z_1 that u_0 does
+    # not move (with z0 on the ground, y_1 = 0 exactly), so a state bound can leave no interior
+    # at all; relaxed by 1e-8 (relative, at least absolute) it does, and the barrier's curvature
+    # stays finite.  The controls are free unknowns: their bounds stay exact.
+    for bound, sign in ((z_lo, -1.0), (z_hi, 1.0)):
+        finite = np.isfinite(bound)
+        bound[finite] += sign * BOUND_RELAX * np.maximum(1.0, np.abs(bound[finite]))
+    system = kkt.RiccatiKKT(N, n, m)
     size = system.size
     stacked, split = system.stack, system.split
     lower = stacked(z_lo, -inf if problem.lo is None else problem.lo)
@@ -287,8 +294,7 @@ def interior_point(problem, Z, U, max_iterations):
         g_bar = grad.copy()
         g_bar[il] -= mu / s_l
         g_bar[iu] += mu / s_u
-        # far from feasibility an inexact Newton step is as good: at most one refinement sweep
-        dx, lam_new = system.step(g_bar, c, refinements=min(1, system.refinements) if infeasibility > 1e-3 else None)
+        dx, lam_new = system.step(g_bar, c)
         dlam = lam_new - lam
         dzl = mu / s_l - zl - zl / s_l * dx[il]
         dzu = mu / s_u - zu + zu / s_u * dx[iu]

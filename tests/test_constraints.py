@@ -103,7 +103,9 @@ def test_state_bounded_lq_matches_a_dense_qp(seed):
     np.testing.assert_allclose(res.u.T.ravel(), qp.x, atol=1e-4)
     f = lambda v: np.sum((M @ v - b) ** 2)  # noqa: E731
     assert f(res.u.T.ravel()) <= f(qp.x) * (1 + 1e-8)
-    assert np.all(res.z[0, 1:] <= z_max[0] + 1e-9) and np.all(res.z[0, 1:] >= z_min[0] - 1e-9)
+    # inside the bounds up to their relaxation (sqp.BOUND_RELAX, IPOPT's bound_relax_factor)
+    slack = 1e-8 * max(1.0, abs(zr[1, 0])) + 1e-12
+    assert np.all(res.z[0, 1:] <= z_max[0] + slack) and np.all(res.z[0, 1:] >= z_min[0] - slack)
 
 
 def sensitivities(model, z, u):
@@ -227,6 +229,25 @@ def test_bad_bounds_name_the_argument(kwargs, name):
     cost = ilqr.QuadraticCost(np.zeros(6), np.eye(6), quadrotor.U_HOVER, np.eye(2))
     with pytest.raises(ValueError, match=name):
         ilqr.solve(Z0, ilqr.hover_guess(20), cost, **kwargs)
+
+
+@pytest.mark.parametrize("relax", [True, False])
+def test_a_state_the_dynamics_pin_to_its_bound_keeps_an_interior(relax, monkeypatch):
+    # z0 on the ground: y_1 = y_0 + dt vy_0 = 0 whatever u_0 does, so y_1 >= 0 has no interior.
+    # The cost pulls the robot down, the optimum rests on the ground.  With the bounds relaxed by
+    # 1e-8 (IPOPT's bound_relax_factor) the interior point converges; without, the slack of y_1
+    # shrinks 100-fold an iteration (its curvature reaches 1e20) and the solve fails.
+    import sqp
+
+    if not relax:
+        monkeypatch.setattr(sqp, "BOUND_RELAX", 0.0)
+    N = 100
+    cost = ilqr.QuadraticCost(np.array([0, 0, -1.0, 0, 0, 0]), np.diag([1.0, 1, 10, 1, 1, 1]),
+                              quadrotor.U_HOVER, 0.1 * np.eye(2))
+    res = ilqr.solve(Z0, ilqr.hover_guess(N), cost, u_min=0.0, u_max=10.0, z_min=GROUND, max_iterations=100)
+    assert res.converged == relax, res.reason
+    if relax:
+        assert res.z[2].min() >= -1e-8 and np.abs(res.z[2]).max() < 1e-6
 
 
 def test_per_step_bounds_are_honoured_step_by_step():

@@ -56,15 +56,11 @@ def dense_kkt(N, n, m, H, AB, g, c, regularization=0.0, diagonal=None):
     return w, sol[keep.size:].reshape(N, n)
 
 
-SOLVERS = [kkt.RiccatiKKT, kkt.BandedKKT]
-
-
-@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("seed", range(8))
-def test_kkt_solvers_match_dense_kkt(solver, seed):
+def test_kkt_matches_dense_kkt(seed):
     rng = np.random.default_rng(seed)
     N, n, m = int(rng.integers(1, 7)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
-    system = solver(N, n, m)
+    system = kkt.RiccatiKKT(N, n, m)
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     mu = 0.0 if seed % 2 else 0.3
     D = rng.uniform(0.0, 2.0, system.size) if seed % 3 == 0 else None
@@ -78,36 +74,17 @@ def test_kkt_solvers_match_dense_kkt(solver, seed):
     np.testing.assert_array_equal(system.stack(dz, du), w)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_banded_factor_and_products_match_dense_linear_algebra(seed):
-    # The compiled band (H + D + C'C / eps), its Cholesky factor and the product C'lam against
-    # numpy's dense matrices and LAPACK's banded Cholesky (scipy.linalg.cholesky_banded).
-    from scipy.linalg import cholesky_banded
-
-    rng = np.random.default_rng(100 + seed)
-    N, n, m = int(rng.integers(2, 9)), int(rng.integers(1, 7)), int(rng.integers(1, 3))
+def test_kkt_transposed_product_matches_the_dense_jacobian():
+    rng = np.random.default_rng(7)
+    N, n, m = 5, 3, 2
     H, AB, g, c = random_stage_problem(rng, N, n, m)
-    AB[rng.random(AB.shape) < 0.4] = 0.0  # sparse rows, as the quadrotor's
-    system = kkt.BandedKKT(N, n, m, eps=1e-3)
-    D = rng.uniform(0.0, 2.0, system.size)
-    system.set_problem(H, AB, D)
-    system.factorize(0.5)
-    Hd, Cd = dense_matrices(N, n, m, H, AB)
-    M = Hd + np.diag(D) + Cd.T @ Cd * system._inv_eps + 0.5 * np.eye(system.size)
-    M[:n, :], M[:, :n] = 0.0, 0.0
-    M[np.arange(n), np.arange(n)] = 1.0
-    kd = system.width - 1
-    lower = np.zeros((kd + 1, system.size))  # LAPACK lower band storage of M
-    for i in range(kd + 1):
-        lower[i, : system.size - i] = np.diag(M, -i)
-    np.testing.assert_allclose(system._factor[0].T, cholesky_banded(lower, lower=True), rtol=1e-10, atol=1e-8)
     lam = rng.normal(size=(N, n))
-    np.testing.assert_allclose(system.transposed_product(AB, lam), Cd.T @ lam.ravel(), atol=1e-12)
+    _, Cd = dense_matrices(N, n, m, H, AB)
+    np.testing.assert_allclose(kkt.RiccatiKKT(N, n, m).transposed_product(AB, lam), Cd.T @ lam.ravel(), atol=1e-12)
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("seed", range(12))
-def test_factorization_fails_exactly_when_the_reduced_hessian_is_not_positive_definite(solver, seed):
+def test_factorization_fails_exactly_when_the_reduced_hessian_is_not_positive_definite(seed):
     # Oracle: the eigenvalues of Z'HZ for a basis Z of the null space of C (dz_0 = 0), by scipy.
     from scipy.linalg import null_space
 
@@ -127,7 +104,7 @@ def test_factorization_fails_exactly_when_the_reduced_hessian_is_not_positive_de
     H[N, :n, :n] += shift * np.eye(n)
     smallest = reduced_smallest()
     assert abs(smallest) > 0.04
-    system = solver(N, n, m)
+    system = kkt.RiccatiKKT(N, n, m)
     system.set_problem(H, AB)
     if smallest > 0:
         system.factorize(0.0)
@@ -136,31 +113,10 @@ def test_factorization_fails_exactly_when_the_reduced_hessian_is_not_positive_de
             system.factorize(0.0)
 
 
-def test_banded_kkt_refinement_removes_the_regularization_error_with_a_diagonal():
-    # A coarse eps makes the first solve visibly wrong; each refinement sweep on the exact KKT
-    # system (with the bounds' diagonal D and delta I) must shrink the error towards the dense solve.
-    rng = np.random.default_rng(11)
-    N, n, m = 5, 3, 2
-    H, AB, g, c = random_stage_problem(rng, N, n, m)
-    system = kkt.BandedKKT(N, n, m, eps=1e-2)
-    D = rng.uniform(0.0, 3.0, system.size)  # (the exact RiccatiKKT has no regularization error)
-    system.set_problem(H, AB, D)
-    system.factorize(0.2)
-    w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=0.2, diagonal=D)
-    errors = []
-    for sweeps in range(9):
-        w, lam = system.step(g, c, refinements=sweeps)
-        errors.append(max(np.abs(w - w_ref).max(), np.abs(lam - lam_ref).max()))
-    assert errors[0] > 1e-4  # the regularized solve alone is off by O(eps)
-    assert all(b < 0.1 * a for a, b in zip(errors, errors[1:]) if a > 1e-11)
-    assert errors[-1] < 1e-9
-
-
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_kkt_accepts_curvature_that_is_negative_off_the_constraints(solver):
+def test_kkt_accepts_curvature_that_is_negative_off_the_constraints():
     # H indefinite in the full space but positive on the null space of C: still a minimum.
     N, n, m = 1, 1, 1
-    system = solver(N, n, m)
+    system = kkt.RiccatiKKT(N, n, m)
     H = np.zeros((2, 2, 2))
     H[0, 1, 1], H[1, 0, 0] = 1.0, 1.0      # du_0, dz_1
     H[0, 0, 0] = -5.0                      # dz_0 is fixed: its curvature is irrelevant
@@ -171,19 +127,17 @@ def test_kkt_accepts_curvature_that_is_negative_off_the_constraints(solver):
     np.testing.assert_allclose([du[0, 0], dz[1, 0]], [-0.5, 0.5], atol=1e-12)
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_kkt_rejects_negative_curvature_on_the_constraints(solver):
+def test_kkt_rejects_negative_curvature_on_the_constraints():
     rng = np.random.default_rng(3)
-    system = solver(4, 2, 1)
+    system = kkt.RiccatiKKT(4, 2, 1)
     H, AB, g, c = random_stage_problem(rng, 4, 2, 1, definite=False)
     H[:4, 2, 2] = -10.0  # the control direction is free of the constraints' null space restriction
     with pytest.raises(np.linalg.LinAlgError):
         system.solve(H, AB, g, c)
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorization(solver):
-    system = solver(3, 2, 1)
+def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorization():
+    system = kkt.RiccatiKKT(3, 2, 1)
     H, AB, g, c = random_stage_problem(np.random.default_rng(0), 3, 2, 1)
     with pytest.raises(ValueError, match="H must be"):
         system.set_problem(H[:3], AB)
@@ -194,7 +148,7 @@ def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorizatio
         system.step(g, c)
 
 
-def test_riccati_refinement_leaves_the_exact_solve_unchanged():
+def test_kkt_refinement_leaves_the_exact_solve_unchanged():
     # The Riccati solve has no regularization error: a refinement sweep on the exact KKT
     # system may only change it at rounding level, and both match the dense solve.
     rng = np.random.default_rng(5)
