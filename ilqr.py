@@ -113,7 +113,7 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         ground is ``z_min = [-inf, -inf, 0, -inf, -inf, -inf]``.
     method : ``"ilqr"`` (the course's algorithm; control bounds by control-limited DDP, no
         state bounds), ``"sqp"`` (multiple shooting, Newton's method with a filter line search,
-        bounds by a primal-dual interior point, one banded solve per step: :mod:`sqp`) or
+        bounds by a primal-dual interior point, one banded KKT solve per step: :mod:`sqp`) or
         ``"auto"`` (default: ``"sqp"`` when the model provides ``step_batch`` and
         ``second_order``, else ``"ilqr"``).
     z_init : (n, N+1), optional state guess for ``"sqp"``; default :func:`state_guess`
@@ -125,7 +125,10 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
         For both methods ``u`` lies inside its bounds and ``z`` is the rollout of ``u`` from
         ``z0``; ``K, k`` come from one Riccati pass around it (with the interior point's
         bound curvature for ``"sqp"``), so ``policy`` behaves the same.  A problem whose
-        bounds cannot be met returns ``converged=False`` with a reason that says so.
+        bounds cannot be met returns ``converged=False`` with a reason that says so.  With
+        state bounds, a failed first attempt is followed by one restart from the solution with
+        the control bounds alone; the attempts share ``max_iterations`` and the reason and
+        ``history`` show both.
 
     Raises
     ------
@@ -166,6 +169,8 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
     if method == "sqp":
         Z = state_guess(cost, z0, N, model=model).T if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1)).T
         out = interior_point(problem, Z, U, max_iterations)
+        if not out.converged and z_lo is not None and out.iterations < max_iterations:
+            out = _restart(problem, cost, U, out, max_iterations)
         costs, history, iteration, converged, reason = out.costs, out.history, out.iterations, out.converged, out.reason
         Z, U = _open_loop(model.step, z0, out.U)
         if Z is None:
@@ -190,6 +195,35 @@ def solve(z0, u_init, cost, model=QUADROTOR, max_iterations=500, tolerance=1e-10
 
     return ILQRResult(Z.T.copy(), U.T.copy(), gains, J, costs, iteration, converged, reason,
                       lo, hi, elapsed, history, method)
+
+
+def _restart(problem, cost, U, failed, max_iterations):
+    """The interior point once more, after a failed first attempt with state bounds: from the
+    solution with the control bounds alone (itself from ``U`` and the state guess), which the
+    interior point's bound push lifts inside the state bounds.  The attempts share the
+    iteration budget; the history and the reason keep both.
+
+    Measured: the flip stretched to N = 8000 with 0..10 N and the ground jams at the ground
+    from the state guess (steps of 1e-4, "infeasible" after 19 iterations); restarted, it
+    converges to IPOPT's J (91 + 37 iterations).
+    """
+    p = problem
+    bounded_controls = _Problem(p.z0, cost, p.N, p.model, p.lo, p.hi, p.tolerance, p.verbose)
+    p.row(f"restart: {failed.reason}; from the solution with the control bounds alone")
+    used = failed.iterations
+    first = interior_point(bounded_controls, state_guess(cost, p.z0, p.N, model=p.model).T, U, max_iterations - used)
+    used += first.iterations
+    Z, _ = _open_loop(p.model.step, p.z0, first.U)
+    if Z is None:
+        return failed
+    last = interior_point(p, Z, first.U, max_iterations - used)
+    history, offset = list(failed.history), 0
+    for attempt in (first, last):
+        offset = history[-1].iteration if history else 0
+        history += [record._replace(iteration=record.iteration + offset) for record in attempt.history]
+    return last._replace(costs=failed.costs + first.costs + last.costs, history=history,
+                         iterations=used + last.iterations,
+                         reason=f"{last.reason} (restarted from the control-bounded solution after: {failed.reason})")
 
 
 def _ilqr(problem, U, max_iterations):

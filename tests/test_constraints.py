@@ -306,14 +306,17 @@ def test_stretched_flip_converges(N):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known failure: from the state guess the iterates jam against y >= 0 "
-                   "(fraction-to-boundary steps ~1e-4) and the restoration cannot leave; see README Performance")
-def test_constrained_stretched_flip_8000_converges():
+def test_constrained_stretched_flip_8000_converges_after_a_restart():
+    # From the state guess the iterates jam at the ground (steps of 1e-4); the restart from the
+    # solution with the control bounds alone converges, within the one iteration budget.
     N = 8000
     cost = stretched_flip(N)
     res = ilqr.solve(Z0, ilqr.hover_guess(N), cost, u_min=0.0, u_max=10.0, z_min=GROUND)
     assert res.converged, res.reason
+    assert "restarted" in res.reason and res.iterations == len(res.history) <= 500
+    assert [h.iteration for h in res.history] == list(range(1, res.iterations + 1))
     assert res.cost <= 26277.793284 * (1 + 1e-6)  # IPOPT from the state guess (273-812 iterations)
+    assert res.z[2, 1:].min() >= -1e-6 and 0.0 <= res.u.min() and res.u.max() <= 10.0  # the spec: 1e-6
 
 
 def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum(benchmark_script):
