@@ -90,10 +90,11 @@ class RiccatiKKT:
 
     # -- the step --
     def set_problem(self, H, AB, diagonal=None):
-        """Store the Hessian blocks ``H (N+1, n+m, n+m)`` of ``[dz_n, du_n]`` (the last block's
-        ``dz`` part is the terminal Hessian, its control rows and columns are ignored), the
+        """Store the symmetric Hessian blocks ``H (N+1, n+m, n+m)`` of ``[dz_n, du_n]`` (the last
+        block's ``dz`` part is the terminal Hessian, its control rows and columns are ignored), the
         linearized dynamics ``AB (N, n, n+m)`` = ``[A_n, B_n]`` and an optional diagonal
-        ``D (n + N (n+m),)`` added to the Hessian (the bounds' curvature)."""
+        ``D (n + N (n+m),)`` added to the Hessian (the bounds' curvature).  ``H`` and ``AB`` are
+        kept by reference (no copy per Newton step): change them only for the next problem."""
         H = np.ascontiguousarray(H, dtype=float)
         AB = np.ascontiguousarray(AB, dtype=float)
         if H.shape != (self.N + 1, self.stride, self.stride) or AB.shape != (self.N, self.n, self.stride):
