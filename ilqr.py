@@ -217,7 +217,7 @@ def _restart(problem, cost, U, failed, max_iterations):
     if Z is None:
         return failed
     last = interior_point(p, Z, first.U, max_iterations - used)
-    history, offset = list(failed.history), 0
+    history = list(failed.history)
     for attempt in (first, last):
         offset = history[-1].iteration if history else 0
         history += [record._replace(iteration=record.iteration + offset) for record in attempt.history]
