@@ -221,9 +221,12 @@ def _restart(problem, cost, U, failed, max_iterations):
     for attempt in (first, last):
         offset = history[-1].iteration if history else 0
         history += [record._replace(iteration=record.iteration + offset) for record in attempt.history]
+    if last.reason == failed.reason:
+        reason = f"{last.reason} (also after a restart from the control-bounded solution)"
+    else:
+        reason = f"{last.reason} (restarted from the control-bounded solution after: {failed.reason})"
     return last._replace(costs=failed.costs + first.costs + last.costs, history=history,
-                         iterations=used + last.iterations,
-                         reason=f"{last.reason} (restarted from the control-bounded solution after: {failed.reason})")
+                         iterations=used + last.iterations, reason=reason)
 
 
 def _ilqr(problem, U, max_iterations):

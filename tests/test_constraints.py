@@ -211,6 +211,7 @@ def test_infeasible_bounds_are_reported_not_nan():
     res = ilqr.solve(Z0, ilqr.hover_guess(N), cost, z_min=z_min, u_min=0.0, u_max=10.0, max_iterations=200)
     assert not res.converged
     assert "infeasible" in res.reason or "maximum iterations" in res.reason
+    assert "restart" in res.reason and res.iterations == len(res.history) <= 200  # one budget for both
     assert np.isfinite(res.u).all() and np.isfinite(res.z).all() and np.isfinite(res.cost)
     assert res.u.min() >= 0.0 and res.u.max() <= 10.0
 
