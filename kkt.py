@@ -34,9 +34,9 @@ the stage where it fails.
 It replaced a banded Cholesky factorization of ``H + C'C / eps`` (the
 constraints regularized by ``eps``, the error removed by iterative
 refinement): with the ground active that refinement contracted by only 0.8 a
-sweep, and the band read twice the memory.  Measured on the spec problems and
-20 random waypoint tasks with limits and ground, both reach the same J; the
-recursion takes 30-55 % less time.  A bound's curvature that grows without
+sweep, and the band stored twice as much per stage.  Measured on the spec
+problems and 20 random waypoint tasks with limits and ground, both reach the
+same J; the recursion takes 30-55 % less time.  A bound's curvature that grows without
 limit (a state that the dynamics pin to its bound: no interior) would make
 ``A'P A`` lose the neighbouring curvature to rounding; :mod:`sqp` relaxes state
 bounds by 1e-8 as IPOPT does, which keeps it finite.
