@@ -600,7 +600,7 @@ def live_check_table(result, report, name, altitude_tol=1e-5):
     lo, hi = report["limits_N"]
     success = np.asarray(result.success, dtype=bool)
     if stored.get("constrained"):
-        success = success & (result.u_min >= lo) & (result.u_max <= hi) & (result.lowest_altitude >= report["floor_m"])
+        success = result.within(lo, hi, report["floor_m"])[0]
     first = report["seeds"][0]
     table = Table([Column("seed", "seed", 4, "d"), Column("success", "success", 7, align=">"),
                    Column("stored_success", "stored", 6, align=">"), Column("lowest", "lowest y [m]", 12, ".5f"),

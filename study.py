@@ -137,6 +137,14 @@ class RobustnessResult:
     def success_rate(self):
         return float(np.mean(self.success))
 
+    def within(self, u_min, u_max, floor):
+        """Per seed: ``(success, thrust_inside, above_floor)`` of a constrained controller, whose
+        run succeeds when the checks pass, every thrust lies in ``u_min..u_max`` and the lowest
+        altitude is at least ``floor`` (m)."""
+        inside = (self.u_min >= u_min) & (self.u_max <= u_max)
+        above = self.lowest_altitude >= floor
+        return self.success & inside & above, inside, above
+
     @property
     def error_statistics(self):
         """``{check: {metric: {"median", "p90", "max"}}}``."""

@@ -86,9 +86,8 @@ def run(name, factory, seeds, checks, constrained, executor=None, plant=None, ho
     res = study.robustness_study(factory, seeds, checks, executor=executor, plant=plant,
                                  horizon_length=horizon_length, keep_trajectories=keep)
     wall = time.perf_counter() - started
-    inside = (res.u_min >= LIMITS["u_min"]) & (res.u_max <= LIMITS["u_max"])
-    above = res.lowest_altitude >= FLOOR
-    success = res.success & inside & above if constrained else res.success
+    bounded, inside, above = res.within(LIMITS["u_min"], LIMITS["u_max"], FLOOR)
+    success = bounded if constrained else res.success
     summary = res.summary()
     summary.update({
         "wall_s": wall, "constrained": constrained,

@@ -235,9 +235,9 @@ def test_study_table_lists_every_stored_controller():
 
 def test_live_check_table_counts_the_limits_and_the_floor_like_the_stored_study():
     report = fake_report()
-    live = SimpleNamespace(seeds=[0, 1, 2], success=np.array([True, True, False]), u_min=np.array([0.1, 0.1, 0.1]),
-                           u_max=np.array([9.0, 10.5, 9.0]), lowest_altitude=np.array([-0.004, 0.0, -0.0021]),
-                           step_times=np.full((3, 5), 0.001))
+    live = study.RobustnessResult(seeds=[0, 1, 2], checks=[], success=np.array([True, True, False]), passed={},
+                                  errors={}, u_min=np.array([0.1, 0.1, 0.1]), u_max=np.array([9.0, 10.5, 9.0]),
+                                  lowest_altitude=np.array([-0.004, 0.0, -0.0021]), step_times=np.full((3, 5), 0.001))
     table = analysis.live_check_table(live, report, "real-time MPC")
     # seed 1 passed its checks but left the thrust limits: a failure, as stored
     assert table.column("success") == ["True", "False", "False"]

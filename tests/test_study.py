@@ -139,6 +139,18 @@ def test_lowest_altitude_and_call_time_statistics_by_hand():
     assert summary["thrust_range_N"] == [result.u_min.min(), result.u_max.max()]
 
 
+def test_constrained_success_needs_the_checks_the_thrust_limits_and_the_floor():
+    # four seeds: all good; thrust below 0; thrust above 10 N; below the floor; (and a failed check)
+    res = study.RobustnessResult(seeds=[0, 1, 2, 3, 4], checks=[], success=np.array([True, True, True, True, False]),
+                                 passed={}, errors={}, step_times=np.zeros((5, 1)),
+                                 u_min=np.array([0.0, -0.01, 1.0, 1.0, 1.0]), u_max=np.array([10.0, 5.0, 10.2, 5.0, 5.0]),
+                                 lowest_altitude=np.array([-0.05, 0.0, 0.0, -0.06, 0.0]))
+    success, inside, above = res.within(0.0, 10.0, -0.05)
+    assert success.tolist() == [True, False, False, False, False]
+    assert inside.tolist() == [True, False, False, True, True]
+    assert above.tolist() == [True, True, True, False, True]
+
+
 def test_the_plant_flies():
     N, seeds = 200, [0, 1]
     target = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
