@@ -211,16 +211,14 @@ def _restart(problem, cost, U, failed, max_iterations):
     bounded_controls = _Problem(p.z0, cost, p.N, p.model, p.lo, p.hi, p.tolerance, p.verbose)
     p.row(f"restart: {failed.reason}; from the solution with the control bounds alone")
     used = failed.iterations
-    first = interior_point(bounded_controls, state_guess(cost, p.z0, p.N, model=p.model).T, U, max_iterations - used)
+    first = interior_point(bounded_controls, state_guess(cost, p.z0, p.N, model=p.model).T, U,
+                           max_iterations - used, offset=used)
     used += first.iterations
     Z, _ = _open_loop(p.model.step, p.z0, first.U)
     if Z is None:
         return failed
-    last = interior_point(p, Z, first.U, max_iterations - used)
-    history = list(failed.history)
-    for attempt in (first, last):
-        offset = history[-1].iteration if history else 0
-        history += [record._replace(iteration=record.iteration + offset) for record in attempt.history]
+    last = interior_point(p, Z, first.U, max_iterations - used, offset=used)
+    history = failed.history + first.history + last.history
     if last.reason == failed.reason:
         reason = f"{last.reason} (also after a restart from the control-bounded solution)"
     else:

@@ -113,12 +113,13 @@ class Outcome(NamedTuple):
     grad_u: np.ndarray
 
 
-def interior_point(problem, Z, U, max_iterations):
+def interior_point(problem, Z, U, max_iterations, offset=0):
     """Primal-dual interior point from the states ``Z (N+1, n)`` and controls ``U (N, m)``.
 
     ``problem`` is an :class:`ocp._Problem`, with control bounds ``lo, hi (N, m)``
     and state bounds ``z_lo, z_hi (N+1, n)`` (None where unbounded).  The start is
-    moved inside the bounds first.  Returns an :class:`Outcome`.
+    moved inside the bounds first.  ``offset``: the iterations numbered before this call (a
+    restart continues the history's numbering).  Returns an :class:`Outcome`.
     """
     N, n, m = problem.N, problem.n, problem.m
     model = problem.model
@@ -232,7 +233,7 @@ def interior_point(problem, Z, U, max_iterations):
     reason, converged = "maximum iterations reached", False
     problem.row(f"{'iter':>4} {'cost':>14} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8} "
                 f"{'alpha_du':>8} {'reg':>8}")
-    iteration = 0
+    iteration = offset
     moved = True
     sigma = np.zeros(size)
     while True:
@@ -266,7 +267,7 @@ def interior_point(problem, Z, U, max_iterations):
                 and (not bounded or mu <= mu_min)):
             reason, converged = "converged", True
             break
-        if iteration >= max_iterations:
+        if iteration >= offset + max_iterations:
             break
         iteration += 1
 
@@ -401,7 +402,7 @@ def interior_point(problem, Z, U, max_iterations):
         g[iu] += mu / s_u
     sig_z, sig_u = split(sigma)
     g_z, g_u = split(g)
-    return Outcome(U.copy(), costs, history, iteration, converged, reason, sig_z.copy(), sig_u.copy(),
+    return Outcome(U.copy(), costs, history, iteration - offset, converged, reason, sig_z.copy(), sig_u.copy(),
                    g_z.copy(), g_u.copy())
 
 
