@@ -462,17 +462,19 @@ def box(lower, upper, count, steps, names=("u_min", "u_max")):
     return lo, hi
 
 
-def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
-    """Closed-loop rollout ``u = U + alpha k + K (z_new - Z)``; time-major; None on overflow."""
+def _forward(step, z0, Z, U, K=None, k=None, alpha=0.0, lo=None, hi=None):
+    """Rollout from ``z0`` with ``u = U + alpha k + K (z_new - Z)``, clipped to ``lo..hi`` if given
+    (without ``K``: the open loop ``u = U + alpha k``, ``Z`` unused); time-major, ``(Zn, Un)`` or
+    ``(None, None)`` on overflow."""
     N = U.shape[0]
-    Zn = np.empty_like(Z)
+    Zn = np.empty((N + 1, np.size(z0)))
     Un = np.empty_like(U)
     Zn[0] = x = z0
-    dU = U + alpha * k
+    dU = U if k is None else U + alpha * k
     with np.errstate(over="raise", invalid="raise"):
         try:
             for i in range(N):
-                ui = dU[i] + K[i] @ (x - Z[i])
+                ui = dU[i] if K is None else dU[i] + K[i] @ (x - Z[i])
                 if lo is not None:
                     ui = np.minimum(np.maximum(ui, lo[i]), hi[i])
                 Un[i] = ui
@@ -486,18 +488,7 @@ def _forward(step, z0, Z, U, K, k, alpha, lo, hi):
 
 def _open_loop(step, z0, U):
     """Rollout of the controls ``U (N, m)`` from ``z0``: ``(Z (N+1, n), U)``, or ``(None, None)`` on overflow."""
-    N = U.shape[0]
-    Z = np.empty((N + 1, np.size(z0)))
-    Z[0] = x = z0
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            for i in range(N):
-                Z[i + 1] = x = step(x, U[i])
-        except (FloatingPointError, ValueError, OverflowError):
-            return None, None
-    if not np.isfinite(Z).all():
-        return None, None
-    return Z, U
+    return _forward(step, z0, None, U)
 
 
 def cost_gradient(z0, u, cost, model=QUADROTOR):
