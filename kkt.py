@@ -54,14 +54,13 @@ from numba import njit
 class RiccatiKKT:
     """The KKT system above for a fixed ``(N, n, m)``, factorized by the Riccati recursion.
 
-    ``refinements``: iterative refinement sweeps on the KKT system in every
-    :meth:`step`, none by default (the solve has no regularization error; on the
-    spec problems a sweep changes the step by less than 1e-12).
+    The solve is direct and exact up to rounding: there is no regularization error to
+    refine away (measured on the spec problems, a sweep of iterative refinement changed
+    the step by less than 1e-12).
     """
 
-    def __init__(self, N, n, m, refinements=0):
+    def __init__(self, N, n, m):
         self.N, self.n, self.m = N, n, m
-        self.refinements = refinements
         self.stride = n + m
         self.size = n + N * self.stride
         self._mu = None  # the regularization of the last successful factorization
@@ -124,17 +123,14 @@ class RiccatiKKT:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
         self._mu = float(regularization)
 
-    def step(self, g, c, refinements=None):
+    def step(self, g, c):
         """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` of the stored,
-        factorized problem for the cost gradient ``g (n + N (n+m),)`` and the defects ``c (N, n)``
-        (``refinements`` sweeps, default the constructor's)."""
+        factorized problem for the cost gradient ``g (n + N (n+m),)`` and the defects ``c (N, n)``."""
         if self._mu is None:
             raise RuntimeError("step() needs a successful factorize() of the stored problem")
-        sweeps = self.refinements if refinements is None else refinements
         G = np.zeros((self.N + 1, self.stride))
         G.reshape(-1)[: self.size] = g
-        W, lam = _refined_step(self._factor, self._H, self._AB, self._D, self._mu, G,
-                               np.ascontiguousarray(c, dtype=float), sweeps)
+        W, lam = _solve(self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float))
         return W.reshape(-1)[: self.size].copy(), lam
 
     def solve(self, H, AB, g, c, regularization=0.0, diagonal=None):
@@ -285,47 +281,4 @@ def _solve(factor, AB, G, c):
             for r in range(n):
                 acc += P[k + 1, i, r] * W[k + 1, r]
             lam[k, i] = acc
-    return W, lam
-
-
-@njit(cache=True)
-def _refined_step(factor, H, AB, D, mu, G, c, sweeps):
-    """:func:`_solve`, then iterative refinement ``x <- x + K^{-1} (b - K x)`` on the
-    KKT system ``K = [[H + D + mu I, C'], [C, 0]]``, ``b = (-g, -c)`` (dz_0 = 0 fixed)."""
-    N, n, s = AB.shape
-    W, lam = _solve(factor, AB, G, c)
-    size1 = np.abs(G).max() + 1e-300
-    size2 = np.abs(c).max() + 1e-300
-    r1 = np.empty((N + 1, s))
-    r2 = np.empty((N, n))
-    for _ in range(sweeps):
-        # r1 = -g - (H + D + mu I) w - C'lam,  r2 = -c - C w  (stage by stage)
-        for k in range(N + 1):
-            width = s if k < N else n
-            for i in range(width):
-                acc = -G[k, i] - (D[k, i] + mu) * W[k, i]
-                for j in range(width):
-                    acc -= H[k, i, j] * W[k, j]
-                if k < N:
-                    for r in range(n):
-                        acc -= AB[k, r, i] * lam[k, r]
-                if k > 0 and i < n:
-                    acc += lam[k - 1, i]
-                r1[k, i] = acc
-            for i in range(width, s):
-                r1[k, i] = 0.0
-        for i in range(n):
-            r1[0, i] = 0.0  # dz_0 is fixed: no equation
-        for k in range(N):
-            for i in range(n):
-                acc = -c[k, i] + W[k + 1, i]
-                for r in range(s):
-                    acc -= AB[k, i, r] * W[k, r]
-                r2[k, i] = acc
-        worst1, worst2 = np.abs(r1).max(), np.abs(r2).max()
-        if worst1 <= 1e-15 * size1 and worst2 <= 1e-15 * size2:
-            break
-        dW, dlam = _solve(factor, AB, -r1, -r2)
-        W += dW
-        lam += dlam
     return W, lam

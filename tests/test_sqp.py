@@ -148,21 +148,19 @@ def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorizatio
         system.step(g, c)
 
 
-def test_kkt_refinement_leaves_the_exact_solve_unchanged():
-    # The Riccati solve has no regularization error: a refinement sweep on the exact KKT
-    # system may only change it at rounding level, and both match the dense solve.
+def test_kkt_solve_is_exact_on_a_long_horizon():
+    # The Riccati solve has no regularization error (and no refinement): on 30 stages it
+    # matches the dense solve to rounding, steps and multipliers.
     rng = np.random.default_rng(5)
     N, n, m = 30, 6, 2
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     system = kkt.RiccatiKKT(N, n, m)
     system.set_problem(H, AB)
     system.factorize(0.0)
-    w0, lam0 = system.step(g, c)
-    w1, lam1 = system.step(g, c, refinements=1)
+    w, lam = system.step(g, c)
     w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c)
-    scale = np.abs(w_ref).max()
-    assert np.abs(w0 - w_ref).max() < 1e-8 * scale and np.abs(w1 - w_ref).max() < 1e-8 * scale
-    np.testing.assert_allclose(lam1, lam_ref, atol=1e-8 * np.abs(lam_ref).max())
+    assert np.abs(w - w_ref).max() < 1e-8 * np.abs(w_ref).max()
+    np.testing.assert_allclose(lam, lam_ref, atol=1e-8 * np.abs(lam_ref).max())
 
 
 @pytest.fixture(scope="module", params=["vertical", "flip"])
