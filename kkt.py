@@ -63,7 +63,7 @@ class RiccatiKKT:
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
         self.size = n + N * self.stride
-        self._mu = None  # the regularization of the last successful factorization
+        self._factorized = False  # the stored problem's factors are in _factor
         self._D = np.zeros((N + 1, self.stride))
         self._factor = (np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n)))  # P, L, K
 
@@ -107,7 +107,7 @@ class RiccatiKKT:
                 raise ValueError(f"diagonal must be ({self.size},), got {D.shape}")
             self._D.reshape(-1)[: self.size] = D
             self._D[0, : self.n] = 0.0  # dz_0 is fixed
-        self._H, self._AB, self._mu = H, AB, None
+        self._H, self._AB, self._factorized = H, AB, False
 
     def factorize(self, regularization=0.0):
         """The Riccati recursion with ``H + D + delta I`` (``delta`` = ``regularization``).
@@ -117,16 +117,16 @@ class RiccatiKKT:
         numpy.linalg.LinAlgError
             ``H + D + delta I`` is not positive definite on the null space of ``C``.
         """
-        self._mu = None
+        self._factorized = False
         failed = _factor(self._H, self._AB, self._D, float(regularization), *self._factor)
         if failed:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
-        self._mu = float(regularization)
+        self._factorized = True
 
     def step(self, g, c):
         """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` of the stored,
         factorized problem for the cost gradient ``g (n + N (n+m),)`` and the defects ``c (N, n)``."""
-        if self._mu is None:
+        if not self._factorized:
             raise RuntimeError("step() needs a successful factorize() of the stored problem")
         G = np.zeros((self.N + 1, self.stride))
         G.reshape(-1)[: self.size] = g
