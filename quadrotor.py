@@ -219,8 +219,8 @@ class QuadrotorModel:
       (:func:`second_order_terms`);
 
     all the module's functions with this model's parameters, plus
-    ``u_hover (2,)``, the thrusts ``m g / 2`` that hold it at rest.  Build it
-    with :func:`model` (or directly: the parameters are checked either way).
+    ``u_hover (2,)``, the thrusts that hold it at rest.  Build it with
+    :func:`model` (or directly: the parameters are checked either way).
     Frozen, hashable, compared by its parameters, and picklable (so it can
     travel to worker processes).
 
@@ -228,7 +228,10 @@ class QuadrotorModel:
     ----------
     mass : float, kg (> 0);  inertia : float, kg m^2 (> 0);  length : float, m,
     rotor distance from the centre (> 0);  gravity : float, m/s^2 (>= 0);
-    dt : float, s, the Euler step (> 0).
+    dt : float, s, the Euler step (> 0);  efficiency : (float, float), the share of
+    its command each rotor delivers (> 0; ``(1, 1)``: ideal rotors, ``(1, 0.8)``: rotor 2
+    chipped, it gives 80 % of the thrust asked of it).  Rotor ``i`` pushes with
+    ``efficiency[i] * u_i``: every function of the model sees the controls scaled so.
     """
 
     mass: float = MASS
@@ -236,11 +239,22 @@ class QuadrotorModel:
     length: float = LENGTH
     gravity: float = GRAVITY
     dt: float = DELTA_T
+    efficiency: tuple = (1.0, 1.0)
 
     def __post_init__(self):
         for name in ("mass", "inertia", "length", "dt"):
             object.__setattr__(self, name, as_positive(getattr(self, name), name))
         object.__setattr__(self, "gravity", as_positive(self.gravity, "gravity", allow_zero=True))
+        try:
+            pair = tuple(self.efficiency)
+        except TypeError:
+            pair = ()
+        if len(pair) != NUMBER_CONTROLS:
+            raise ValueError(f"efficiency must be two numbers (one per rotor), got {self.efficiency!r}")
+        pair = tuple(as_positive(e, f"efficiency[{i}]") for i, e in enumerate(pair))
+        object.__setattr__(self, "efficiency", pair)
+        # the controls' scale, None for ideal rotors (no multiplication in the inner loops)
+        object.__setattr__(self, "_scale", None if pair == (1.0, 1.0) else np.array(pair))
 
     @property
     def parameters(self):
@@ -249,27 +263,41 @@ class QuadrotorModel:
 
     @property
     def u_hover(self):
-        """Thrusts ``(2,)`` that hold the robot at rest with theta = 0: ``[m g / 2, m g / 2]`` (a new array)."""
-        return np.full(NUMBER_CONTROLS, self.mass * self.gravity / 2.0)
+        """Thrusts ``(2,)`` that hold the robot at rest with theta = 0 (a new array): each rotor
+        delivers ``m g / 2``, so the command is ``m g / (2 efficiency_i)``."""
+        return np.array([self.mass * self.gravity / (2.0 * e) for e in self.efficiency])
 
     def step(self, z, u):
         """:func:`step` with this model's parameters (no checks)."""
+        if self._scale is not None:
+            u = u * self._scale
         return step(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
 
     def linearize(self, z, u):
         """:func:`get_linearization` with this model's parameters."""
-        return get_linearization(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
+        if self._scale is None:
+            return get_linearization(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
+        scale = self._scale if np.ndim(u) == 1 else self._scale[:, None]
+        A, B = get_linearization(z, np.asarray(u, dtype=float) * scale, self.mass, self.inertia, self.length,
+                                 self.gravity, self.dt)
+        return A, B * self._scale
 
     def step_batch(self, z, u):
         """:func:`next_states` with this model's parameters (no checks)."""
+        if self._scale is not None:
+            u = u * self._scale[:, None]
         return next_states(z, u, self.mass, self.inertia, self.length, self.gravity, self.dt)
 
     def second_order(self, z, u, lam):
         """:func:`second_order_terms` with this model's parameters (no checks)."""
-        return second_order_terms(z, u, lam, self.mass, self.inertia, self.length, self.gravity, self.dt)
+        if self._scale is None:
+            return second_order_terms(z, u, lam, self.mass, self.inertia, self.length, self.gravity, self.dt)
+        Fzz, Fuz, Fuu = second_order_terms(z, u * self._scale[:, None], lam, self.mass, self.inertia, self.length,
+                                           self.gravity, self.dt)
+        return Fzz, Fuz * self._scale[None, :, None], Fuu
 
 
-def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T, efficiency=(1.0, 1.0)):
     """A :class:`QuadrotorModel` of a robot with other parameters (default: the course robot).
 
     Parameters
@@ -279,6 +307,7 @@ def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T
     length : float, m, > 0 (each rotor's distance from the centre)
     gravity : float, m/s^2, >= 0
     dt : float, s, > 0 (the Euler step)
+    efficiency : (float, float), > 0: the share of its command each rotor delivers
 
     Returns
     -------
@@ -292,7 +321,7 @@ def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T
         A parameter that is not a finite real number in its range (bools are
         rejected); the message names it.
     """
-    return QuadrotorModel(mass, inertia, length, gravity, dt)
+    return QuadrotorModel(mass, inertia, length, gravity, dt, efficiency)
 
 
 def rollout(z0, u):

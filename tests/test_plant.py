@@ -321,3 +321,37 @@ def test_zero_is_rejected_except_for_gravity(name):
     m = quadrotor.model(gravity=0)
     np.testing.assert_array_equal(m.u_hover, [0.0, 0.0])
     np.testing.assert_array_equal(m.step(np.zeros(6), np.zeros(2)), np.zeros(6))
+
+
+# ---------------------------------------------------------------------------
+# rotor efficiency (a chipped propeller)
+# ---------------------------------------------------------------------------
+def test_efficiency_scales_each_rotor_in_every_function():
+    rng = np.random.default_rng(3)
+    z, u, lam = rng.normal(size=(6, 7)), 1.0 + np.abs(rng.normal(size=(2, 7))), rng.normal(size=(7, 6))
+    weak = quadrotor.model(efficiency=(0.9, 0.7))
+    ideal = quadrotor.model()
+    delivered = u * np.array([[0.9], [0.7]])  # oracle: an ideal robot given the thrusts the rotors deliver
+    np.testing.assert_array_equal(weak.step_batch(z, u), ideal.step_batch(z, delivered))
+    np.testing.assert_array_equal(weak.step(z[:, 0], u[:, 0]), ideal.step(z[:, 0], delivered[:, 0]))
+    A, B = weak.linearize(z, u)
+    h = 1e-6
+    for j in range(2):
+        du = np.zeros_like(u)
+        du[j] = h
+        fd = (weak.step_batch(z, u + du) - weak.step_batch(z, u - du)) / (2 * h)
+        np.testing.assert_allclose(B[:, :, j], fd.T, atol=1e-8)
+    np.testing.assert_allclose(A, ideal.linearize(z, delivered)[0])
+    Fuz = weak.second_order(z, u, lam)[1]
+    dz = np.zeros_like(z)
+    dz[4] = h
+    lamB = lambda zz: np.einsum("ni,nij->nj", lam, weak.linearize(zz, u)[1])  # noqa: E731
+    np.testing.assert_allclose(Fuz[:, :, 4], (lamB(z + dz) - lamB(z - dz)) / (2 * h), atol=1e-8)
+    hover = weak.u_hover
+    np.testing.assert_allclose(weak.step(np.zeros(6), hover), np.zeros(6), atol=1e-15)
+
+
+@pytest.mark.parametrize("efficiency", [(1.0,), (1.0, 0.0), (1.0, -0.5), "ab", None])
+def test_bad_efficiency_raises_naming_it(efficiency):
+    with pytest.raises(ValueError, match="efficiency"):
+        quadrotor.model(efficiency=efficiency)
