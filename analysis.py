@@ -12,7 +12,7 @@ trajectory ``u`` is ``(2, N)``, times ``t`` are ``(N+1,)`` in s.
   :func:`seed_study` (Part 3), :func:`replay_table`, :func:`solver_table` (Part 4),
   :func:`constrained_plans_table`, :func:`flight_table`, :func:`study_table`,
   :func:`live_check_table`, :func:`stored_study_summary` (Part 5, with
-  :func:`check_errors` and :func:`call_time_statistics`);
+  :func:`check_errors`; call times through ``study.call_time_statistics``);
 * Part 5 figures: :func:`plot_paths`, :func:`plot_thrusts` (the study's figure is
   ``study.plot_study``);
 * figures: :func:`figure_description` and :func:`enable_figure_alt_text`
@@ -429,27 +429,6 @@ def enable_figure_alt_text(shell=None):
 
 
 # --------------------------------------------------------------------------- Part 5
-def call_time_statistics(call_times):
-    """Median, 99th percentile and largest of a controller's call times, in ms.
-
-    Parameters
-    ----------
-    call_times : sequence of float
-        Seconds per call (e.g. ``controller.call_times`` of ``mpc.mpc_controller``).
-
-    Returns
-    -------
-    dict
-        ``p50``, ``p99``, ``max`` [ms] (numpy's default linear interpolation).
-
-    Raises
-    ------
-    ValueError
-        No call times.
-    """
-    return study.call_time_statistics(1e3 * np.asarray(call_times, dtype=float))
-
-
 def check_errors(z, check):
     """How far a run is from one success check, with the rule of ``study.robustness_study``.
 
@@ -527,7 +506,7 @@ def flight_table(flights, checks):
         for c in checks:
             e = check_errors(z, c)
             row.update({f"{c.name}_pos": e["position"], f"{c.name}_vel": e["velocity"], f"{c.name}_ok": str(e["passed"])})
-        times = call_time_statistics(call_times) if call_times is not None and len(call_times) else \
+        times = study.call_time_statistics(call_times) if call_times is not None and len(call_times) else \
             dict.fromkeys(("p50", "p99", "max"), float("nan"))
         row.update(times)
         table.rows.append(row)
@@ -615,7 +594,7 @@ def live_check_table(result, report, name, altitude_tol=1e-5):
         same = bool(success[k]) == ok_stored and abs(low - low_stored) <= altitude_tol
         table.rows.append(dict(seed=seed, success=str(bool(success[k])), stored_success=str(ok_stored), lowest=low,
                                stored_lowest=low_stored, match="yes" if same else "NO",
-                               **call_time_statistics(result.step_times[k])))
+                               **study.call_time_statistics(result.step_times[k])))
     return table
 
 
@@ -676,9 +655,7 @@ def plot_paths(results, ground=0.0, waypoints=((1.5, 3.0), (3.0, 0.0)), title="f
     matplotlib.figure.Figure
         Not registered with pyplot.
     """
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9, 4.4), layout="constrained") if fig is None else fig
+    fig = quadrotor.new_figure((9, 4.4)) if fig is None else fig
     fig.clear()
     ax = fig.subplots()
     for label, res in results.items():
@@ -715,9 +692,7 @@ def plot_thrusts(results, dt=quadrotor.DELTA_T, limits=(0.0, 10.0), title="flip:
     matplotlib.figure.Figure
         One panel per rotor; not registered with pyplot.
     """
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 3.6), layout="constrained") if fig is None else fig
+    fig = quadrotor.new_figure((11, 3.6)) if fig is None else fig
     fig.clear()
     axes = fig.subplots(1, 2, sharey=True)
     for label, res in results.items():

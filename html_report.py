@@ -34,18 +34,24 @@ import sys
 import time
 from pathlib import Path
 
-import nbformat
-from jinja2 import DictLoader
-from latex2mathml.converter import convert as _latex2mathml
-from nbconvert.exporters import HTMLExporter
-from nbconvert.filters.markdown_mistune import IPythonRenderer, MarkdownWithMath
-from nbconvert.preprocessors import Preprocessor
-from traitlets import default
+try:
+    import nbformat
+    from jinja2 import DictLoader
+    from latex2mathml.converter import convert as _latex2mathml
+    from nbconvert.exporters import HTMLExporter
+    from nbconvert.filters.markdown_mistune import IPythonRenderer, MarkdownWithMath
+    from nbconvert.preprocessors import Preprocessor
+    from traitlets import default
+except ImportError as missing:  # a plain `pip install .` has the runtime dependencies only
+    raise ImportError(f"html_report needs the 'notebook' extra: pip install \".[notebook]\" (or -r requirements.txt); "
+                      f"missing: {missing.name}") from missing
 
 try:
     from jinja2 import pass_context
 except ImportError:  # pragma: no cover - jinja2 < 3
     from jinja2 import contextfilter as pass_context
+
+import quadrotor  # noqa: E402  (the animation player's offline style)
 
 ANIMATION_ALT = ("Animation of the planar quadrotor along this cell's trajectory "
                  "(JavaScript player: one frame per image; use the buttons below to play or step)")
@@ -54,20 +60,6 @@ _MATH_NS = ' xmlns="http://www.w3.org/1998/Math/MathML"'  # a namespace name, no
 _OPERATORNAME = re.compile(r"\\operatorname\{([^{}]*)\}")
 _FONT_AWESOME = re.compile(r"<link[^>]*font-awesome[^>]*>", re.IGNORECASE)
 _ANIMATION_IMG = re.compile(r'<img id="_anim_img')
-
-# matplotlib's to_jshtml player uses these Font Awesome icons; plain characters instead.
-_PLAYER_CSS = """
-.anim-buttons i.fa { font-style: normal; font-family: "DejaVu Sans", sans-serif; display: inline-block; }
-.anim-buttons .fa-minus::before { content: "\\2212"; }
-.anim-buttons .fa-plus::before { content: "+"; }
-.anim-buttons .fa-fast-backward::before { content: "\\25C0\\25C0"; letter-spacing: -0.3em; }
-.anim-buttons .fa-step-backward::before { content: "\\2223\\25C0"; }
-.anim-buttons .fa-play::before { content: "\\25B6"; }
-.anim-buttons .fa-flip-horizontal { transform: scaleX(-1); }
-.anim-buttons .fa-pause::before { content: "\\2016"; font-weight: bold; }
-.anim-buttons .fa-step-forward::before { content: "\\25B6\\2223"; }
-.anim-buttons .fa-fast-forward::before { content: "\\25B6\\25B6"; letter-spacing: -0.3em; }
-"""
 
 _MATH_CSS = """
 math { font-family: "Latin Modern Math", "STIX Two Math", "DejaVu Math TeX Gyre", math; font-size: 1.1em; }
@@ -78,7 +70,7 @@ math[display="block"] { display: block math; margin: 0.6em 0; overflow-x: auto; 
 TEMPLATE = """{%- extends 'index.html.j2' -%}
 {%- block html_head_js_requirejs -%}{%- endblock html_head_js_requirejs -%}
 {%- block html_head_js_mathjax -%}
-<style type="text/css">""" + _MATH_CSS + _PLAYER_CSS + """</style>
+<style type="text/css">""" + _MATH_CSS + quadrotor.PLAYER_CSS + """</style>
 {%- endblock html_head_js_mathjax -%}
 {%- block html_head_js_mermaidjs -%}{%- endblock html_head_js_mermaidjs -%}
 {% block data_png scoped %}

@@ -1,45 +1,45 @@
 """The Newton step of a multiple-shooting optimal control problem: one structured KKT solve.
 
-Unknowns, stacked stage by stage (``n`` states, ``m`` controls, ``N`` steps)::
+Unknowns, in stage blocks (``n`` states, ``m`` controls, ``N`` steps, ``s = n + m``)::
 
-    w = [dz_0, du_0, dz_1, du_1, ..., du_{N-1}, dz_N]       (size n + N (n + m))
+    W (N+1, s):  W[k] = [dz_k; du_k] for k < N,   W[N] = [dz_N; 0]      (the last controls: padding)
 
 QP (the SQP subproblem; ``H`` is the Hessian of the Lagrangian)::
 
-    minimize    sum_n 1/2 [dz_n; du_n]' H_n [dz_n; du_n] + 1/2 dz_N'H_N dz_N + g'w
-    subject to  A_n dz_n + B_n du_n - dz_{n+1} + c_n = 0,    dz_0 = 0.
+    minimize    sum_k 1/2 W[k]' H_k W[k] + G[k]' W[k]
+    subject to  A_k dz_k + B_k du_k - dz_{k+1} + c_k = 0,    dz_0 = 0.
 
 The Hessian is block diagonal in this order (the cost is a sum over stages and
-the defect ``F(z_n, u_n) - z_{n+1}`` is nonlinear in ``(z_n, u_n)`` only).
-Written ``min 1/2 w'H w + g'w s.t. C w + c = 0``, the KKT system
-``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` ordered stage by stage is banded
-(block tridiagonal).  Bounds on the unknowns (the interior point of
-:mod:`sqp`) enter as a diagonal ``D`` added to ``H``, the regularization
-``delta`` as ``delta I``: neither changes the structure.
+the defect ``F(z_k, u_k) - z_{k+1}`` is nonlinear in ``(z_k, u_k)`` only), so
+the KKT system ``[[H, C'], [C, 0]] [w; lam] = [-g; -c]`` ordered stage by stage
+is banded (block tridiagonal).  Bounds on the unknowns (the interior point of
+:mod:`sqp`) enter as a diagonal ``D (N+1, s)`` added to ``H``, the
+regularization ``delta`` as ``delta I``: neither changes the structure.  Every
+array of this module is in stage blocks: ``H (N+1, s, s)`` (the last block's
+``dz`` part is the terminal Hessian, its control rows and columns are ignored),
+``AB (N, n, s) = [A_k, B_k]`` (the ``-I`` of ``dz_{k+1}`` is implicit),
+``G, D, W (N+1, s)`` (the last row's control part is padding, zero in ``W``),
+``c, lam (N, n)``.
 
 The system is factorized exactly, without regularizing the constraints, by
 its block elimination from the last stage back, the Riccati recursion::
 
-    P_N = H_N,    for n = N-1 .. 0:
-        Q_zz = H_zz + A'P A,   Q_uz = H_uz + B'P A,   Q_uu = H_uu + B'P B   (P = P_{n+1})
-        Q_uu = L L'  (Cholesky),   K_n = -Q_uu^{-1} Q_uz,   P_n = Q_zz + Q_uz' K_n,
+    P_N = H_N,    for k = N-1 .. 0:
+        Q_zz = H_zz + A'P A,   Q_uz = H_uz + B'P A,   Q_uu = H_uu + B'P B   (P = P_{k+1})
+        Q_uu = L L'  (Cholesky),   K_k = -Q_uu^{-1} Q_uz,   P_k = Q_zz + Q_uz' K_k,
 
 and solved for any right-hand side by one backward and one forward vector
-pass (``du_n = K_n dz_n + k_n``; the defects' multipliers are the cost-to-go
-gradients ``lam_n = P_{n+1} dz_{n+1} + p_{n+1}``).  Every ``Q_uu`` is positive
-definite exactly when ``H`` is positive definite on the null space of ``C``
-(with ``dz_0 = 0``), so the factorization also tests the curvature and names
-the stage where it fails.
-
-It replaced a banded Cholesky factorization of ``H + C'C / eps`` (the
-constraints regularized by ``eps``, the error removed by iterative
-refinement): with the ground active that refinement contracted by only 0.8 a
-sweep, and the band stored twice as much per stage.  Measured on the spec
-problems and 20 random waypoint tasks with limits and ground, both reach the
-same J; the recursion takes 30-55 % less time.  A bound's curvature that grows without
-limit (a state that the dynamics pin to its bound: no interior) would make
-``A'P A`` lose the neighbouring curvature to rounding; :mod:`sqp` relaxes state
-bounds by 1e-8 as IPOPT does, which keeps it finite.
+pass (``du_k = K_k dz_k + k_k``; the defects' multipliers are the cost-to-go
+gradients ``lam_k = P_{k+1} dz_{k+1} + p_{k+1}``).  This is the recursion of
+:func:`lqr.finite_horizon_lqr` (the readable NumPy version, tested against
+this one) in the Newton step's convention (``1/2 w'H w + g'w``: ``H`` and
+``g`` are the true second and first derivatives).  Every ``Q_uu`` is
+positive definite exactly when ``H`` is positive definite on the null space
+of ``C`` (with ``dz_0 = 0``), so the factorization also tests the curvature
+and names the stage where it fails.  A curvature that grows without limit (a
+state that the dynamics pin to its bound: no interior) would make ``A'P A``
+lose the neighbouring curvature to rounding; :mod:`sqp` relaxes state bounds
+by 1e-8 as IPOPT does, which keeps it finite.
 
 The kernels are compiled with Numba: loops over ``N`` stages of products of
 ``n x n`` and ``n x m`` blocks, which NumPy could only run as batched products
@@ -54,59 +54,48 @@ from numba import njit
 class RiccatiKKT:
     """The KKT system above for a fixed ``(N, n, m)``, factorized by the Riccati recursion.
 
-    The solve is direct and exact up to rounding: there is no regularization error to
-    refine away (measured on the spec problems, a sweep of iterative refinement changed
-    the step by less than 1e-12).
+    ``set_problem`` stores the blocks, ``factorize`` factorizes them (with a
+    regularization), ``step`` solves for any gradient and defects with that
+    factorization, as often as needed.  The solve is direct and exact up to
+    rounding.
     """
 
     def __init__(self, N, n, m):
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
-        self.size = n + N * self.stride
+        self.shape = (N + 1, self.stride)  #: the stage layout of ``G``, ``D`` and ``W``
         self._factorized = False  # the stored problem's factors are in _factor
-        self._D = np.zeros((N + 1, self.stride))
+        self._D = np.zeros(self.shape)
         self._factor = (np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n)))  # P, L, K
 
-    # -- between the global vector and the stages --
-    def stack(self, z_part, u_part):
-        """The global vector of ``z_part (N+1, n)`` and ``u_part (N, m)`` (either may be a scalar)."""
-        X = np.zeros((self.N + 1, self.stride))
-        X[:, : self.n], X[:-1, self.n:] = z_part, u_part
-        return X.reshape(-1)[: self.size].copy()
-
-    def split(self, w):
-        """``(dz (N+1, n), du (N, m))`` from a global vector (views of a copy)."""
-        W = np.zeros((self.N + 1, self.stride))
-        W.reshape(-1)[: self.size] = w
-        return W[:, : self.n], W[:-1, self.n:]
-
     def transposed_product(self, AB, lam):
-        """``C'lam`` (global) for the linearized dynamics ``AB (N, n, n+m)`` and multipliers
-        ``lam (N, n)`` of the defects."""
-        out = np.zeros(self.size)
-        _add_transposed_product(out, np.ascontiguousarray(AB, dtype=float), np.ascontiguousarray(lam, dtype=float))
+        """``C'lam (N+1, s)`` for the linearized dynamics ``AB (N, n, s)`` and multipliers
+        ``lam (N, n)`` of the defects (zero in the padding)."""
+        out = np.zeros(self.shape)
+        _add_transposed_product(out.reshape(-1), np.ascontiguousarray(AB, dtype=float),
+                                np.ascontiguousarray(lam, dtype=float))
         return out
 
     # -- the step --
-    def set_problem(self, H, AB, diagonal=None):
-        """Store the symmetric Hessian blocks ``H (N+1, n+m, n+m)`` of ``[dz_n, du_n]`` (the last
-        block's ``dz`` part is the terminal Hessian, its control rows and columns are ignored), the
-        linearized dynamics ``AB (N, n, n+m)`` = ``[A_n, B_n]`` and an optional diagonal
-        ``D (n + N (n+m),)`` added to the Hessian (the bounds' curvature).  ``H`` and ``AB`` are
-        kept by reference (no copy per Newton step): change them only for the next problem."""
+    def set_problem(self, H, AB, D=None):
+        """Store the symmetric Hessian blocks ``H (N+1, s, s)``, the linearized dynamics
+        ``AB (N, n, s)`` and an optional diagonal ``D (N+1, s)`` added to the Hessian (the bounds'
+        curvature; its ``dz_0`` part and the padding are ignored).  ``H`` and ``AB`` are kept by
+        reference (no copy per Newton step): change them only for the next problem."""
         H = np.ascontiguousarray(H, dtype=float)
         AB = np.ascontiguousarray(AB, dtype=float)
         if H.shape != (self.N + 1, self.stride, self.stride) or AB.shape != (self.N, self.n, self.stride):
             raise ValueError(f"H must be {(self.N + 1, self.stride, self.stride)} and AB "
                              f"{(self.N, self.n, self.stride)}, got {H.shape} and {AB.shape}")
-        if diagonal is None:
+        if D is None:
             self._D[:] = 0.0
         else:
-            D = np.asarray(diagonal, dtype=float)
-            if D.shape != (self.size,):
-                raise ValueError(f"diagonal must be ({self.size},), got {D.shape}")
-            self._D.reshape(-1)[: self.size] = D
+            D = np.asarray(D, dtype=float)
+            if D.shape != self.shape:
+                raise ValueError(f"D must be {self.shape}, got {D.shape}")
+            self._D[:] = D
             self._D[0, : self.n] = 0.0  # dz_0 is fixed
+            self._D[self.N, self.n:] = 0.0  # padding
         self._H, self._AB, self._factorized = H, AB, False
 
     def factorize(self, regularization=0.0):
@@ -123,21 +112,21 @@ class RiccatiKKT:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
         self._factorized = True
 
-    def step(self, g, c):
-        """Newton step ``w`` (global, ``dz_0 = 0``) and multipliers ``lam (N, n)`` of the stored,
-        factorized problem for the cost gradient ``g (n + N (n+m),)`` and the defects ``c (N, n)``."""
+    def step(self, G, c):
+        """Newton step ``W (N+1, s)`` (``dz_0 = 0``, zero padding) and multipliers ``lam (N, n)``
+        of the stored, factorized problem for the gradient ``G (N+1, s)`` and the defects ``c (N, n)``."""
         if not self._factorized:
             raise RuntimeError("step() needs a successful factorize() of the stored problem")
-        G = np.zeros((self.N + 1, self.stride))
-        G.reshape(-1)[: self.size] = g
-        W, lam = _solve(self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float))
-        return W.reshape(-1)[: self.size].copy(), lam
+        G = np.ascontiguousarray(G, dtype=float)
+        if G.shape != self.shape:
+            raise ValueError(f"G must be {self.shape}, got {G.shape}")
+        return _solve(self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float))
 
-    def solve(self, H, AB, g, c, regularization=0.0, diagonal=None):
+    def solve(self, H, AB, G, c, regularization=0.0, D=None):
         """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
-        self.set_problem(H, AB, diagonal)
+        self.set_problem(H, AB, D)
         self.factorize(regularization)
-        return self.step(g, c)
+        return self.step(G, c)
 
 
 # ---------------------------------------------------------------------------

@@ -6,37 +6,43 @@ Sign convention (everywhere): ``u - u* = K (z - z*) + k``.
   Riccati equation (DARE), solved by the structure-preserving doubling
   algorithm (quadratic convergence; exact to rounding even when the closed
   loop is slow, where fixed-point iteration needs thousands of sweeps).
-* :func:`finite_horizon_lqr` -- the one time-varying, affine Riccati backward
-  pass of the code base.  The circle tracker below and ``ilqr`` both call it.
+* :func:`finite_horizon_lqr` -- the time-varying, affine Riccati backward
+  pass, written as the course writes it.  The circle tracker below, iLQR's
+  backward pass (:func:`ilqr.iterative_lqr`) and the feedback gains of every
+  solve call it; the compiled KKT solve of :mod:`kkt` runs the same recursion.
 * :func:`hover_controller`, :func:`circle_reference`,
   :func:`tracking_controller` -- the controllers of parts 2 and 3.
 
-The finite-horizon problem (``n`` states, ``m`` controls, ``N`` steps) is::
+The finite-horizon problem (``n`` states, ``m`` controls, ``N`` steps), in the
+cost convention of :class:`ocp.QuadraticCost` (no factor 1/2: the weights are
+the cost's own, the linear terms carry a factor 2)::
 
-    minimize    sum_{n<N} [ 1/2 dz'Q_n dz + q_n'dz + 1/2 du'R_n du + r_n'du + du'M_n dz ]
-                + 1/2 dz_N'Q_N dz_N + q_N'dz_N
+    minimize    sum_{n<N} [ dz'Q_n dz + du'R_n du + 2 du'M_n dz + 2 q_n'dz + 2 r_n'du ]
+                + dz_N'Q_N dz_N + 2 q_N'dz_N
     subject to  dz_{n+1} = A_n dz_n + B_n du_n + c_n,     dz_0 given.
 
-Its solution is ``du_n = K_n dz_n + k_n`` with the value function
-``V_n(dz) = 1/2 dz'P_n dz + p_n'dz + s_n``.  With ``P = P_{n+1}``,
-``p = p_{n+1}`` and ``g = p + P c_n``::
+Its solution is ``du_n = K_n dz_n + k_n`` with the cost-to-go
+``V_n(dz) = dz'P_n dz + 2 p_n'dz + s_n``.  From ``P_N = Q_N``, ``p_N = q_N``,
+``s_N = 0`` backwards, with ``P = P_{n+1}``, ``p = p_{n+1}`` and
+``g_n = p + P c_n`` (where the dynamics land)::
 
-    Qzz = Q_n + A'P A      Quz = M_n + B'P A     Quu = R_n + B'P B
-    Qz  = q_n + A'g        Qu  = r_n + B'g
-    K_n = -Quu^{-1} Quz    k_n = -Quu^{-1} Qu
-    P_n = Qzz + K'Quu K + K'Quz + Quz'K
-    p_n = Qz  + K'Quu k + K'Qu  + Quz'k
-    s_n = s_{n+1} + p'c_n + 1/2 c_n'P c_n + Qu'k + 1/2 k'Quu k
+    Q_zz = Q_n + A'P A      Q_uz = M_n + B'P A     Q_uu = R_n + B'P B
+    Q_z  = q_n + A'g_n      Q_u  = r_n + B'g_n
+    K_n = -Q_uu^{-1} Q_uz   k_n = -Q_uu^{-1} Q_u
+    P_n = Q_zz + K'Q_uu K + K'Q_uz + Q_uz'K       (= Q_zz + Q_uz'K_n)
+    p_n = Q_z  + K'Q_uu k + K'Q_u  + Q_uz'k       (= Q_z  + Q_uz'k_n)
+    s_n = s_{n+1} + c_n'(g_n + p) + k'Q_uu k + 2 Q_u'k
 
-The implementation runs this recursion on the homogeneous state ``[dz; 1]``,
-for which the affine problem is a plain LQ problem: one stacked step
-``G = S_n + W_n' Ph_{n+1} W_n``, ``[K_n k_n] = -Guu^{-1} Gu.``,
-``Ph_n = X' G X`` with ``X = [I; K_n k_n]`` yields all of the above
-(``Ph = [[P, p], [p', 2 s]]``).
+(the short forms in brackets hold for the unconstrained ``K_n, k_n``; the long
+ones for any, e.g. the clamped gains of control-limited DDP).  With ``M = 0``,
+``q = r = 0`` this is the recursion of the notebook's Part 3:
+``P_n = Q + A'P A + A'P B K_n``, ``p_n = A'g_n + A'P B k_n``.  Halving the cost
+changes no gain: the same ``K_n, k_n`` minimize the convention with the factor
+1/2 (``1/2 dz'Q dz + q'dz``, as in :mod:`kkt`), whose ``s_n`` is half.
 
 (The source report writes the feedforward as ``k_n = -(R + B'PB)^{-1} B'P A``,
-a copy of ``K_n``; the correct feedforward above uses the linear terms
-``q, r, c`` propagated through ``p``.)
+a copy of ``K_n``; the correct feedforward above is driven by the linear terms
+``q, r`` and the dynamics' offset ``c`` through ``g_n``.)
 """
 from __future__ import annotations
 
@@ -64,11 +70,14 @@ def _matrix(value, name, shape):
 
 
 def _check_symmetric(M, name):
-    if np.abs(M - np.swapaxes(M, -1, -2)).max() > 1e-10 * max(1.0, np.abs(M).max()):
+    if np.abs(M - np.swapaxes(M, -1, -2)).max(initial=0.0) > 1e-10 * max(1.0, np.abs(M).max(initial=0.0)):
         raise ValueError(f"{name} must be symmetric")
 
 
-def _check_psd(M, name, definite):
+def check_weight(M, name, definite=False):
+    """Raise ``ValueError`` naming ``name`` unless the weight ``M`` ((k, k) or a stack (..., k, k))
+    is symmetric positive semidefinite (``definite``: positive definite).  The cost's and the
+    regulators' weights are checked with it."""
     _check_symmetric(M, name)
     if M.ndim == 2:
         if _potrf(M, lower=1, clean=0)[1] == 0:  # Cholesky succeeds: positive definite
@@ -138,8 +147,8 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     m = B.shape[1]
     Q = _matrix(Q, "Q", (n, n))
     R = _matrix(R, "R", (m, m))
-    _check_psd(Q, "Q", definite=False)
-    _check_psd(R, "R", definite=True)
+    check_weight(Q, "Q")
+    check_weight(R, "R", definite=True)
     P, converged, stable = _doubling(A, B, Q, R, tol, max_iterations)
     K = _gain(A, B, R, P) if converged else None
     if converged and not stable:
@@ -251,10 +260,13 @@ def _newton_kleinman(A, B, Q, R, K, max_iterations):
 class LQRSolution(NamedTuple):
     """Result of :func:`finite_horizon_lqr` (shapes for ``N`` steps, ``n`` states, ``m`` controls).
 
-    ``K (N, m, n)``, ``k (N, m)``, ``P (N+1, n, n)``, ``p (N+1, n)``, ``s (N+1,)``;
-    ``expected = (d1, d2)``: a step ``du = alpha k + K dz`` changes the
-    quadratic model by ``alpha d1 + alpha**2 d2`` (``d1 = sum Qu'k``,
-    ``d2 = 1/2 sum k'Quu k``, unregularized ``Quu``).
+    ``K (N, m, n)``, ``k (N, m)``: the policy ``du_n = K_n dz_n + k_n``;
+    ``P (N+1, n, n)``, ``p (N+1, n)``, ``s (N+1,)``: the cost-to-go
+    ``V_n(dz) = dz'P_n dz + 2 p_n'dz + s_n``;  ``expected = (d1, d2)``: from
+    ``dz_0 = 0`` with ``c = 0`` (a trajectory that is its own linearization, as
+    in iLQR), the step ``du = alpha k + K dz`` changes the quadratic model by
+    ``alpha d1 + alpha**2 d2`` (``d1 = 2 sum Q_u'k``, ``d2 = sum k'Q_uu k``, the
+    unregularized ``Q_uu``).
     """
 
     K: np.ndarray
@@ -265,9 +277,10 @@ class LQRSolution(NamedTuple):
     expected: tuple
 
     def value(self, dz0):
-        """Optimal cost-to-go from ``dz0`` (exact when solved without regularization)."""
+        """Optimal cost-to-go ``dz0'P_0 dz0 + 2 p_0'dz0 + s_0`` from ``dz0`` (exact when solved
+        without regularization)."""
         dz0 = np.asarray(dz0, dtype=float)
-        return float(0.5 * dz0 @ self.P[0] @ dz0 + self.p[0] @ dz0 + self.s[0])
+        return float(dz0 @ self.P[0] @ dz0 + 2.0 * self.p[0] @ dz0 + self.s[0])
 
 
 def box_qp(H, g, lower, upper, max_iterations=50, tol=1e-13):
@@ -310,21 +323,23 @@ def box_qp(H, g, lower, upper, max_iterations=50, tol=1e-13):
     return x, free_variables(x, g + H @ x)
 
 
-def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularization=0.0,
+def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, Q_N=None, regularization=0.0,
                        k_lower=None, k_upper=None, check=True):
     """Solve the time-varying affine LQ problem of the module docstring by one Riccati pass.
 
     Parameters
     ----------
-    A : (N, n, n);  B : (N, n, m)
-    Q : (N+1, n, n) state Hessians, ``Q[N]`` terminal;  R : (N, m, m)
+    A : (N, n, n);  B : (N, n, m) -- the dynamics ``dz_{n+1} = A_n dz_n + B_n du_n + c_n``.
+    Q : (n, n) constant or (N+1, n, n) per step (``Q[N]`` terminal), symmetric;
+    R : (m, m) constant or (N, m, m), symmetric -- the weights, as in ``ocp.QuadraticCost``.
     q : (N+1, n), r : (N, m), M : (N, m, n), c : (N, n) -- optional, zero if omitted.
+    Q_N : (n, n), optional terminal weight (default ``Q[N]``, or ``Q`` if constant).
     regularization : float >= 0
-        ``mu`` added to the diagonal of ``Quu`` (Levenberg-Marquardt damping).
+        ``mu`` added to the diagonal of ``Q_uu`` (Levenberg-Marquardt damping).
     k_lower, k_upper : (N, m), optional
         Box on the feedforward, ``k_lower <= k_n <= k_upper`` (control-limited
-        DDP): ``k_n`` solves the box QP of ``Quu, Qu`` (:func:`box_qp`) and the
-        rows of ``K_n`` of clamped controls are zero.  Needs both, with
+        DDP): ``k_n`` solves the box QP of ``Q_uu, Q_u`` (:func:`box_qp`) and
+        the rows of ``K_n`` of clamped controls are zero.  Needs both, with
         ``k_lower <= 0 <= k_upper``.
     check : bool
         Validate shapes and finiteness (inner loops pass False).
@@ -336,94 +351,114 @@ def finite_horizon_lqr(A, B, Q, R, q=None, r=None, M=None, c=None, regularizatio
     Raises
     ------
     NotPositiveDefiniteError
-        ``Quu + mu I`` is not positive definite (Cholesky fails) at some step.
+        ``Q_uu + mu I`` is not positive definite (Cholesky fails) at some step.
+    ValueError
+        (``check``) an argument of the wrong shape, not finite or not symmetric (named).
     """
     if check:
-        A = _matrix(A, "A", (None, None, None))
-        N, n = A.shape[0], A.shape[1]
-        if A.shape[2] != n:
-            raise ValueError(f"A must have shape (N, n, n), got {A.shape}")
-        B = _matrix(B, "B", (N, n, None))
-        m = B.shape[2]
-        Q = _matrix(Q, "Q", (N + 1, n, n))
-        R = _matrix(R, "R", (N, m, m))
-        q = None if q is None else _matrix(q, "q", (N + 1, n))
-        r = None if r is None else _matrix(r, "r", (N, m))
-        M = None if M is None else _matrix(M, "M", (N, m, n))
-        c = None if c is None else _matrix(c, "c", (N, n))
-        _check_symmetric(Q, "Q")
-        _check_symmetric(R, "R")
+        A, B, Q, R, q, r, M, c, Q_N = _lq_arguments(A, B, Q, R, q, r, M, c, Q_N)
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValueError(f"regularization must be a non-negative number, got {regularization}")
-        if (k_lower is None) != (k_upper is None):
-            raise ValueError("k_lower and k_upper must be given together")
-        if k_lower is not None:
-            k_lower = np.asarray(k_lower, dtype=float)
-            k_upper = np.asarray(k_upper, dtype=float)
-            if k_lower.shape != (N, m) or k_upper.shape != (N, m):
-                raise ValueError(f"k_lower and k_upper must have shape ({N}, {m})")
-            if np.any(k_lower > 0) or np.any(k_upper < 0) or np.isnan(k_lower).any() or np.isnan(k_upper).any():
-                raise ValueError("k_lower <= 0 <= k_upper must hold (the nominal controls within their bounds)")
+        k_lower, k_upper = _feedforward_box(k_lower, k_upper, B.shape[0], B.shape[2])
     N, n, m = B.shape
-    # Homogeneous form: with the state [dz; 1] the affine problem is a plain
-    # LQ problem, V_n = 1/2 [dz; 1]'Ph_n [dz; 1] with Ph = [[P, p], [p', 2 s]],
-    # and one stacked Riccati step computes K, k, P, p and s together.
-    a = n + 1
-    W = np.zeros((N, a, a + m))
-    W[:, :n, :n] = A
-    if c is not None:
-        W[:, :n, n] = c
-    W[:, n, n] = 1.0
-    W[:, :n, a:] = B
-    S = np.zeros((N, a + m, a + m))
-    S[:, :n, :n] = Q[:N]
-    S[:, a:, a:] = R
-    if q is not None:
-        S[:, :n, n] = S[:, n, :n] = q[:N]
-    if r is not None:
-        S[:, a:, n] = S[:, n, a:] = r
-    if M is not None:
-        S[:, a:, :n] = M
-        S[:, :n, a:] = np.swapaxes(M, 1, 2)
-    Ph = np.zeros((N + 1, a, a))
-    Ph[N, :n, :n] = Q[N]
-    if q is not None:
-        Ph[N, :n, n] = Ph[N, n, :n] = q[N]
-    Gs = np.empty((N, a + m, a + m))  # G of every step, for the expected reduction
-    Xs = np.zeros((N, a + m, a))  # X = [I; K_n k_n]: the gains are written straight into it
-    Xs[:, :a] = np.eye(a)
-    Wt = np.ascontiguousarray(np.swapaxes(W, 1, 2))
-    mu_eye = regularization * np.eye(m)
-    P = Ph[N]
+    Q_N = (Q if Q.ndim == 2 else Q[N]) if Q_N is None else Q_N
+    Qs, Rs = np.broadcast_to(Q, (N + 1, n, n)), np.broadcast_to(R, (N, m, m))  # constant weights: views
+    K, k = np.empty((N, m, n)), np.empty((N, m))
+    P, p, s = np.empty((N + 1, n, n)), np.empty((N + 1, n)), np.empty(N + 1)
+    P[N], p[N], s[N] = Q_N, (0.0 if q is None else q[N]), 0.0
+    d1 = d2 = 0.0
+    damping = regularization * np.eye(m)
+    rhs = np.empty((m, n + 1))  # [Q_uz, Q_u]: one triangular solve for K_n and k_n
     for i in range(N - 1, -1, -1):
-        G, X = Gs[i], Xs[i]
-        np.matmul(Wt[i], P @ W[i], out=G)
-        G += S[i]
-        Guu = G[a:, a:] + mu_eye if regularization else G[a:, a:]
-        factor, info = _potrf(Guu, lower=1, clean=0)
+        A_i, B_i, P_next, p_next = A[i], B[i], P[i + 1], p[i + 1]
+        g = p_next if c is None else p_next + P_next @ c[i]  # where the dynamics land
+        PA, PB = P_next @ A_i, P_next @ B_i
+        Q_zz = Qs[i] + A_i.T @ PA
+        Q_uz = B_i.T @ PA if M is None else M[i] + B_i.T @ PA
+        Q_uu = Rs[i] + B_i.T @ PB
+        Q_z = A_i.T @ g if q is None else q[i] + A_i.T @ g
+        Q_u = B_i.T @ g if r is None else r[i] + B_i.T @ g
+        # K_n = -Q_uu^{-1} Q_uz, k_n = -Q_uu^{-1} Q_u; the Cholesky factorization tests Q_uu > 0
+        factor, info = _potrf(Q_uu + damping if regularization else Q_uu, lower=1, clean=0)
         if info:
             raise NotPositiveDefiniteError(i)
-        np.negative(_potrs(factor, G[a:, :a], lower=1)[0], out=X[a:])
-        if k_lower is not None and not (np.all(X[a:, n] >= k_lower[i]) and np.all(X[a:, n] <= k_upper[i])):
-            Ki = np.zeros((m, a))
-            Ki[:, n], free = box_qp(Guu, G[a:, n], k_lower[i], k_upper[i])
-            if free.all():
-                Ki[:, :n] = X[a:, :n]  # the unconstrained feedback gain, solved above
-            elif free.any():
-                sub, _ = _potrf(Guu[np.ix_(free, free)], lower=1, clean=0)
-                Ki[free, :n] = _potrs(sub, -G[a:, :n][free], lower=1)[0]
-            X[a:] = Ki
-        P = Ph[i]
-        np.matmul(X.T, G @ X, out=P)
-        if not i % 32:  # rounding makes P drift from symmetry by ~1e-16 per step: reset it now and then
-            P += P.T
-            P *= 0.5
-    Kh = Xs[:, a:]
-    Gu = Gs[:, a:]
-    k = Kh[:, :, n]
-    d1 = float(np.einsum("ni,ni->", Gu[:, :, n], k))
-    d2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Gu[:, :, a:], k))
-    return LQRSolution(Kh[:, :, :n], k, Ph[:, :n, :n], Ph[:, :n, n], 0.5 * Ph[:, n, n], (d1, d2))
+        rhs[:, :n], rhs[:, n] = Q_uz, Q_u
+        gains = _potrs(factor, rhs, lower=1)[0]
+        K_i, k_i = -gains[:, :n], -gains[:, n]
+        if k_lower is not None and not np.all((k_lower[i] <= k_i) & (k_i <= k_upper[i])):
+            K_i, k_i = _clamped_gains(Q_uu + damping, Q_uz, Q_u, K_i, k_lower[i], k_upper[i])
+            KQ = K_i.T @ Q_uu  # the long forms: any K_n, k_n
+            P_i = Q_zz + KQ @ K_i + K_i.T @ Q_uz + Q_uz.T @ K_i
+            p[i] = Q_z + KQ @ k_i + K_i.T @ Q_u + Q_uz.T @ k_i
+        else:  # the short forms: the minimizing K_n, k_n
+            P_i = Q_zz + Q_uz.T @ K_i
+            p[i] = Q_z + Q_uz.T @ k_i
+        P[i] = 0.5 * (P_i + P_i.T)
+        K[i], k[i] = K_i, k_i
+        kQk, Qk = k_i @ Q_uu @ k_i, Q_u @ k_i
+        s[i] = s[i + 1] + (0.0 if c is None else c[i] @ (g + p_next)) + kQk + 2.0 * Qk
+        d1 += 2.0 * Qk
+        d2 += kQk
+    return LQRSolution(K, k, P, p, s, (float(d1), float(d2)))
+
+
+def _clamped_gains(Q_uu, Q_uz, Q_u, K, lower, upper):
+    """Control-limited DDP's gains of one step: ``k`` the box QP's solution, the rows of ``K`` of
+    clamped controls zero, the others ``-Q_uu^{-1} Q_uz`` on the free controls."""
+    k, free = box_qp(2.0 * Q_uu, 2.0 * Q_u, lower, upper)  # the model 1/2 x'(2 Q_uu) x + (2 Q_u)'x
+    K_c = np.zeros_like(K)
+    if free.all():
+        K_c[:] = K
+    elif free.any():
+        sub, _ = _potrf(Q_uu[np.ix_(free, free)], lower=1, clean=0)
+        K_c[free] = -_potrs(sub, Q_uz[free], lower=1)[0]
+    return K_c, k
+
+
+def _lq_arguments(A, B, Q, R, q, r, M, c, Q_N):
+    """The arguments of :func:`finite_horizon_lqr` checked: shapes, finiteness and symmetry (named)."""
+    A = _matrix(A, "A", (None, None, None))
+    N, n = A.shape[0], A.shape[1]
+    if A.shape[2] != n:
+        raise ValueError(f"A must have shape (N, n, n), got {A.shape}")
+    B = _matrix(B, "B", (N, n, None))
+    m = B.shape[2]
+    Q = _weight(Q, "Q", n, N + 1)
+    R = _weight(R, "R", m, N)
+    q = None if q is None else _matrix(q, "q", (N + 1, n))
+    r = None if r is None else _matrix(r, "r", (N, m))
+    M = None if M is None else _matrix(M, "M", (N, m, n))
+    c = None if c is None else _matrix(c, "c", (N, n))
+    if Q_N is not None:
+        Q_N = _matrix(Q_N, "Q_N", (n, n))
+        _check_symmetric(Q_N, "Q_N")
+    _check_symmetric(Q, "Q")
+    _check_symmetric(R, "R")
+    return A, B, Q, R, q, r, M, c, Q_N
+
+
+def _weight(value, name, size, steps):
+    """A weight ``(size, size)`` (constant) or ``(steps, size, size)`` (per step), checked."""
+    if np.ndim(value) == 3:
+        return _matrix(value, name, (steps, size, size))
+    if np.ndim(value) == 2:
+        return _matrix(value, name, (size, size))
+    raise ValueError(f"{name} must have shape ({size}, {size}) or ({steps}, {size}, {size}), got {np.shape(value)}")
+
+
+def _feedforward_box(k_lower, k_upper, N, m):
+    """The box of control-limited DDP checked: both or neither, ``(N, m)``, ``k_lower <= 0 <= k_upper``."""
+    if (k_lower is None) != (k_upper is None):
+        raise ValueError("k_lower and k_upper must be given together")
+    if k_lower is None:
+        return None, None
+    k_lower = np.asarray(k_lower, dtype=float)
+    k_upper = np.asarray(k_upper, dtype=float)
+    if k_lower.shape != (N, m) or k_upper.shape != (N, m):
+        raise ValueError(f"k_lower and k_upper must have shape ({N}, {m})")
+    if np.any(k_lower > 0) or np.any(k_upper < 0) or np.isnan(k_lower).any() or np.isnan(k_upper).any():
+        raise ValueError("k_lower <= 0 <= k_upper must hold (the nominal controls within their bounds)")
+    return k_lower, k_upper
 
 
 # ---------------------------------------------------------------------------
@@ -563,13 +598,12 @@ def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
     Q = _matrix(Q, "Q", (6, 6))
     R = _matrix(R, "R", (2, 2))
     Q_N = Q if Q_N is None else _matrix(Q_N, "Q_N", (6, 6))
-    _check_psd(Q, "Q", definite=False)
-    _check_psd(Q_N, "Q_N", definite=False)
-    _check_psd(R, "R", definite=True)
+    check_weight(Q, "Q")
+    check_weight(Q_N, "Q_N")
+    check_weight(R, "R", definite=True)
     A, B = quadrotor.get_linearization(z_ref[:, :N], u_ref)
-    c = np.array([quadrotor.step(z_ref[:, n], u_ref[:, n]) for n in range(N)]) - z_ref[:, 1:].T
-    Qs = np.concatenate([np.broadcast_to(2 * Q, (N, 6, 6)), (2 * Q_N)[None]])
-    sol = finite_horizon_lqr(A, B, Qs, np.broadcast_to(2 * R, (N, 2, 2)), c=c, check=False)
+    c = (quadrotor.next_states(z_ref[:, :N], u_ref) - z_ref[:, 1:]).T  # F(z_ref_n, u_ref_n) - z_ref_{n+1}
+    sol = finite_horizon_lqr(A, B, Q, R, c=c, Q_N=Q_N, check=False)
     K, k = sol.K, sol.k
     zr, ur = z_ref.T.copy(), u_ref.T.copy()
 

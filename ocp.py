@@ -8,19 +8,31 @@ Problem (``N`` steps, ``n`` states, ``m`` controls)::
                 u_min <= u_n <= u_max (n < N),   z_min <= z_n <= z_max (1 <= n <= N), optionally.
 
 This module holds what the solvers (:mod:`ilqr`, :mod:`sqp`) and the
-receding-horizon controller (:mod:`mpc`) have in common: the discrete
-:class:`Model`, the :class:`QuadraticCost`, initial guesses, the result
-type and its iteration record, the bound checks, the regularization schedule
-and line-search constants, the closed-loop rollout, and :class:`Problem`
-(the data of one solve, its derivatives and the Riccati pass around a
-trajectory).
+real-time controller (:mod:`mpc`) have in common:
+
+* :class:`DiscreteModel`, the protocol of a model ``F`` (what it declares:
+  ``step``, ``step_batch``, ``linearize``, ``second_order``, ``dt``,
+  ``u_hover``), which ``quadrotor.QuadrotorModel`` implements, and
+  :class:`Model`, a model built from functions;
+* :class:`QuadraticCost`, :class:`Bounds` (the one place bounds are
+  normalized) and :class:`Problem`: the data of one problem, with its
+  derivatives in the stage blocks of the Newton step (:meth:`Problem.stage_qp`),
+  its rollout and its feedback gains;
+* the result (:class:`ILQRResult`), its iteration record, the damping
+  schedule (:class:`Regularization`) and the line search's constants;
+* initial guesses (:func:`hover_guess`, :func:`state_guess`).
+
+Layouts: every trajectory is state-first, ``z (n, N+1)``, ``u (m, N)``; what
+belongs to a stage is stage-first, like the gains ``K (N, m, n)``: the blocks
+of :class:`StageQP` (``(N+1, n+m, n+m)``, ``(N, n, n+m)``, ``(N+1, n+m)``).
 
 Sign convention: ``u = u_n + K_n (z - z_n)`` around a solution (``policy``).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -31,21 +43,75 @@ import quadrotor
 # ---------------------------------------------------------------------------
 # model
 # ---------------------------------------------------------------------------
+@runtime_checkable
+class DiscreteModel(Protocol):
+    """What a discrete model ``z_{n+1} = F(z_n, u_n)`` declares (``n`` states, ``m`` controls).
+
+    ``quadrotor.QuadrotorModel`` (``quadrotor.model(...)``) and :class:`Model`
+    implement it; the solvers use nothing else of a model.
+
+    * ``step(z (n,), u (m,)) -> (n,)``: the next state, no input checks;
+    * ``step_batch(z (n, N), u (m, N)) -> (n, N)``: all steps at once;
+    * ``linearize(z (n, N), u (m, N)) -> A (N, n, n), B (N, n, m)``: the Jacobians of ``F``;
+    * ``second_order``: ``(z (n, N), u (m, N), lam (N, n)) -> Fzz (N, n, n), Fuz (N, m, n),
+      Fuu (N, m, m)``, the Hessians of ``lam_n . F(z_n, u_n)``; or None when the model has no
+      curvature to give (then only ``method="ilqr"`` can solve with it);
+    * ``dt``: the time step in s, or None if unknown;
+    * ``u_hover (m,)``: controls that hold the model at rest (the default initial guess), or None.
+    """
+
+    dt: Optional[float]
+    u_hover: Optional[np.ndarray]
+    second_order: Optional[Callable]
+
+    def step(self, z, u): ...
+
+    def step_batch(self, z, u): ...
+
+    def linearize(self, z, u): ...
+
+
+def check_model(model, name="model"):
+    """``model`` if it has every member of :class:`DiscreteModel`; ``ValueError`` naming what is missing."""
+    missing = [m for m in ("step", "step_batch", "linearize", "second_order", "dt", "u_hover")
+               if not hasattr(model, m)]
+    if missing:
+        raise ValueError(f"{name} must be a model (quadrotor.model(...) or ocp.Model(step, linearize, ...)); "
+                         f"{type(model).__name__} has no {', '.join(missing)}")
+    if not (callable(model.step) and callable(model.step_batch) and callable(model.linearize)):
+        raise ValueError(f"{name}.step, .step_batch and .linearize must be callable")
+    return model
+
+
+def _step_each(step, z, u):
+    """``step_batch`` from ``step``: one call per column."""
+    return np.column_stack([step(z[:, j], u[:, j]) for j in range(z.shape[1])]) if z.shape[1] else z.copy()
+
+
 @dataclass(frozen=True)
 class Model:
-    """A discrete model for :func:`solve`.
+    """A :class:`DiscreteModel` built from functions (for your own dynamics, tests and examples).
 
-    step(z (n,), u (m,)) -> (n,)                    next state, no input checks
-    linearize(z (n, N), u (m, N)) -> A (N, n, n), B (N, n, m)
-    step_batch(z (n, N), u (m, N)) -> (n, N)        all steps at once (for ``method="sqp"``)
-    second_order(z (n, N), u (m, N), lam (N, n)) -> Fzz (N, n, n), Fuz (N, m, n), Fuu (N, m, m)
-        Hessians of ``lam_n . F(z_n, u_n)`` (for ``method="sqp"``)
+    ``step`` and ``linearize`` as in :class:`DiscreteModel`; ``step_batch``
+    defaults to one ``step`` per column; ``second_order`` None means no
+    curvature (``method="auto"`` then solves by iLQR); ``dt`` and ``u_hover``
+    None when unknown (give ``u_init`` to the solver then).
     """
 
     step: Callable
     linearize: Callable
     step_batch: Optional[Callable] = None
     second_order: Optional[Callable] = None
+    dt: Optional[float] = None
+    u_hover: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if not (callable(self.step) and callable(self.linearize)):
+            raise ValueError("Model needs callables step(z, u) and linearize(z, u)")
+        if self.step_batch is None:
+            object.__setattr__(self, "step_batch", functools.partial(_step_each, self.step))
+        if self.dt is not None:
+            object.__setattr__(self, "dt", quadrotor.as_positive(self.dt, "dt"))
 
 
 #: The course robot (``quadrotor.model()``): the module's step, Jacobians, batch step and
@@ -54,7 +120,7 @@ QUADROTOR = quadrotor.model()
 
 
 def linear_model(A, B):
-    """The time-invariant linear model ``z+ = A z + B u`` (for tests and examples)."""
+    """The time-invariant linear model ``z+ = A z + B u`` (for tests and examples; its curvature is zero)."""
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
 
@@ -77,7 +143,7 @@ def linear_model(A, B):
 # cost
 # ---------------------------------------------------------------------------
 class QuadraticApproximation(NamedTuple):
-    """Gradients and Hessians of J along a trajectory (time-major).
+    """Gradients and Hessians of J along a trajectory (stage-first).
 
     ``q (N+1, n) = dJ/dz_n``, ``Q (N+1, n, n) = d2J/dz_n2``, ``r (N, m) = dJ/du_n``,
     ``R (N, m, m) = d2J/du_n2``.  For this cost the Hessians are ``2 Q_n`` and
@@ -105,34 +171,48 @@ class QuadraticCost:
     Parameters
     ----------
     z_ref : (n,) or (n, N+1)
-    Q : (n, n) or (N+1, n, n), symmetric PSD; ``Q[N]`` is the terminal weight.
+    Q : (n, n) or (N+1, n, n), symmetric PSD: the running weights (``Q[N]``, or ``Q`` if
+        constant, is the terminal weight unless ``Q_N`` is given).
     u_ref : (m,) or (m, N)
     R : (m, m) or (N, m, m), symmetric PD.
+    Q_N : (n, n), optional, symmetric PSD: the terminal weight (it replaces ``Q[N]``).
 
-    A constant argument applies at every step.  ``horizon_length`` is the
-    ``N`` of the time-varying arguments (``None`` if all are constant).
+    ``n`` and ``m`` are read from ``Q`` and ``R``.  A constant argument applies
+    at every step.  ``horizon_length`` is the ``N`` of the time-varying
+    arguments (``None`` if all are constant); ``Q_N`` is the terminal weight in
+    use.
     """
 
-    def __init__(self, z_ref, Q, u_ref, R):
-        z_ref = _numbers(z_ref, "z_ref")
-        u_ref = _numbers(u_ref, "u_ref")
-        n = z_ref.shape[0] if z_ref.ndim else 0
-        m = u_ref.shape[0] if u_ref.ndim else 0
+    def __init__(self, z_ref, Q, u_ref, R, Q_N=None):
+        Q, R = _numbers(Q, "Q"), _numbers(R, "R")
+        if Q.ndim not in (2, 3) or Q.shape[-1] != Q.shape[-2]:
+            raise ValueError(f"Q must have shape (n, n) or (N+1, n, n), got {Q.shape}")
+        if R.ndim not in (2, 3) or R.shape[-1] != R.shape[-2]:
+            raise ValueError(f"R must have shape (m, m) or (N, m, m), got {R.shape}")
+        n, m = Q.shape[-1], R.shape[-1]
         horizons = {}
-        self.z_ref = self._arg(z_ref, "z_ref", [(n,), (n, None)], horizons, -1, 1)
+        self.z_ref = self._arg(z_ref, "z_ref", [(n,), (n, None)], horizons, -1, 1, f" (n = {n} states, from Q)")
         self.Q = self._arg(Q, "Q", [(n, n), (None, n, n)], horizons, 0, 1)
-        self.u_ref = self._arg(u_ref, "u_ref", [(m,), (m, None)], horizons, -1, 0)
+        self.u_ref = self._arg(u_ref, "u_ref", [(m,), (m, None)], horizons, -1, 0, f" (m = {m} controls, from R)")
         self.R = self._arg(R, "R", [(m, m), (None, m, m)], horizons, 0, 0)
         if len(set(horizons.values())) > 1:
             raise ValueError(f"time-varying arguments disagree on the horizon N: {horizons}")
         self.horizon_length = next(iter(horizons.values()), None)
         self.n, self.m = n, m
-        lqr._check_psd(self.Q, "Q", definite=False)
-        lqr._check_psd(self.R, "R", definite=True)
+        lqr.check_weight(self.Q, "Q")
+        lqr.check_weight(self.R, "R", definite=True)
+        if Q_N is None:
+            self.Q_N = self.Q if self.Q.ndim == 2 else self.Q[-1]
+        else:
+            self.Q_N = quadrotor.as_array(Q_N, "Q_N", (n, n))
+            lqr.check_weight(self.Q_N, "Q_N")
+            if self.Q.ndim == 3:  # Q[N] is the terminal weight in use
+                self.Q = self.Q.copy()
+                self.Q[-1] = self.Q_N
         self._cache = {}
 
     @staticmethod
-    def _arg(value, name, shapes, horizons, axis, extra):
+    def _arg(value, name, shapes, horizons, axis, extra, source=""):
         arr = _numbers(value, name)
         for shape in shapes:
             if arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape)):
@@ -141,18 +221,24 @@ class QuadraticCost:
                     horizons[name] = arr.shape[axis] - extra
                 return arr
         fmt = " or ".join(str(tuple("N" if s is None else s for s in sh)) for sh in shapes)
-        raise ValueError(f"{name} must have shape {fmt}, got {arr.shape}")
+        hint = ""
+        if arr.ndim == 2 and len(shapes[0]) == 1 and arr.shape[1] == shapes[0][0]:
+            hint = f" (time is the last axis: {name}.T?)"
+        raise ValueError(f"{name} must have shape {fmt}{source}, got {arr.shape}{hint}")
 
     def expanded(self, N):
-        """Time-major views ``(zref (N+1, n), Q (N+1, n, n), uref (N, m), R (N, m, m))``."""
+        """Stage-first views ``(zref (N+1, n), Q (N+1, n, n), uref (N, m), R (N, m, m))``, the
+        terminal weight in ``Q[N]``."""
         if self.horizon_length is not None and N != self.horizon_length:
             raise ValueError(f"the cost is defined for horizon_length {self.horizon_length}, got {N}")
         if N not in self._cache:
             zr = self.z_ref.T if self.z_ref.ndim == 2 else self.z_ref
             ur = self.u_ref.T if self.u_ref.ndim == 2 else self.u_ref
+            Q = np.array(np.broadcast_to(self.Q, (N + 1, self.n, self.n)))
+            Q[N] = self.Q_N
             self._cache[N] = (
                 np.ascontiguousarray(np.broadcast_to(zr, (N + 1, self.n))),
-                np.ascontiguousarray(np.broadcast_to(self.Q, (N + 1, self.n, self.n))),
+                Q,
                 np.ascontiguousarray(np.broadcast_to(ur, (N, self.m))),
                 np.ascontiguousarray(np.broadcast_to(self.R, (N, self.m, self.m))),
             )
@@ -166,8 +252,7 @@ class QuadraticCost:
 
     def total(self, z, u):
         """J for ``z (n, N+1)``, ``u (m, N)``."""
-        dz, Q, du, R = self._deviations(z, u)
-        return self._total(dz, Q, du, R)
+        return _weighted(*self._deviations(z, u))
 
     def window(self, start, stop):
         """The cost restricted to the steps ``start..stop``, re-indexed from 0 (for MPC).
@@ -180,7 +265,8 @@ class QuadraticCost:
         ``window(0, N)`` is the same cost, and for ``start < s < stop``
         ``window(start, stop) = window(start, s) + window(s, stop) - (the state
         term at s)``.  Constant arguments stay constant (they do not fix a
-        horizon); if all are constant, any ``0 <= start < stop`` is allowed.
+        horizon); if all are constant, any ``0 <= start < stop`` is allowed and
+        every window keeps the terminal weight ``Q_N``.
 
         Raises ``ValueError`` naming ``start`` or ``stop`` unless they are
         integers with ``0 <= start < stop <= N``.
@@ -193,19 +279,19 @@ class QuadraticCost:
             raise ValueError(f"start must be >= 0, got {start}")
         if stop <= start:
             raise ValueError(f"stop must be greater than start ({start}), got {stop}")
-        if self.horizon_length is not None and stop > self.horizon_length:
-            raise ValueError(f"stop must be <= the cost's horizon_length {self.horizon_length}, got {stop}")
+        N = self.horizon_length
+        if N is not None and stop > N:
+            raise ValueError(f"stop must be <= the cost's horizon_length {N}, got {stop}")
         z_ref = self.z_ref[:, start:stop + 1] if self.z_ref.ndim == 2 else self.z_ref
         Q = self.Q[start:stop + 1] if self.Q.ndim == 3 else self.Q
         u_ref = self.u_ref[:, start:stop] if self.u_ref.ndim == 2 else self.u_ref
         R = self.R[start:stop] if self.R.ndim == 3 else self.R
-        return QuadraticCost(z_ref, Q, u_ref, R)
-
-    @staticmethod
-    def _total(dz, Q, du, R):
-        # two contractions: numpy's three-operand einsum takes twice as long (measured, N = 1000)
-        return float(np.einsum("ni,ni->", dz, np.einsum("nij,nj->ni", Q, dz))
-                     + np.einsum("ni,ni->", du, np.einsum("nij,nj->ni", R, du)))
+        Q_N = None
+        if self.Q.ndim == 2 and (N is None or stop == N):
+            Q_N = self.Q_N
+        elif self.Q.ndim == 2:
+            Q_N = self.Q  # a window ending before N ends with the running weight
+        return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N)
 
     def quadratic_approximation(self, z, u):
         """Exact second-order expansion of J along ``z (n, N+1)``, ``u (m, N)``.
@@ -232,19 +318,356 @@ class QuadraticCost:
             raise ValueError(f"horizon_length {horizon_length} does not match u with {np.shape(u)[-1]} steps")
 
 
-def hover_guess(horizon_length, model=None):
-    """Initial guess ``u (2, N)``: hover thrust at every step.
+def _weighted(dz, Q, du, R):
+    """``sum dz_n'Q_n dz_n + du_n'R_n du_n`` of stage-first deviations (two contractions: numpy's
+    three-operand einsum takes twice as long)."""
+    return float(np.einsum("ni,ni->", dz, np.einsum("nij,nj->ni", Q, dz))
+                 + np.einsum("ni,ni->", du, np.einsum("nij,nj->ni", R, du)))
 
-    ``model``: None (the course robot, ``quadrotor.U_HOVER``) or a model with
-    ``u_hover (m,)`` such as ``quadrotor.model(...)``, whose hover thrust is
-    used (then the guess is ``(m, N)``).
+
+# ---------------------------------------------------------------------------
+# bounds
+# ---------------------------------------------------------------------------
+def box(lower, upper, count, steps, names=("u_min", "u_max")):
+    """Per-step bounds ``(lo, hi)``, each ``(count, steps)`` (state-first), or ``(None, None)`` if unbounded.
+
+    Each of ``lower``/``upper`` is None (unbounded), a scalar, a per-component
+    array ``(count,)`` or a per-step array ``(count, steps)``; ``-inf``/``inf``
+    mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
+    shape, NaN, or ``lower >= upper`` anywhere (an interior point needs room
+    between the bounds).
+    """
+    if lower is None and upper is None:
+        return None, None
+    arrays = []
+    for value, name, default in ((lower, names[0], -np.inf), (upper, names[1], np.inf)):
+        arr = _numbers(default if value is None else value, name)
+        if arr.ndim == 0:
+            arr = np.full((count, steps), float(arr))
+        elif arr.shape == (count,):
+            arr = np.repeat(arr[:, None], steps, axis=1)
+        elif arr.shape == (count, steps):
+            arr = arr.copy()
+        else:
+            raise ValueError(f"{name} must be a scalar or have shape ({count},) or ({count}, {steps}), "
+                             f"got {arr.shape}")
+        if np.isnan(arr).any():
+            raise ValueError(f"{name} contains NaN")
+        arrays.append(arr)
+    lo, hi = arrays
+    bad = np.argwhere(~(lo < hi))
+    if bad.size:
+        i, step = bad[0]
+        raise ValueError(f"{names[0]} must be below {names[1]} everywhere, got {lo[i, step]} >= {hi[i, step]} "
+                         f"(component {i}, step {step})")
+    if np.all(lo == -np.inf) and np.all(hi == np.inf):
+        return None, None
+    return lo, hi
+
+
+class Bounds(NamedTuple):
+    """Bounds on the controls and the states, state-first; a pair is None where unbounded.
+
+    ``u_min, u_max (m, N)``: on ``u_n``, ``n < N``;  ``z_min, z_max (n, N+1)``: on ``z_n``,
+    enforced at ``1 <= n <= N`` (``z_0`` is given and must lie within them).
+    ``-inf``/``inf`` entries mean unbounded.  Build with :meth:`of`.
+    """
+
+    u_min: Optional[np.ndarray] = None
+    u_max: Optional[np.ndarray] = None
+    z_min: Optional[np.ndarray] = None
+    z_max: Optional[np.ndarray] = None
+
+    @classmethod
+    def of(cls, N, n, m, u_min=None, u_max=None, z_min=None, z_max=None):
+        """Normalized bounds (:func:`box`: scalars, per component or per step)."""
+        u_lo, u_hi = box(u_min, u_max, m, N)
+        z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
+        return cls(u_lo, u_hi, z_lo, z_hi)
+
+    @property
+    def on_controls(self):
+        return self.u_min is not None
+
+    @property
+    def on_states(self):
+        return self.z_min is not None
+
+    def window(self, start, stop):
+        """The bounds of the steps ``start..stop`` (views), re-indexed from 0."""
+        def cut(a, extra):
+            return None if a is None else a[:, start:stop + extra]
+        return Bounds(cut(self.u_min, 0), cut(self.u_max, 0), cut(self.z_min, 1), cut(self.z_max, 1))
+
+
+# ---------------------------------------------------------------------------
+# the problem
+# ---------------------------------------------------------------------------
+class StageQP(NamedTuple):
+    """The Newton (SQP) subproblem of a :class:`Problem` at ``(z, u)``, in :mod:`kkt`'s stage blocks.
+
+    With ``s = n + m`` and ``w_n = [dz_n; du_n]``::
+
+        minimize  sum_n 1/2 w_n'H_n w_n + g_n'w_n   subject to  dz_{n+1} = A_n dz_n + B_n du_n + c_n
+
+    ``H (N+1, s, s)``: the cost's Hessian blocks ``2 Q_n``, ``2 R_n`` plus, given
+    multipliers, the dynamics' curvature (the Hessian of the Lagrangian; the last
+    block's ``dz`` part is the terminal one); ``AB (N, n, s) = [A_n, B_n]``;
+    ``g (N+1, s)``: the cost's gradient ``[2 Q_n dz_n; 2 R_n du_n]``; ``c (N, n)``: the
+    defects ``F(z_n, u_n) - z_{n+1}`` (zero on a rollout).
+
+    The properties give the same model in the course's LQR convention (that of
+    :func:`lqr.finite_horizon_lqr`: ``sum dz'Q dz + du'R du + 2 du'M dz + 2 q'dz +
+    2 r'du``, no factor 1/2), i.e. halves of ``H`` and ``g``: ``Q (N+1, n, n)``,
+    ``R (N, m, m)``, ``M (N, m, n)``, ``q (N+1, n)``, ``r (N, m)``; and ``A``, ``B``.
+    Along a rollout without multipliers ``Q``, ``R`` are the cost's own weights
+    and ``q_n = Q_n (z_n - zref_n)``, ``r_n = R_n (u_n - uref_n)``.
+    """
+
+    H: np.ndarray
+    AB: np.ndarray
+    g: np.ndarray
+    c: np.ndarray
+
+    @property
+    def n(self):
+        return self.AB.shape[1]
+
+    @property
+    def A(self):
+        return self.AB[:, :, : self.n]
+
+    @property
+    def B(self):
+        return self.AB[:, :, self.n:]
+
+    @property
+    def Q(self):
+        return 0.5 * self.H[:, : self.n, : self.n]
+
+    @property
+    def R(self):
+        return 0.5 * self.H[:-1, self.n:, self.n:]
+
+    @property
+    def M(self):
+        return 0.5 * self.H[:-1, self.n:, : self.n]
+
+    @property
+    def q(self):
+        return 0.5 * self.g[:, : self.n]
+
+    @property
+    def r(self):
+        return 0.5 * self.g[:-1, self.n:]
+
+
+class Problem:
+    """One optimal control problem (the module docstring): data only, no solver options.
+
+    Parameters
+    ----------
+    model : DiscreteModel, e.g. ``quadrotor.model()``.
+    cost : QuadraticCost.
+    z0 : (n,) the initial state.
+    bounds : Bounds, or None (unbounded).  ``z0`` must lie within the state bounds.
+    horizon_length : int, the number of steps ``N`` (default the cost's; needed for a cost
+        with constant arguments only).
+
+    Attributes ``model``, ``cost``, ``z0``, ``bounds``, ``N``, ``n``, ``m``.  The
+    methods take trajectories ``z (n, N+1)``, ``u (m, N)`` and do not check them
+    (inner loops call them); :meth:`rollout` overflows to ``(None, None)``.
+    """
+
+    def __init__(self, model, cost, z0, bounds=None, horizon_length=None):
+        if not isinstance(cost, QuadraticCost):
+            raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
+        N = cost.horizon_length if horizon_length is None else quadrotor.as_count(horizon_length, "horizon_length", 1)
+        if N is None:
+            raise ValueError("horizon_length is needed for a cost without a horizon (all arguments constant)")
+        if N < 1:
+            raise ValueError(f"the horizon must have at least one step, got {N}")
+        self.model = check_model(model)
+        self.n, self.m, self.N = cost.n, cost.m, N
+        self.z0 = quadrotor.as_array(z0, "z0", (self.n,))
+        self.bounds = Bounds() if bounds is None else bounds
+        if not isinstance(self.bounds, Bounds):
+            raise ValueError(f"bounds must be an ocp.Bounds (Bounds.of(N, n, m, u_min=...)), got {bounds!r}")
+        b = self.bounds
+        if b.on_states and not np.all((b.z_min[:, 0] <= self.z0) & (self.z0 <= b.z_max[:, 0])):
+            raise ValueError(f"z0 = {self.z0} lies outside the state bounds z_min = {b.z_min[:, 0]}, "
+                             f"z_max = {b.z_max[:, 0]}")
+        self.__dict__["cost"] = cost
+        self._zr, self._Q, self._ur, self._R = cost.expanded(N)
+        n, m = self.n, self.m
+        self._hessian = np.zeros((N + 1, n + m, n + m))  # the cost's Hessian blocks, once
+        self._hessian[:, :n, :n] = 2 * self._Q
+        self._hessian[:N, n:, n:] = 2 * self._R
+
+    @functools.cached_property
+    def cost(self):  # a window's cost, made on first use (the controller's windows never ask)
+        return self._parent.cost.window(self._start, self._start + self.N)
+
+    def window(self, start, stop, z0=None, model=None):
+        """The problem of the steps ``start..stop`` (as :meth:`QuadraticCost.window`), from ``z0``
+        (default the state of this problem's ``z0``: only the data matter for ``stage_qp``) with
+        ``model`` (default this one's); made without copies or checks, for a controller's windows."""
+        window = object.__new__(Problem)
+        window.model = self.model if model is None else model
+        window.n, window.m, window.N = self.n, self.m, stop - start
+        window.z0 = self.z0 if z0 is None else z0
+        window.bounds = self.bounds.window(start, stop)
+        window._parent, window._start = self, start
+        window._zr, window._Q = self._zr[start:stop + 1], self._Q[start:stop + 1]
+        window._ur, window._R = self._ur[start:stop], self._R[start:stop]
+        window._hessian = self._hessian[start:stop + 1]
+        return window
+
+    # -- values --
+    def total(self, z, u):
+        """J of ``z (n, N+1)``, ``u (m, N)``."""
+        return _weighted(z.T - self._zr, self._Q, u.T - self._ur, self._R)
+
+    def defects(self, z, u):
+        """``F(z_n, u_n) - z_{n+1}``, ``(N, n)``."""
+        return (self.model.step_batch(z[:, :-1], u) - z[:, 1:]).T
+
+    def rollout(self, u, K=None, k=None, alpha=1.0, z=None):
+        """:func:`rollout` of this problem's model from ``z0``: the open loop ``u``, or with gains
+        ``K``, ``k`` around ``(z, u)`` the feedback law clipped to the control bounds."""
+        b = self.bounds
+        if K is None:
+            return rollout(self.model, self.z0, u, k=k, alpha=alpha)
+        return rollout(self.model, self.z0, u, K, k, alpha, z, b.u_min, b.u_max)
+
+    # -- derivatives --
+    def stage_qp(self, z, u, lam=None):
+        """The Newton subproblem at ``z (n, N+1)``, ``u (m, N)`` (:class:`StageQP`): the cost's exact
+        derivatives and the linearized dynamics; with the defects' multipliers ``lam (N, n)`` the
+        Hessian of the Lagrangian (exact Newton), without them the cost's (Gauss-Newton)."""
+        n, N = self.n, self.N
+        zs, zt = z[:, :-1], z.T
+        A, B = self.model.linearize(zs, u)
+        AB = np.concatenate([A, B], axis=2)
+        if not np.isfinite(AB).all():
+            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
+        g = np.zeros((N + 1, n + self.m))
+        g[:, :n] = 2 * np.einsum("nij,nj->ni", self._Q, zt - self._zr)
+        g[:N, n:] = 2 * np.einsum("nij,nj->ni", self._R, u.T - self._ur)
+        H = self._hessian.copy()
+        if lam is not None:
+            Fzz, Fuz, Fuu = self.model.second_order(zs, u, lam)
+            H[:N, :n, :n] += Fzz
+            H[:N, n:, :n] += Fuz
+            H[:N, :n, n:] += np.swapaxes(Fuz, 1, 2)
+            H[:N, n:, n:] += Fuu
+        return StageQP(H, AB, g, self.defects(z, u))
+
+    def gains(self, z, u, barrier=None):
+        """The feedback around ``(z, u)``: one Riccati pass (:func:`lqr.finite_horizon_lqr`) of the
+        Gauss-Newton model, an :class:`lqr.LQRSolution` (or None if no damping makes it definite).
+
+        ``barrier = (D (N+1, n+m), G (N+1, n+m))``: the diagonal curvature and the gradient of a
+        barrier on the bounds (the interior point's, or the controller's), added to the cost's.
+        Without it, control bounds enter as in control-limited DDP (a box QP on ``k``, the rows
+        of ``K`` of clamped controls zero).
+        """
+        qp = self.stage_qp(z, u)
+        n = self.n
+        k_lower = k_upper = None  # a rollout: no defects to carry (they are rounding)
+        if barrier is not None:
+            D, G = barrier
+            H = qp.H.copy()
+            diagonal = np.arange(n + self.m)
+            H[:, diagonal, diagonal] += D
+            qp = qp._replace(H=H, g=qp.g + G)
+        elif self.bounds.on_controls:
+            k_lower, k_upper = (self.bounds.u_min - u).T, (self.bounds.u_max - u).T
+        reg = Regularization()
+        while True:
+            try:
+                return lqr.finite_horizon_lqr(qp.A, qp.B, qp.Q, qp.R, q=qp.q, r=qp.r, regularization=reg.value,
+                                              k_lower=k_lower, k_upper=k_upper, check=False)
+            except lqr.NotPositiveDefiniteError:
+                if not reg.increase():
+                    return None
+
+    def cost_gradient(self, u):
+        """Gradient of the rollout cost ``u -> J(rollout(u), u)`` by the adjoint recursion.
+
+        With the costates ``lam_N = q_N``, ``lam_n = q_n + A_n' lam_{n+1}`` (``q, r`` the cost's
+        gradients along the rollout): ``dJ/du_n = r_n + B_n' lam_{n+1}`` and ``dJ/dz_0 = lam_0``.
+        Returns ``(du (m, N), dz0 (n,))``; at a bounded optimum the projection of ``du`` onto the
+        box vanishes.
+        """
+        z, u = self.rollout(u)
+        if z is None:
+            raise ValueError("the rollout of u overflows")
+        qp = self.stage_qp(z, u)
+        q, r = qp.g[:, : self.n], qp.g[:-1, self.n:]
+        lam = np.empty_like(q)
+        lam[-1] = q[-1]
+        for i in range(self.N - 1, -1, -1):
+            lam[i] = q[i] + qp.A[i].T @ lam[i + 1]
+        return (r + np.einsum("nij,ni->nj", qp.B, lam[1:])).T, lam[0]
+
+
+def rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u_max=None):
+    """The states ``model`` reaches from ``z0 (n,)``: ``(z (n, N+1), u (m, N))``, the controls as applied.
+
+    Without gains the open loop ``u (m, N) + alpha k'``; with gains ``K (N, m, n)``
+    (and ``k (N, m)``) around the trajectory ``(z, u)`` the feedback law
+    ``u_n + alpha k_n + K_n (z_new_n - z_n)`` (iLQR's rollout, a controller's
+    warm start).  With ``u_min, u_max (m, N)`` every control is clipped to them.
+    No input checks (inner loops call it); ``(None, None)`` if the rollout
+    overflows or leaves the finite numbers.
+    """
+    N, n = u.shape[1], np.size(z0)
+    U = u.T if k is None else u.T + alpha * k
+    Z = None if K is None else np.ascontiguousarray(z.T)
+    lo = None if u_min is None else u_min.T
+    hi = None if u_max is None else u_max.T
+    step = model.step
+    Zn = np.empty((N + 1, n))
+    Un = np.empty((N, u.shape[0]))
+    Zn[0] = x = z0
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            for i in range(N):
+                ui = U[i] if K is None else U[i] + K[i] @ (x - Z[i])
+                if lo is not None:
+                    ui = np.minimum(np.maximum(ui, lo[i]), hi[i])
+                Un[i] = ui
+                Zn[i + 1] = x = step(x, ui)
+        except (FloatingPointError, ValueError, OverflowError):
+            return None, None
+    if not np.isfinite(Zn).all():
+        return None, None
+    return Zn.T.copy(), Un.T.copy()
+
+
+def cost_gradient(z0, u, cost, model=QUADROTOR):
+    """:meth:`Problem.cost_gradient` of ``u (m, N)`` from ``z0`` (checked): ``(du (m, N), dz0 (n,))``."""
+    u = quadrotor.as_array(u, "u", (cost.m, None))
+    return Problem(model, cost, z0, horizon_length=u.shape[1]).cost_gradient(u)
+
+
+# ---------------------------------------------------------------------------
+# guesses
+# ---------------------------------------------------------------------------
+def hover_guess(horizon_length, model=None):
+    """Initial guess ``u (m, N)``: the model's ``u_hover`` at every step.
+
+    ``model``: None (the course robot, ``quadrotor.U_HOVER``) or a model that
+    declares ``u_hover (m,)`` such as ``quadrotor.model(...)``.
     """
     N = quadrotor.as_count(horizon_length, "horizon_length", 0)
     if model is None:
         u_hover = quadrotor.U_HOVER
     else:
-        if not hasattr(model, "u_hover"):
-            raise ValueError(f"model must have u_hover (e.g. quadrotor.model(...)), got {type(model).__name__}")
+        check_model(model)
+        if model.u_hover is None:
+            raise ValueError(f"model declares no u_hover (give an initial guess u_init), got {type(model).__name__}")
         u_hover = quadrotor.as_array(model.u_hover, "model.u_hover", (None,))
     return np.tile(u_hover[:, None], (1, N))
 
@@ -257,16 +680,17 @@ def state_guess(cost, z0, horizon_length, dt=None, model=None):
     counts as one).  Positions and angles (even state indices: x, y, theta)
     are interpolated linearly in time between the knots; velocities (odd
     indices) are their forward differences (the last one repeated), so the
-    guess is consistent in its kinematics and only its dynamics are off.  Made for the quadrotor's state
-    layout; for other models pass ``z_init`` to :func:`solve`.
+    guess is consistent in its kinematics and only its dynamics are off.  Made
+    for the quadrotor's state layout; for other models pass ``z_init`` to
+    ``ilqr.solve``.
 
-    The differences are divided by the time step: ``dt`` if given, else
-    ``model.dt`` if the model has one (``quadrotor.model(...)``), else the
-    course's ``quadrotor.DELTA_T``.  A ``dt`` that disagrees with ``model.dt``
-    raises ``ValueError``.
+    The differences are divided by the time step: ``dt`` if given, else the
+    model's declared ``dt`` if it has one, else the course's
+    ``quadrotor.DELTA_T``.  A ``dt`` that disagrees with ``model.dt`` raises
+    ``ValueError``.
     """
     N = horizon_length
-    model_dt = getattr(model, "dt", None)
+    model_dt = None if model is None else check_model(model).dt
     if dt is None:
         dt = quadrotor.DELTA_T if model_dt is None else model_dt
     dt = quadrotor.as_positive(dt, "dt")
@@ -288,20 +712,19 @@ def state_guess(cost, z0, horizon_length, dt=None, model=None):
     return Z.T
 
 
-
 # ---------------------------------------------------------------------------
-# result, schedules and shared numerics
+# result, schedules and the line search's constants
 # ---------------------------------------------------------------------------
 class IterationRecord(NamedTuple):
     """One row of the verbose table: ``alpha == 0`` marks a rejected step.
 
     ``cost``: J at the iterate after the step;  ``actual``/``expected``: the
     reduction of the merit (iLQR: J) and its model prediction;  ``alpha``: the
-    step size;  ``regularization``: the damping ``mu`` of the step;
+    step size;  ``regularization``: the damping of the step;
     ``violation``: constraint violation of the iterate, the largest dynamics
     defect ``|F(z_n, u_n) - z_{n+1}|`` or bound violation;  ``stationarity``:
     the scaled KKT residual (the gradient of the Lagrangian; NaN where not
-    computed);  ``barrier``: the barrier parameter (0 without bounds).
+    computed);  ``barrier``: the interior point's barrier parameter (0 without bounds).
     """
 
     iteration: int
@@ -317,18 +740,17 @@ class IterationRecord(NamedTuple):
 
 @dataclass
 class ILQRResult:
-    """Outcome of :func:`solve`.
+    """Outcome of ``ilqr.solve`` (either method).
 
-    z (n, N+1), u (m, N): the trajectory;  K (N, m, n), k (N, m): gains of the
-    last backward pass, taken around ``(z, u)`` (computed on first use of ``K``,
-    ``k`` or ``policy`` where the solver did not need them: one Riccati pass,
-    about 9 ms at N = 1000);  cost: J(z, u);  costs: J
-    after the initial rollout and after every accepted iteration;
+    z (n, N+1), u (m, N): the trajectory (``z`` the rollout of ``u``);  K (N, m, n), k (N, m):
+    the feedback gains around it (one Riccati pass, computed on first use of ``K``, ``k``
+    or ``policy`` where the solver did not need them);  cost: J(z, u);  costs: J after the
+    initial guess and after every accepted iteration, at the iterations ``cost_iterations``;
     iterations: backward passes (or Newton steps) done;  converged, reason: why it stopped;
-    method: ``"ilqr"`` or ``"sqp"``.  (With ``"sqp"`` the iterates are not
-    dynamically consistent until convergence, so ``costs`` need not decrease.)
-    cost_iterations: the iteration number of each entry of ``costs``.
-    history: one :class:`IterationRecord` per backward pass that reached the line search.
+    method: ``"ilqr"`` or ``"sqp"`` (with ``"sqp"`` the iterates are not dynamically
+    consistent until convergence, so ``costs`` need not decrease);  bounds: the
+    :class:`Bounds` of the problem (``u_min``, ``u_max`` (m, N) are its control bounds);
+    solve_time: seconds;  history: one :class:`IterationRecord` per iteration.
     """
 
     z: np.ndarray
@@ -339,11 +761,27 @@ class ILQRResult:
     iterations: int
     converged: bool
     reason: str
-    u_min: Optional[np.ndarray] = None
-    u_max: Optional[np.ndarray] = None
+    bounds: Bounds = field(default_factory=Bounds, repr=False)
     solve_time: float = 0.0
     history: list = field(default_factory=list, repr=False)
     method: str = "ilqr"
+
+    def __post_init__(self):
+        self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # stage-first rows for the policy
+        b = self.bounds
+        self._lo = None if b.u_min is None else b.u_min.T.copy()
+        self._hi = None if b.u_max is None else b.u_max.T.copy()
+        self._cached_gains = None
+
+    @property
+    def u_min(self):
+        """The control bounds' lower half ``(m, N)`` (None if unbounded)."""
+        return self.bounds.u_min
+
+    @property
+    def u_max(self):
+        """The control bounds' upper half ``(m, N)`` (None if unbounded)."""
+        return self.bounds.u_max
 
     @property
     def K(self):
@@ -367,21 +805,15 @@ class ILQRResult:
 
     @property
     def cost_iterations(self):
+        """The iteration number of each entry of ``costs`` (0: the initial guess)."""
         return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
-
-    def __post_init__(self):
-        self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # time-major rows for the policy
-        self._cached_gains = None
 
     def policy(self, z, i):
         """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
         u = self._ut[i] + self.K[i] @ (np.asarray(z, dtype=float) - self._zt[i])
-        if self.u_min is not None:
-            u = np.minimum(np.maximum(u, self.u_min[i]), self.u_max[i])
+        if self._lo is not None:
+            u = np.minimum(np.maximum(u, self._lo[i]), self._hi[i])
         return u
-
-
-_MU_MIN, _MU_MAX, _MU_FACTOR = 1e-6, 1e10, 1.6
 
 
 class _Gains(NamedTuple):
@@ -394,21 +826,27 @@ class _Gains(NamedTuple):
         return self.K, self.k
 
 
-_ACCEPT = 1e-4
-_ALPHAS = tuple(0.5**j for j in range(7))  # 1 ... 1/64, all >= 0.01
+#: Line search: a step is accepted when it achieves this share of the predicted reduction.
+ACCEPT = 1e-4
+#: Line search: the step sizes tried, 1, 1/2, ... while at least 0.01 (1 ... 1/64).
+ALPHA_MIN = 0.01
+ALPHAS = tuple(0.5**j for j in range(7))
+#: The damping's ceiling: above it a solver gives up ("regularization above 1e10").
+REGULARIZATION_MAX = 1e10
 
 
-class _Regularization:
-    """Levenberg-Marquardt damping ``mu``.
+class Regularization:
+    """Levenberg-Marquardt damping ``value`` (added to the diagonal of the step's Hessian).
 
     Default: Tassa's schedule for iLQR, compounding growth by 1.6, shrink after
     success, floor 1e-6 (below: 0).  ``compounding=False`` multiplies and
-    divides by ``factor`` (SQP: a failed Cholesky factorization costs a whole
-    banded factorization, so ``mu`` jumps by decades).
+    divides by ``factor`` (the interior point: a failed factorization costs a
+    whole Riccati recursion, so the damping jumps by decades).
+    :meth:`increase` returns False once the value passes ``REGULARIZATION_MAX``.
     """
 
-    def __init__(self, mu=0.0, factor=_MU_FACTOR, floor=_MU_MIN, compounding=True):
-        self.mu, self.delta = mu, 1.0
+    def __init__(self, value=0.0, factor=1.6, floor=1e-6, compounding=True):
+        self.value, self.delta = value, 1.0
         self.factor, self.floor, self.compounding = factor, floor, compounding
 
     def increase(self):
@@ -416,169 +854,15 @@ class _Regularization:
             self.delta = max(self.delta * self.factor, self.factor)
         else:
             self.delta = self.factor
-        self.mu = max(self.mu * self.delta, self.floor)
-        return self.mu <= _MU_MAX
+        self.value = max(self.value * self.delta, self.floor)
+        return self.value <= REGULARIZATION_MAX
 
     def decrease(self):
         if self.compounding:
             self.delta = min(self.delta / self.factor, 1 / self.factor)
         else:
             self.delta = 1 / self.factor
-        self.mu = self.mu * self.delta if self.mu * self.delta > self.floor else 0.0
-
-
-def box(lower, upper, count, steps, names=("u_min", "u_max")):
-    """Per-step bounds ``(lo, hi)``, each ``(steps, count)`` time-major, or ``(None, None)`` if unbounded.
-
-    Each of ``lower``/``upper`` is None (unbounded), a scalar, a per-component
-    array ``(count,)`` or a per-step array ``(count, steps)``; ``-inf``/``inf``
-    mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
-    shape, NaN, or ``lower >= upper`` anywhere (an interior point needs room
-    between the bounds).
-    """
-    if lower is None and upper is None:
-        return None, None
-    arrays = []
-    for value, name, default in ((lower, names[0], -np.inf), (upper, names[1], np.inf)):
-        arr = _numbers(default if value is None else value, name)
-        if arr.ndim == 0 or arr.shape == (count,):
-            arr = np.broadcast_to(arr, (steps, count))
-        elif arr.shape == (count, steps):
-            arr = arr.T
-        else:
-            raise ValueError(f"{name} must be a scalar or have shape ({count},) or ({count}, {steps}), "
-                             f"got {arr.shape}")
-        if np.isnan(arr).any():
-            raise ValueError(f"{name} contains NaN")
-        arrays.append(np.ascontiguousarray(arr, dtype=float))
-    lo, hi = arrays
-    bad = np.argwhere(~(lo < hi))
-    if bad.size:
-        step, i = bad[0]
-        raise ValueError(f"{names[0]} must be below {names[1]} everywhere, got {lo[step, i]} >= {hi[step, i]} "
-                         f"(component {i}, step {step})")
-    if np.all(lo == -np.inf) and np.all(hi == np.inf):
-        return None, None
-    return lo, hi
-
-
-def _forward(step, z0, Z, U, K=None, k=None, alpha=0.0, lo=None, hi=None):
-    """Rollout from ``z0`` with ``u = U + alpha k + K (z_new - Z)``, clipped to ``lo..hi`` if given
-    (without ``K``: the open loop ``u = U + alpha k``, ``Z`` unused); time-major, ``(Zn, Un)`` or
-    ``(None, None)`` on overflow."""
-    N = U.shape[0]
-    Zn = np.empty((N + 1, np.size(z0)))
-    Un = np.empty_like(U)
-    Zn[0] = x = z0
-    dU = U if k is None else U + alpha * k
-    with np.errstate(over="raise", invalid="raise"):
-        try:
-            for i in range(N):
-                ui = dU[i] if K is None else dU[i] + K[i] @ (x - Z[i])
-                if lo is not None:
-                    ui = np.minimum(np.maximum(ui, lo[i]), hi[i])
-                Un[i] = ui
-                Zn[i + 1] = x = step(x, ui)
-        except (FloatingPointError, ValueError, OverflowError):
-            return None, None
-    if not np.isfinite(Zn).all():
-        return None, None
-    return Zn, Un
-
-
-def _open_loop(step, z0, U):
-    """Rollout of the controls ``U (N, m)`` from ``z0``: ``(Z (N+1, n), U)``, or ``(None, None)`` on overflow."""
-    return _forward(step, z0, None, U)
-
-
-def cost_gradient(z0, u, cost, model=QUADROTOR):
-    """Gradient of the rollout cost ``u -> J(rollout(z0, u), u)`` by the adjoint recursion.
-
-    With the costates ``lam_N = q_N``, ``lam_n = q_n + A_n' lam_{n+1}`` (``q, r``
-    the cost's gradients along the rollout): ``dJ/du_n = r_n + B_n' lam_{n+1}``
-    and ``dJ/dz_0 = lam_0``.  Returns ``(du (m, N), dz0 (n,))``; at a bounded
-    optimum the projection of ``du`` onto the box vanishes.
-    """
-    n, m = cost.n, cost.m
-    z0 = quadrotor.as_array(z0, "z0", (n,))
-    U = quadrotor.as_array(u, "u", (m, None)).T.copy()
-    N = U.shape[0]
-    Z, _ = _open_loop(model.step, z0, U)
-    if Z is None:
-        raise ValueError("the rollout of u overflows")
-    problem = _Problem(z0, cost, N, model, None, None, 1.0, False)
-    A, B = problem.linearize(Z, U)
-    q, r = problem.gradients(Z, U)
-    lam = np.empty_like(q)
-    lam[-1] = q[-1]
-    for i in range(N - 1, -1, -1):
-        lam[i] = q[i] + A[i].T @ lam[i + 1]
-    return (r + np.einsum("nij,ni->nj", B, lam[1:])).T, lam[0]
-
-
-class _Problem:
-    """What both step computations share: the data, the cost, the Riccati pass, the stopping rules."""
-
-    def __init__(self, z0, cost, N, model, lo, hi, tolerance, verbose, z_lo=None, z_hi=None):
-        self.z0, self.model, self.lo, self.hi, self.z_lo, self.z_hi = z0, model, lo, hi, z_lo, z_hi
-        self.zr, self.Q, self.ur, self.R = cost.expanded(N)
-        self.N, self.n, self.m = N, cost.n, cost.m
-        self.tolerance, self.verbose = tolerance, verbose
-        self._linearized = (None, None, None)  # (Z, U, (A, B)) of the last call
-
-    def total(self, Z, U):
-        return QuadraticCost._total(Z - self.zr, self.Q, U - self.ur, self.R)
-
-    def gradients(self, Z, U):
-        return (2 * np.einsum("nij,nj->ni", self.Q, Z - self.zr), 2 * np.einsum("nij,nj->ni", self.R, U - self.ur))
-
-    def linearize(self, Z, U):
-        """``A (N, n, n)``, ``B (N, n, m)`` along ``(Z, U)``; the last result is reused while the solver
-        stays at the same iterate (a rejected step), since iterates are new arrays, never changed in place."""
-        Z_last, U_last, AB = self._linearized
-        if Z is Z_last and U is U_last:
-            return AB
-        A, B = self.model.linearize(Z[:-1].T, U.T)
-        if not (np.isfinite(A).all() and np.isfinite(B).all()):
-            raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
-        self._linearized = (Z, U, (A, B))
-        return A, B
-
-    def backward(self, Z, U, reg, barrier=None):
-        """The Riccati pass of :func:`lqr.finite_horizon_lqr` around ``(Z, U)``; None if ``mu`` explodes.
-
-        Control bounds enter as in control-limited DDP (box QP on ``k``), unless
-        ``barrier = (sigma_z (N+1, n), sigma_u (N, m), g_z, g_u)`` is given: the
-        interior point's bound curvature and barrier gradient, added to the
-        cost's (so clamped controls get near-zero gains by the barrier's weight).
-        """
-        A, B = self.linearize(Z, U)
-        qz, ru = self.gradients(Z, U)
-        Qh, Rh = 2 * self.Q, 2 * self.R
-        k_lo = k_hi = None
-        if barrier is not None:
-            sigma_z, sigma_u, g_z, g_u = barrier
-            Qh, Rh = Qh.copy(), Rh.copy()
-            Qh[:, np.arange(self.n), np.arange(self.n)] += sigma_z
-            Rh[:, np.arange(self.m), np.arange(self.m)] += sigma_u
-            qz, ru = qz + g_z, ru + g_u
-        elif self.lo is not None:
-            k_lo, k_hi = self.lo - U, self.hi - U
-        while True:
-            try:
-                return lqr.finite_horizon_lqr(A, B, Qh, Rh, q=qz, r=ru, regularization=reg.mu,
-                                              k_lower=k_lo, k_upper=k_hi, check=False)
-            except lqr.NotPositiveDefiniteError:
-                if not reg.increase():
-                    return None
-
-    def small(self, change, J):
-        """The shared stopping test: a change below ``tolerance`` relative to J."""
-        return change < self.tolerance * max(J, 1.0)
-
-    def row(self, *cells):
-        if self.verbose:
-            print(" ".join(cells))
+        self.value = self.value * self.delta if self.value * self.delta > self.floor else 0.0
 
 
 def plot_history(result, fig=None):
@@ -590,8 +874,6 @@ def plot_history(result, fig=None):
     alpha (rejected steps at 0).  ``result``: an :class:`ILQRResult` (or its
     ``history``, a list of :class:`IterationRecord`).  Returns the Figure.
     """
-    from matplotlib.figure import Figure
-
     history = getattr(result, "history", result)
     if not history:
         raise ValueError("result has no iteration history to plot (max_iterations=0?)")
@@ -600,7 +882,7 @@ def plot_history(result, fig=None):
     violation = np.array([rec.violation for rec in history])
     barrier = np.array([rec.barrier for rec in history])
     alpha = np.array([rec.alpha for rec in history])
-    fig = Figure(figsize=(11, 3.4), layout="constrained") if fig is None else fig
+    fig = quadrotor.new_figure((11, 3.4)) if fig is None else fig
     fig.clear()
     ax_j, ax_v, ax_a = fig.subplots(1, 3)
     ax_j.plot(its, cost, ".-")
@@ -610,7 +892,7 @@ def plot_history(result, fig=None):
     floor = 1e-16
     ax_v.semilogy(its, np.maximum(violation, floor), ".-", label="constraint violation")
     if np.any(barrier > 0):
-        ax_v.semilogy(its, np.maximum(barrier, floor), "--", label="barrier parameter mu")
+        ax_v.semilogy(its, np.maximum(barrier, floor), "--", label="barrier parameter")
     ax_v.set(xlabel="iteration", ylabel="violation [m, m/s, rad, N]", title="constraint violation")
     ax_v.legend(fontsize="small")
     ax_a.plot(its, alpha, "o", ms=4)

@@ -28,8 +28,13 @@ and wrong model away from the linearization point).
 """
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
+import re
 from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,19 +89,14 @@ def step(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DE
 
     The parameters default to the course robot; :func:`model` binds others.
     """
-    x, vx, y, vy, theta, omega = z.tolist()
-    u1, u2 = u.tolist()
+    return np.array(_euler(*z.tolist(), *u.tolist(), mass, inertia, length, gravity, dt))
+
+
+def _euler(x, vx, y, vy, theta, omega, u1, u2, mass, inertia, length, gravity, dt):
+    """The explicit Euler step on plain floats: the next ``(x, vx, y, vy, theta, omega)``."""
     thrust = (u1 + u2) / mass
-    return np.array(
-        (
-            x + dt * vx,
-            vx - dt * thrust * math.sin(theta),
-            y + dt * vy,
-            vy + dt * (thrust * math.cos(theta) - gravity),
-            theta + dt * omega,
-            omega + dt * length * (u1 - u2) / inertia,
-        )
-    )
+    return (x + dt * vx, vx - dt * thrust * math.sin(theta), y + dt * vy,
+            vy + dt * (thrust * math.cos(theta) - gravity), theta + dt * omega, omega + dt * length * (u1 - u2) / inertia)
 
 
 def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
@@ -105,6 +105,20 @@ def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY
     nxt = z + dt * np.array([z[1], -thrust * np.sin(z[4]), z[3], thrust * np.cos(z[4]) - gravity, z[5],
                              length * (u[0] - u[1]) / inertia])
     return nxt
+
+
+def _plain_point(z, u):
+    """``z`` and ``u`` as one list of 8 finite floats if they are float arrays ``(6,)`` and ``(2,)``
+    (the common case, checked in about a microsecond), else None (then the full checks run)."""
+    if (type(z) is np.ndarray and type(u) is np.ndarray and z.shape == _STATE_SHAPE and u.shape == _CONTROL_SHAPE
+            and z.dtype == _FLOAT and u.dtype == _FLOAT):
+        values = z.tolist() + u.tolist()
+        if all(map(math.isfinite, values)):
+            return values
+    return None
+
+
+_STATE_SHAPE, _CONTROL_SHAPE, _FLOAT = (NUMBER_STATES,), (NUMBER_CONTROLS,), np.dtype(float)
 
 
 def get_next_state(z, u):
@@ -120,8 +134,16 @@ def get_next_state(z, u):
     Returns
     -------
     ndarray, shape (6,)
+
+    Raises
+    ------
+    ValueError
+        ``z`` or ``u`` of the wrong shape, not numbers, or not finite (named).
     """
-    return step(as_array(z, "z", (NUMBER_STATES,)), as_array(u, "u", (NUMBER_CONTROLS,)))
+    values = _plain_point(z, u)
+    if values is None:
+        values = as_array(z, "z", _STATE_SHAPE).tolist() + as_array(u, "u", _CONTROL_SHAPE).tolist()
+    return np.array(_euler(*values, MASS, INERTIA, LENGTH, GRAVITY, DELTA_T))
 
 
 def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
@@ -140,16 +162,32 @@ def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=G
     B : ndarray, shape (6, 2) or (N, 6, 2)
         ``d z_{n+1} / d u_n``.
     """
+    values = _plain_point(z, u)
+    if values is not None:
+        return _jacobian_point(values[4], values[6] + values[7], mass, inertia, length, dt)
     z = np.asarray(z, dtype=float)
-    single = z.ndim == 1
-    if single:
-        z = as_array(z, "z", (NUMBER_STATES,))[:, None]
-        u = as_array(u, "u", (NUMBER_CONTROLS,))[:, None]
-    else:
-        z = as_array(z, "z", (NUMBER_STATES, None))
-        u = as_array(u, "u", (NUMBER_CONTROLS, z.shape[1]))
-    A, B = _jacobians(z, u, mass, inertia, length, gravity, dt)
-    return (A[0], B[0]) if single else (A, B)
+    if z.ndim == 1:
+        values = as_array(z, "z", _STATE_SHAPE).tolist() + as_array(u, "u", _CONTROL_SHAPE).tolist()
+        return _jacobian_point(values[4], values[6] + values[7], mass, inertia, length, dt)
+    z = as_array(z, "z", (NUMBER_STATES, None))
+    u = as_array(u, "u", (NUMBER_CONTROLS, z.shape[1]))
+    return _jacobians(z, u, mass, inertia, length, gravity, dt)
+
+
+def _jacobian_point(theta, total, mass, inertia, length, dt):
+    """``A (6, 6)``, ``B (6, 2)`` at one point: the angle ``theta`` and the total thrust ``total``."""
+    s, c = math.sin(theta), math.cos(theta)
+    thrust = total / mass
+    A = np.eye(NUMBER_STATES)
+    A[0, 1] = A[2, 3] = A[4, 5] = dt
+    A[1, 4] = -dt * thrust * c
+    A[3, 4] = -dt * thrust * s
+    B = np.zeros((NUMBER_STATES, NUMBER_CONTROLS))
+    B[1] = -dt / mass * s
+    B[3] = dt / mass * c
+    B[5, 0] = dt * length / inertia
+    B[5, 1] = -dt * length / inertia
+    return A, B
 
 
 def _jacobians(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
@@ -324,21 +362,74 @@ def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T
     return QuadrotorModel(mass, inertia, length, gravity, dt, efficiency)
 
 
+_COURSE = QuadrotorModel()  # the default plant of simulate: steps exactly like step()
+
+
 def rollout(z0, u):
-    """States ``(6, N+1)`` reached from ``z0`` under the open-loop controls ``u (2, N)``."""
-    z0 = as_array(z0, "z0", (NUMBER_STATES,))
+    """States ``(6, N+1)`` the course robot reaches from ``z0`` under the open-loop controls ``u (2, N)``
+    (:func:`simulate` with the controls replayed)."""
     u = as_array(u, "u", (NUMBER_CONTROLS, None))
-    z = np.empty((NUMBER_STATES, u.shape[1] + 1))
-    z[:, 0] = z0
-    for n in range(u.shape[1]):
-        z[:, n + 1] = step(z[:, n], u[:, n])
-    return z
+    return simulate(z0, _Replay(u), u.shape[1])[1]
+
+
+class _Replay:
+    """The controller that replays ``u (2, N)``: ``u[:, i]`` at step ``i``."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def __call__(self, z, i):
+        return self.u[:, i]
 
 
 # ---------------------------------------------------------------------------
 # simulation
 # ---------------------------------------------------------------------------
-def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant=None):
+class RotorFault(NamedTuple):
+    """A rotor that loses thrust in flight: from ``time`` (s) on, rotor ``rotor`` (1 or 2) delivers
+    ``efficiency`` (0..1] of its command (a chipped propeller).  Give it to :func:`simulate`
+    (``fault=``); :meth:`apply` is the plant after the fault."""
+
+    rotor: int
+    efficiency: float
+    time: float
+
+    def apply(self, plant):
+        """The :class:`QuadrotorModel` ``plant`` with the fault (its other rotor unchanged)."""
+        if not isinstance(plant, QuadrotorModel):
+            raise ValueError(f"a rotor fault needs a quadrotor.model(...) plant, got {type(plant).__name__}")
+        if self.rotor not in (1, 2):
+            raise ValueError(f"fault.rotor must be 1 or 2, got {self.rotor!r}")
+        efficiency = list(plant.efficiency)
+        efficiency[self.rotor - 1] *= as_positive(self.efficiency, "fault.efficiency")
+        return dataclasses.replace(plant, efficiency=tuple(efficiency))
+
+
+class Simulation(tuple):
+    """What :func:`simulate` returns: the tuple ``(t, z, u)`` (so ``t, z, u = simulate(...)`` works),
+    with the same as attributes and what the controller saw and said:
+
+    * ``t (N+1,)``, ``z (6, N+1)`` the true states, ``u (2, N)`` the controls that acted;
+    * ``measurements (6, N)``: the state the controller was given at each step (``z`` plus the
+      measurement noise);
+    * ``commanded (2, N)``: what the controller returned at each step (``u`` shifted by the delay).
+    """
+
+    def __new__(cls, t, z, u, measurements, commanded):
+        self = super().__new__(cls, (t, z, u))
+        self.t, self.z, self.u = t, z, u
+        self.measurements, self.commanded = measurements, commanded
+        return self
+
+
+def push_interval(dt):
+    """Steps between pushes of :func:`simulate`: one push a second of simulated time, ``round(1 s / dt)``
+    (100 at the course's 0.01 s, as in the course module; 25 at the 2025 edition's 0.04 s)."""
+    return max(1, round(1.0 / as_positive(dt, "dt")))
+
+
+def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant=None, measurement_std=None,
+             delay_steps=0, fault=None, push_every=None):
     """Simulate the closed loop ``u_i = controller(z_i, i)`` for ``horizon_length`` steps.
 
     Parameters
@@ -346,69 +437,152 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
     z0 : array_like, shape (6,)
         Initial state.
     controller : callable ``controller(z, i) -> u``
-        Gets a copy of the state (mutating it does not change the log) and the
-        step index; returns two thrusts (a list or any array of two numbers).
+        Gets a copy of the state (mutating it does not change the log; with
+        ``measurement_std`` the measured state) and the step index; returns two
+        thrusts (a list or any array of two numbers).
     horizon_length : int
         Number of steps N.
     disturbance : bool
-        As in the course module: after every step ``i`` with ``i % 100 == 0``,
+        As in the course module: after every step ``i`` with ``i % push_every == 0``,
         independent uniform(-1, 1) pushes are added to vx, vy and omega of the
         next state.
     seed : None, int or numpy.random.Generator
-        Source of the pushes (``None``: fresh entropy).
+        Source of the pushes (``None``: fresh entropy); the measurement noise has a stream
+        of its own derived from it, so the pushes are the same draws with or without noise.
     plant : None or QuadrotorModel
         The robot that flies (default the course robot, :func:`step`), e.g.
         ``model(mass=0.7)`` to fly a controller designed for another model.
         Any object with ``step(z (6,), u (2,)) -> (6,)`` and a positive
-        ``dt`` will do.  The pushes follow the same schedule (by step index)
-        and the same random stream for a given seed, whatever the plant.
+        ``dt`` will do (and ``u_hover`` with ``delay_steps``).  The pushes
+        follow the same random stream for a given seed, whatever the plant.
+    measurement_std : None, float or (6,)
+        Standard deviations of white Gaussian measurement noise on each state component
+        (e.g. ``(0.002, 0.05, 0.002, 0.05, 0.005, 0.05)``: mm, cm/s, rad): the controller
+        gets ``z_i + noise``.  None: the exact state.
+    delay_steps : int >= 0
+        The control returned at step ``i`` acts at step ``i + delay_steps``; before the first
+        one arrives the plant gets its hover thrust ``plant.u_hover``.
+    fault : None or RotorFault
+        A rotor that loses thrust from ``fault.time`` on (the plant must be a QuadrotorModel).
+    push_every : None or int >= 1
+        Steps between pushes; default one a second, :func:`push_interval` of the plant's
+        ``dt`` (100 steps for the course robot, 25 at ``dt = 0.04``).
 
     Returns
     -------
-    t : ndarray, shape (N+1,)   time in seconds, ``t[-1] == N * dt`` (``DELTA_T`` by default)
-    z : ndarray, shape (6, N+1) states
-    u : ndarray, shape (2, N)   controls
+    Simulation
+        ``t, z, u = simulate(...)``: ``t (N+1,)`` time in seconds, ``t[-1] == N * dt``
+        (``DELTA_T`` by default), ``z (6, N+1)`` the true states, ``u (2, N)`` the controls
+        that acted; also ``.measurements (6, N)`` and ``.commanded (2, N)``.
 
     Raises
     ------
     ValueError
-        Bad ``z0``/``horizon_length``/``plant``, or a controller output that
-        is not two finite numbers (the message names the step).
+        Bad ``z0``, ``horizon_length``, ``plant``, ``measurement_std``, ``delay_steps``,
+        ``fault`` or ``push_every``, or a controller output that is not two finite numbers
+        (the message names the step).
     """
     z0 = as_array(z0, "z0", (NUMBER_STATES,))
     N = as_count(horizon_length, "horizon_length", 0)
     if not callable(controller):
         raise ValueError("controller must be callable as controller(z, i)")
     if plant is None:
-        plant_step, dt = step, DELTA_T
-    else:
-        plant_step, dt = getattr(plant, "step", None), getattr(plant, "dt", None)
-        if not callable(plant_step):
-            raise ValueError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
-        dt = as_positive(dt, "plant.dt")
+        plant = _COURSE
+    plant_step, dt = getattr(plant, "step", None), getattr(plant, "dt", None)
+    if not callable(plant_step):
+        raise ValueError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
+    dt = as_positive(dt, "plant.dt")
+    every = push_interval(dt) if push_every is None else as_count(push_every, "push_every", 1)
+    std = _measurement_std(measurement_std)
+    delay = as_count(delay_steps, "delay_steps", 0)
+    pending = collections.deque()
+    if delay:
+        hover = as_array(getattr(plant, "u_hover", None), "plant.u_hover (the thrust before the first delayed "
+                         "control)", (NUMBER_CONTROLS,))
+        pending.extend(hover.copy() for _ in range(delay))
+    fault_step, faulty_step = N, None
+    if fault is not None:
+        if not isinstance(fault, RotorFault):
+            raise ValueError(f"fault must be a quadrotor.RotorFault, got {fault!r}")
+        faulty_step = fault.apply(plant).step
+        fault_step = math.ceil(as_positive(fault.time, "fault.time", allow_zero=True) / dt - 1e-9)
     rng = np.random.default_rng(seed) if disturbance else None
+    noise = None if std is None else np.random.default_rng(_noise_seed(seed))
     t = np.linspace(0.0, N * dt, N + 1)
     z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
     u = np.empty((N, NUMBER_CONTROLS))
+    y = np.empty((N, NUMBER_STATES))
+    commanded = u if not delay else np.empty((N, NUMBER_CONTROLS))
     z[0] = z0
     for i in range(N):
-        ui = np.asarray(controller(z[i].copy(), i), dtype=float)
-        if ui.size != NUMBER_CONTROLS:
-            raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS}")
-        ui = ui.reshape(NUMBER_CONTROLS)
-        u1, u2 = ui.tolist()
-        if not (math.isfinite(u1) and math.isfinite(u2)):
-            raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
-        u[i] = ui
-        z[i + 1] = plant_step(z[i], ui)
-        if rng is not None and i % 100 == 0:
+        y[i] = z[i] if noise is None else z[i] + std * noise.standard_normal(NUMBER_STATES)
+        commanded[i] = _control(controller(y[i].copy(), i), i)
+        if delay:
+            pending.append(commanded[i].copy())
+            u[i] = pending.popleft()
+        z[i + 1] = (plant_step if i < fault_step else faulty_step)(z[i], u[i])
+        if rng is not None and i % every == 0:
             z[i + 1, 1::2] += rng.uniform(-1.0, 1.0, 3)
-    return t, z.T.copy(), u.T.copy()
+    return Simulation(t, z.T.copy(), u.T.copy(), y.T.copy(), commanded.T.copy())
+
+
+def _control(value, i):
+    """A controller's output as two finite thrusts ``(2,)``; ``ValueError`` naming the step otherwise."""
+    if value is None:
+        raise ValueError(f"controller returned None at step {i}: it must return the two thrusts [u1, u2]")
+    try:
+        ui = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"controller returned {value!r} at step {i}, not two numbers: {exc}") from None
+    if ui.size != NUMBER_CONTROLS:
+        raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS}")
+    ui = ui.reshape(NUMBER_CONTROLS)
+    if not (math.isfinite(ui[0]) and math.isfinite(ui[1])):
+        raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
+    return ui
+
+
+def _measurement_std(value):
+    """``measurement_std`` as a ``(6,)`` array of non-negative numbers, or None (no noise)."""
+    if value is None:
+        return None
+    try:
+        std = np.broadcast_to(np.asarray(value, dtype=float), (NUMBER_STATES,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"measurement_std must be a number or {NUMBER_STATES} numbers (one per state), "
+                         f"got {value!r}") from None
+    if not (np.isfinite(std).all() and (std >= 0).all()):
+        raise ValueError(f"measurement_std must be finite and >= 0, got {value!r}")
+    return std
+
+
+def _noise_seed(seed):
+    """The measurement noise's own stream, derived from the push ``seed`` (the pushes stay the same draws)."""
+    if isinstance(seed, np.random.Generator):
+        return seed.bit_generator.seed_seq.spawn(1)[0]
+    return np.random.SeedSequence(seed).spawn(1)[0]
 
 
 # ---------------------------------------------------------------------------
 # plots
 # ---------------------------------------------------------------------------
+def new_figure(figsize, layout="constrained", dpi=None):
+    """A new matplotlib Figure for a plot helper (``layout``, ``dpi`` as matplotlib's).
+
+    Outside Jupyter it is pyplot's (so ``plt.show()`` shows it, and
+    ``plt.savefig`` saves it); inside a notebook it is a plain ``Figure``, not
+    registered with pyplot, which the notebook shows once when a cell returns
+    it (a pyplot figure would be shown a second time by the inline backend).
+    """
+    if _in_notebook():
+        from matplotlib.figure import Figure
+
+        return Figure(figsize=figsize, layout=layout, dpi=dpi)
+    import matplotlib.pyplot as plt
+
+    return plt.figure(figsize=figsize, layout=layout, dpi=dpi)
+
+
 def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", waypoints=None):
     """Plot a simulation: x-y path, positions, angle and thrusts against time.
 
@@ -423,13 +597,11 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", wa
     -------
     matplotlib.figure.Figure
     """
-    from matplotlib.figure import Figure
-
     t = as_array(t, "t", (None,))
     z = as_array(z, "z", (NUMBER_STATES, t.size))
     u = as_array(u, "u", (NUMBER_CONTROLS, t.size - 1))
     if fig is None:
-        fig = Figure(figsize=(11, 6.5), layout="constrained")
+        fig = new_figure((11, 6.5))
     else:
         fig.clear()
     ax_xy, ax_pos, ax_th, ax_u = fig.subplots(2, 2).ravel()
@@ -482,9 +654,7 @@ def plot_tracking_errors(runs, fig=None):
     ``runs`` maps a label to ``(t, z, z_ref)`` with ``t (N+1,)``,
     ``z, z_ref (6, N+1)``.  Returns the Figure.
     """
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 3.6), layout="constrained") if fig is None else fig
+    fig = new_figure((11, 3.6)) if fig is None else fig
     fig.clear()
     ax_pos, ax_th = fig.subplots(1, 2)
     for label, (t, z, z_ref) in runs.items():
@@ -499,14 +669,26 @@ def plot_tracking_errors(runs, fig=None):
 def plot_costs(costs, iterations=None, title="cost against iteration", fig=None):
     """Semilog plot of ``J - J_final`` against iteration (the last point, zero, is left out).
 
-    ``costs`` : J after the initial guess and after every accepted step;
-    ``iterations`` : the iteration number of each entry (default 0, 1, 2, ...).
+    ``plot_costs(result)`` with what ``ilqr.solve`` returns, or ``plot_costs(costs, iterations)``:
+    ``costs``, J after the initial guess and after every accepted step (``result.costs``);
+    ``iterations``, the iteration number of each entry (``result.cost_iterations``; default
+    0, 1, 2, ...).  Returns the Figure.
     """
-    from matplotlib.figure import Figure
-
+    if hasattr(costs, "cost_iterations") and hasattr(costs, "costs"):
+        if iterations is not None:
+            raise ValueError("plot_costs(result) takes the iterations from the result: give no iterations")
+        costs, iterations = costs.costs, costs.cost_iterations
     costs = np.asarray(costs, dtype=float)
-    its = np.arange(costs.size) if iterations is None else np.asarray(iterations)
-    fig = Figure(figsize=(6, 3.4), layout="constrained") if fig is None else fig
+    if costs.ndim != 1:
+        raise ValueError(f"costs must be a sequence of J values (result.costs), got shape {costs.shape}")
+    if iterations is None:
+        its = np.arange(costs.size)
+    else:
+        its = np.asarray(iterations)
+        if its.shape != costs.shape:
+            raise ValueError(f"iterations must give the iteration of each cost (result.cost_iterations, "
+                             f"{costs.size} numbers), got {iterations!r}; or call plot_costs(result)")
+    fig = new_figure((6, 3.4)) if fig is None else fig
     fig.clear()
     ax = fig.add_subplot()
     ax.semilogy(its[:-1], costs[:-1] - costs[-1], ".-")
@@ -529,7 +711,7 @@ def _frame_plan(n_steps, dt, max_frames):
     return frames, max(interval, 1.0)
 
 
-def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60):
+def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60, length=LENGTH):
     """Build (do not show) a matplotlib animation of a state trajectory.
 
     Parameters
@@ -537,15 +719,15 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60):
     x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
     max_frames : upper bound on the number of frames (evenly spaced in time,
         played back in real time).
+    length : the rotors' distance from the centre in m, as drawn (default the course robot's).
 
     Returns
     -------
     matplotlib.animation.FuncAnimation
-        Its figure is not registered with pyplot, so no backend is needed and
-        Jupyter does not draw a stray static copy.
+        Its figure is pyplot's outside Jupyter (``plt.show()`` plays it), a plain one in a
+        notebook (no stray static copy is drawn there).
     """
     from matplotlib.animation import FuncAnimation
-    from matplotlib.figure import Figure
 
     x = as_array(x, "x", (NUMBER_STATES, None))
     u = as_array(u, "u", (NUMBER_CONTROLS, x.shape[1] - 1))
@@ -555,7 +737,7 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60):
     frames, interval = _frame_plan(n_steps, dt, max_frames)
     u_full = np.concatenate([u, u[:, -1:]], axis=1) if n_steps else np.zeros((2, 1))
 
-    fig = Figure(figsize=(size, size), dpi=dpi)
+    fig = new_figure((size, size), layout=None, dpi=dpi)
     ax = fig.add_subplot()
     fig.subplots_adjust(left=0.16, right=0.97, bottom=0.12, top=0.92)
     margin = 0.6
@@ -575,7 +757,7 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60):
 
     def draw(n):
         px, py, th = x[0, n], x[2, n], x[4, n]
-        ax_dir = np.array([math.cos(th), math.sin(th)]) * LENGTH
+        ax_dir = np.array([math.cos(th), math.sin(th)]) * length
         normal = np.array([-math.sin(th), math.cos(th)])
         r1 = np.array([px, py]) + ax_dir
         r2 = np.array([px, py]) - ax_dir
@@ -599,34 +781,76 @@ def _in_notebook():
     return shell is not None and hasattr(shell, "kernel")
 
 
-def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80):
-    """Animate a trajectory: in Jupyter it is shown once, inline, as JavaScript.
+# matplotlib's to_jshtml player draws its buttons with the Font Awesome icon font, which it loads
+# from the network; these plain characters draw them offline instead.
+PLAYER_CSS = """
+.anim-buttons i.fa { font-style: normal; font-family: "DejaVu Sans", sans-serif; display: inline-block; }
+.anim-buttons .fa-minus::before { content: "\\2212"; }
+.anim-buttons .fa-plus::before { content: "+"; }
+.anim-buttons .fa-fast-backward::before { content: "\\25C0\\25C0"; letter-spacing: -0.3em; }
+.anim-buttons .fa-step-backward::before { content: "\\2223\\25C0"; }
+.anim-buttons .fa-play::before { content: "\\25B6"; }
+.anim-buttons .fa-flip-horizontal { transform: scaleX(-1); }
+.anim-buttons .fa-pause::before { content: "\\2016"; font-weight: bold; }
+.anim-buttons .fa-step-forward::before { content: "\\25B6\\2223"; }
+.anim-buttons .fa-fast-forward::before { content: "\\25B6\\25B6"; letter-spacing: -0.3em; }
+"""
+_REMOTE_ICON_FONT = re.compile(r"<link[^>]*font-awesome[^>]*>", re.IGNORECASE)
+
+
+def player_html(anim, fps=None):
+    """The animation as matplotlib's JavaScript player (``to_jshtml``), made offline: the remote
+    icon-font link replaced by :data:`PLAYER_CSS`.  Needs no ffmpeg and fetches nothing."""
+    page = anim.to_jshtml(fps=fps)
+    return _REMOTE_ICON_FONT.sub("", page) + f'<style type="text/css">{PLAYER_CSS}</style>'
+
+
+ANIMATION_FORMATS = (".gif", ".html", ".mp4")
+
+
+def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH):
+    """Animate a trajectory: in Jupyter it is shown once, inline, as JavaScript (no ffmpeg needed).
 
     Parameters
     ----------
     x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
-    filename : optional path; ``*.gif`` is written with Pillow, ``*.html`` as a
-        stand-alone page.  Nothing needs ffmpeg.
+    filename : optional path, written as its suffix says: ``*.gif`` with Pillow, ``*.html``
+        as a stand-alone page (the JavaScript player, offline), ``*.mp4`` with ffmpeg (if
+        installed).  Other suffixes raise ``ValueError``.
     max_frames : upper bound on the number of frames.
+    length : the rotors' distance from the centre in m, as drawn (default the course robot's).
 
     Returns
     -------
     None inside Jupyter (the animation is displayed, so a call on the last
-    line of a cell does not display it twice); the ``FuncAnimation`` elsewhere.
+    line of a cell does not display it twice); the ``FuncAnimation`` elsewhere
+    (its figure is pyplot's: ``plt.show()`` plays it).
     """
-    anim = make_animation(x, u, dt, max_frames=max_frames)
-    if filename is not None:
-        from matplotlib.animation import PillowWriter
+    suffix = None if filename is None else Path(filename).suffix.lower()
+    if suffix is not None and suffix not in ANIMATION_FORMATS:
+        raise ValueError(f"filename must end in one of {', '.join(ANIMATION_FORMATS)} (the format written), "
+                         f"got {str(filename)!r}")
+    if suffix == ".mp4":
+        from matplotlib.animation import writers
 
+        if not writers.is_available("ffmpeg"):
+            raise ValueError(f"writing {str(filename)!r} needs ffmpeg, which is not installed: "
+                             "write a .gif or an .html instead")
+    anim = make_animation(x, u, dt, max_frames=max_frames, length=length)
+    if filename is not None:
         fps = max(1, round(1000.0 / _frame_plan(np.shape(x)[1] - 1, dt, max_frames)[1]))
-        if str(filename).lower().endswith(".gif"):
+        if suffix == ".gif":
+            from matplotlib.animation import PillowWriter
+
             anim.save(filename, writer=PillowWriter(fps=fps))
+        elif suffix == ".mp4":
+            anim.save(filename, writer="ffmpeg", fps=fps)
         else:
-            with open(filename, "w", encoding="utf-8") as fh:
-                fh.write(anim.to_jshtml(fps=fps))
+            Path(filename).write_text(f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'></head><body>\n"
+                                      f"{player_html(anim, fps)}\n</body></html>\n", encoding="utf-8")
     if _in_notebook():
         from IPython.display import HTML, display
 
-        display(HTML(anim.to_jshtml()))
+        display(HTML(player_html(anim)))
         return None
     return anim

@@ -1,6 +1,6 @@
 """Constrained multiple-shooting SQP: a primal-dual interior point on one banded KKT system.
 
-Problem (``N`` steps, ``n`` states, ``m`` controls; :mod:`ocp`)::
+Problem (``N`` steps, ``n`` states, ``m`` controls; :class:`ocp.Problem`)::
 
     minimize    J(z, u) = sum_{n<N} dz_n'Q_n dz_n + du_n'R_n du_n + dz_N'Q_N dz_N
     subject to  c_n = F(z_n, u_n) - z_{n+1} = 0          (n < N, z_0 given)
@@ -8,10 +8,10 @@ Problem (``N`` steps, ``n`` states, ``m`` controls; :mod:`ocp`)::
                 z_min_n <= z_n <= z_max_n                (1 <= n <= N)
 
 States and controls are all unknowns (multiple shooting), stacked stage by
-stage into ``x`` as in :mod:`kkt`.  With multipliers ``lam (N, n)`` for the
-defects and ``zl, zu >= 0`` for the finite lower and upper bounds, slacks
-``s_l = x - l``, ``s_u = u - x``, the barrier problem of parameter ``mu > 0``
-(Fiacco & McCormick; Waechter & Biegler 2006, IPOPT) is::
+stage into ``x = [z_0, u_0, z_1, ..., u_{N-1}, z_N]``.  With multipliers
+``lam (N, n)`` for the defects and ``zl, zu >= 0`` for the finite lower and
+upper bounds, slacks ``s_l = x - l``, ``s_u = u - x``, the barrier problem of
+parameter ``mu > 0`` (Fiacco & McCormick; Waechter & Biegler 2006, IPOPT) is::
 
     minimize  phi_mu(x) = J(x) - mu sum log s_l - mu sum log s_u    subject to  c(x) = 0
 
@@ -23,10 +23,10 @@ after eliminating the bound multipliers,::
     Sigma = zl / s_l + zu / s_u  (diagonal),
     zl+ = mu / s_l - Sigma_l dx,   zu+ = mu / s_u + Sigma_u dx,
 
-with ``H`` the exact Hessian of the Lagrangian (the cost's plus the dynamics'
-curvature weighted by ``lam``).  The bounds add only the diagonal ``Sigma``,
-so every iteration is one factorization of the same banded KKT system as
-without bounds, by the Riccati recursion (:class:`kkt.RiccatiKKT`); a failed
+with ``H`` the exact Hessian of the Lagrangian (:meth:`ocp.Problem.stage_qp`
+with the multipliers).  The bounds add only the diagonal ``Sigma``, so every
+iteration is one factorization of the same banded KKT system as without
+bounds, by the Riccati recursion (:class:`kkt.RiccatiKKT`); a failed
 factorization means the curvature is not positive on the null space of ``C``
 and raises the regularization ``delta`` (by decades from 1e-4, at most 1e10).
 State bounds are relaxed by 1e-8 (IPOPT's ``bound_relax_factor``): the dynamics
@@ -42,26 +42,33 @@ current point and every filter entry, or, when the point is nearly feasible
 and the step is a descent direction (the switching condition), when ``phi``
 satisfies Armijo's condition (IPOPT's rules and constants).  The objective
 measure is the barrier *Lagrangian* ``phi_mu + lam'c`` rather than IPOPT's
-``phi_mu``: measured on the spec problems, the multiplier term lets the steps
-trade cost against defects along the multipliers' direction (the free flip
-takes 14 iterations instead of 29).  A rejected first trial that raised the
-violation gets up to four second-order corrections (the same factorization,
-the trial's defects added to the linearization).  A blocked line search raises
-``delta`` (a shorter, more gradient-like step); once ``delta`` reaches 1e2 with
-the defects still open, a feasibility restoration takes Gauss-Newton steps on
-the defects alone (inside the bounds) to a point the filter accepts.
+``phi_mu``: the multiplier term lets the steps trade cost against defects
+along the multipliers' direction (on the free flip it halves the iterations).
+A rejected first trial that raised the violation gets up to four second-order
+corrections (the same factorization, the trial's defects added to the
+linearization).  A blocked line search raises ``delta`` (a shorter, more
+gradient-like step); once ``delta`` reaches 1e2 with the defects still open, a
+feasibility restoration takes Gauss-Newton steps on the defects alone (inside
+the bounds) to a point the filter accepts.
 
 Barrier parameter: monotone, ``mu <- max(mu_min, min(0.2 mu, mu^1.5))`` once the
 barrier problem's optimality error is below ``10 mu``; from ``mu = 0.1``.
 Without bounds there is no barrier: the method is Newton's method (SQP) on the
 equality-constrained problem with the same filter line search.
 
+The phases are the methods of :class:`InteriorPoint`, in IPOPT's shape:
+:meth:`~InteriorPoint.optimality_error`, :meth:`~InteriorPoint.update_barrier`,
+:meth:`~InteriorPoint.direction`, :meth:`~InteriorPoint.line_search` (with
+:meth:`~InteriorPoint.second_order_correction`), :meth:`~InteriorPoint.restore`
+and :meth:`~InteriorPoint.accept`; :func:`solve` runs it on a problem (with one
+restart for state bounds) and returns the result.
+
 Stopping rules (``reason``):
 
 * ``"converged"``: scaled stationarity (IPOPT's scaling by the multipliers'
-  size), defects below ``1e-9``, complementarity below ``tolerance_kkt``; or,
+  size), defects below ``1e-9``, complementarity below ``TOLERANCE_KKT``; or,
   without bounds, a full unregularized Newton step at a feasible point that
-  changed J by less than ``sqrt(tolerance)`` (quadratic convergence);
+  changed J by less than ``sqrt(tolerance)`` relative (quadratic convergence);
 * ``"infeasible: ..."``: the line search cannot lower the constraint violation
   any more although it is not zero (e.g. state bounds the dynamics cannot meet);
 * ``"regularization above 1e10"`` (``"infeasible: regularization above 1e10 ..."``
@@ -70,15 +77,19 @@ Stopping rules (``reason``):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import time
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 import kkt
-from ocp import _MU_MAX, IterationRecord, _Regularization
+import ocp
+import quadrotor
+from ocp import IterationRecord, Regularization
 
 CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anyway
-_FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
+FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
 TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
 MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
 BOUND_RELAX = 1e-8  # state bounds are relaxed by this (relative; IPOPT's bound_relax_factor)
@@ -90,325 +101,508 @@ RESTORE_AT, MAX_RESTORATION = 1e2, 50  # restoration once the regularization rea
 MAX_SOC, KAPPA_SOC = 4, 0.99  # second-order corrections per iteration, and the violation decrease they need
 
 
-class Outcome(NamedTuple):
-    """What :func:`interior_point` returns to :func:`ilqr.solve`.
+@dataclass
+class Iterate:
+    """The interior point's current point: the stacked unknowns ``x``, the multipliers ``lam (N, n)``
+    of the defects and ``zl``, ``zu`` of the finite bounds, and what is known there: ``J``, the defects
+    ``c (N, n)``, ``theta = |c|_1``, the Newton subproblem ``qp`` (:class:`ocp.StageQP`, None until
+    computed) and the cost's gradient ``grad`` (stacked)."""
 
-    ``U (N, m)`` the controls of the last iterate (inside the control bounds),
+    x: np.ndarray
+    lam: np.ndarray
+    zl: np.ndarray
+    zu: np.ndarray
+    J: float
+    c: np.ndarray
+    theta: float
+    qp: Optional[ocp.StageQP] = None
+    grad: Optional[np.ndarray] = None
+
+
+class Trial(NamedTuple):
+    """A trial point of the line search and its values (``phi``: the filter's objective measure)."""
+
+    x: np.ndarray
+    J: float
+    c: np.ndarray
+    theta: float
+    phi: float
+
+
+class Direction(NamedTuple):
+    """A primal-dual search direction from an iterate: the steps of ``x``, ``lam``, ``zl``, ``zu``,
+    the largest steps the fraction-to-boundary rule allows for the primal (``alpha_max``) and the
+    bound multipliers (``alpha_du``), the barrier gradient ``g_bar`` it was solved for, and the
+    filter's objective measure ``phi`` at the iterate with its directional derivative ``slope``."""
+
+    dx: np.ndarray
+    dlam: np.ndarray
+    dzl: np.ndarray
+    dzu: np.ndarray
+    alpha_max: float
+    alpha_du: float
+    g_bar: np.ndarray
+    phi: float
+    slope: float
+
+
+class Outcome(NamedTuple):
+    """What :meth:`InteriorPoint.run` returns.
+
+    ``u (m, N)`` the controls of the last iterate (inside the control bounds),
     ``costs``, ``history``, ``iterations``, ``converged``, ``reason`` as in the
-    result; ``sigma_z (N+1, n)``, ``sigma_u (N, m)`` the bounds' diagonal
-    curvature ``zl / s_l + zu / s_u`` and ``grad_z``, ``grad_u`` the barrier
-    gradients ``-mu / s_l + mu / s_u`` at the last iterate (zero without
-    bounds), for the gains of the final Riccati pass.
+    result; ``barrier = (D (N+1, n+m), G (N+1, n+m))``: the bounds' diagonal
+    curvature ``zl / s_l + zu / s_u`` and the barrier gradient ``-mu / s_l + mu / s_u``
+    at the last iterate in stage blocks (None without bounds), for the gains of
+    :meth:`ocp.Problem.gains`.
     """
 
-    U: np.ndarray
+    u: np.ndarray
     costs: list
     history: list
     iterations: int
     converged: bool
     reason: str
-    sigma_z: np.ndarray
-    sigma_u: np.ndarray
-    grad_z: np.ndarray
-    grad_u: np.ndarray
+    barrier: Optional[tuple]
 
 
-def interior_point(problem, Z, U, max_iterations, offset=0):
-    """Primal-dual interior point from the states ``Z (N+1, n)`` and controls ``U (N, m)``.
+class InteriorPoint:
+    """The primal-dual interior point of the module docstring on one :class:`ocp.Problem`.
 
-    ``problem`` is an :class:`ocp._Problem`, with control bounds ``lo, hi (N, m)``
-    and state bounds ``z_lo, z_hi (N+1, n)`` (None where unbounded).  The start is
-    moved inside the bounds first.  ``offset``: the iterations numbered before this call (a
-    restart continues the history's numbering).  Returns an :class:`Outcome`.
+    ``run(z (n, N+1), u (m, N), max_iterations)`` iterates from a guess and
+    returns an :class:`Outcome`; ``verbose`` prints IPOPT's table (iteration,
+    cost, inf_pr, inf_du, lg(mu), alpha, alpha_du, reg).  ``tolerance``: the
+    relative cost change of the unbounded Newton stop (see the module docstring).
     """
-    N, n, m = problem.N, problem.n, problem.m
-    model = problem.model
-    stride = n + m
-    inf = np.inf
-    z_lo = np.full((N + 1, n), -inf) if problem.z_lo is None else problem.z_lo.copy()
-    z_hi = np.full((N + 1, n), inf) if problem.z_hi is None else problem.z_hi.copy()
-    z_lo[0], z_hi[0] = -inf, inf  # z_0 is given
-    # IPOPT's bound_relax_factor, for the states: the dynamics fix the parts of z_1 that u_0 does
-    # not move (with z0 on the ground, y_1 = 0 exactly), so a state bound can leave no interior
-    # at all; relaxed by 1e-8 (relative, at least absolute) it does, and the barrier's curvature
-    # stays finite.  The controls are free unknowns: their bounds stay exact.
-    for bound, sign in ((z_lo, -1.0), (z_hi, 1.0)):
-        finite = np.isfinite(bound)
-        bound[finite] += sign * BOUND_RELAX * np.maximum(1.0, np.abs(bound[finite]))
-    system = kkt.RiccatiKKT(N, n, m)
-    size = system.size
-    stacked, split = system.stack, system.split
-    lower = stacked(z_lo, -inf if problem.lo is None else problem.lo)
-    upper = stacked(z_hi, inf if problem.hi is None else problem.hi)
-    il, iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
-    lo_b, hi_b = lower[il], upper[iu]
-    bounded = il.size + iu.size > 0
 
-    x = stacked(Z, U)
-    x[:n] = problem.z0
-    if bounded:  # IPOPT's bound push: at least BOUND_PUSH inside, relative to the bound and the gap
-        gap = upper - lower
-        with np.errstate(invalid="ignore"):
-            push_l = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lower)), BOUND_PUSH * gap)
-            push_u = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(upper)), BOUND_PUSH * gap)
-        x[il] = np.maximum(x[il], lower[il] + push_l[il])
-        x[iu] = np.minimum(x[iu], upper[iu] - push_u[iu])
-    zl, zu = np.ones(il.size), np.ones(iu.size)
-    mu = MU_INIT if bounded else 0.0
-    mu_min = TOLERANCE_KKT / 10
+    def __init__(self, problem, tolerance=1e-10, verbose=False):
+        self.problem, self.tolerance, self.verbose = problem, tolerance, verbose
+        N, n, m = problem.N, problem.n, problem.m
+        self.N, self.n, self.m, self.stride = N, n, m, n + m
+        self.size = n + N * self.stride
+        self.system = kkt.RiccatiKKT(N, n, m)
+        lower, upper = self._stacked_bounds()
+        self.il, self.iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
+        self.lower, self.upper = lower, upper
+        self.lo_b, self.hi_b = lower[self.il], upper[self.iu]
+        self.bounded = self.il.size + self.iu.size > 0
+        self.mu_min = TOLERANCE_KKT / 10
 
-    # the cost's Hessian blocks of [z_n, u_n] (the terminal one in the last), and [A_n, B_n]
-    hess_cost = np.zeros((N + 1, stride, stride))
-    hess_cost[:, :n, :n] = 2 * problem.Q
-    hess_cost[:N, n:, n:] = 2 * problem.R
-    hess = hess_cost.copy()
-    jac = np.zeros((N, n, stride))
+    # -- layout --
+    def _stacked_bounds(self):
+        """The bounds of ``x``: state bounds relaxed by ``BOUND_RELAX`` (IPOPT's bound_relax_factor:
+        the dynamics fix the parts of ``z_1`` that ``u_0`` does not move, so a state bound can leave
+        no interior at all; relaxed by 1e-8, relative and at least absolute, it does, and the
+        barrier's curvature stays finite); ``z_0`` is given; the controls' bounds stay exact."""
+        b, N, n = self.problem.bounds, self.N, self.n
+        inf = np.inf
+        z_lo = np.full((N + 1, n), -inf) if b.z_min is None else b.z_min.T.copy()
+        z_hi = np.full((N + 1, n), inf) if b.z_max is None else b.z_max.T.copy()
+        z_lo[0], z_hi[0] = -inf, inf
+        for bound, sign in ((z_lo, -1.0), (z_hi, 1.0)):
+            finite = np.isfinite(bound)
+            bound[finite] += sign * BOUND_RELAX * np.maximum(1.0, np.abs(bound[finite]))
+        lower = self._stack(z_lo, -inf if b.u_min is None else b.u_min.T)
+        upper = self._stack(z_hi, inf if b.u_max is None else b.u_max.T)
+        return lower, upper
 
-    def gradient(Zt, Ut):
-        return stacked(*problem.gradients(Zt, Ut))
+    def _stack(self, z_part, u_part):
+        """The stacked vector of ``z_part (N+1, n)`` and ``u_part (N, m)`` (either may be a scalar)."""
+        X = np.zeros((self.N + 1, self.stride))
+        X[:, : self.n], X[:-1, self.n:] = z_part, u_part
+        return X.reshape(-1)[: self.size].copy()
 
-    def evaluate(x):
-        """J, the defects c (N, n) and theta = |c|_1 at x (non-finite, or a bound reached in
-        rounding after many fraction-to-boundary steps: None, a trial to reject)."""
-        if not ((x[il] > lo_b).all() and (x[iu] < hi_b).all()):
+    def _stages(self, x):
+        """A stacked vector in stage blocks ``(N+1, n+m)`` (a copy, zero padding)."""
+        W = np.zeros((self.N + 1, self.stride))
+        W.reshape(-1)[: self.size] = x
+        return W
+
+    def _trajectory(self, x):
+        """``(z (n, N+1), u (m, N))`` of a stacked vector (views of a copy)."""
+        W = self._stages(x)
+        return W[:, : self.n].T, W[:-1, self.n:].T
+
+    def _flat(self, W):
+        """Stage blocks as the stacked vector (a view)."""
+        return W.reshape(-1)[: self.size]
+
+    # -- values at a point --
+    def evaluate(self, x):
+        """``(J, c, theta)`` at x: the cost, the defects and ``theta = |c|_1``; None (a trial to
+        reject) if non-finite, or a bound reached in rounding after many fraction-to-boundary steps."""
+        if not ((x[self.il] > self.lo_b).all() and (x[self.iu] < self.hi_b).all()):
             return None
-        Zt, Ut = split(x)
+        z, u = self._trajectory(x)
         with np.errstate(all="ignore"):
-            c = model.step_batch(Zt[:-1].T, Ut.T).T - Zt[1:]
-            J = problem.total(Zt, Ut)
+            c = self.problem.defects(z, u)
+            J = self.problem.total(z, u)
         if not (np.isfinite(J) and np.isfinite(c).all()):
             return None
         return J, c, float(np.abs(c).sum())
 
-    def bound_curvature(zl, s_l, zu, s_u):
-        """The diagonal ``zl / s_l + zu / s_u`` (Sigma), capped at ``CURVATURE_MAX``: a slack
+    def slacks(self, x):
+        """``(s_l, s_u)``: the distances to the finite lower and upper bounds."""
+        return x[self.il] - self.lo_b, self.hi_b - x[self.iu]
+
+    def barrier_value(self, x, J, mu):
+        """``phi_mu = J - mu sum log s_l - mu sum log s_u``."""
+        return J - mu * (np.log(x[self.il] - self.lo_b).sum() + np.log(self.hi_b - x[self.iu]).sum())
+
+    def bound_curvature(self, zl, s_l, zu, s_u):
+        """The diagonal ``Sigma = zl / s_l + zu / s_u`` (stacked), capped at ``CURVATURE_MAX``: a slack
         shrunk to ~1e-300 by many fraction-to-boundary steps overflows the ratio."""
-        sigma = np.zeros(size)
+        sigma = np.zeros(self.size)
         with np.errstate(over="ignore", divide="ignore"):
-            sigma[il] += np.minimum(zl / s_l, CURVATURE_MAX)
-            sigma[iu] += np.minimum(zu / s_u, CURVATURE_MAX)
+            sigma[self.il] += np.minimum(zl / s_l, CURVATURE_MAX)
+            sigma[self.iu] += np.minimum(zu / s_u, CURVATURE_MAX)
         return sigma
 
-    def barrier(x, J):
-        return J - mu * (np.log(x[il] - lo_b).sum() + np.log(hi_b - x[iu]).sum())
+    def linearize(self, point):
+        """The Newton subproblem at ``point`` (the Hessian of the Lagrangian with its multipliers)."""
+        z, u = self._trajectory(point.x)
+        point.qp = self.problem.stage_qp(z, u, point.lam)
+        point.grad = self._flat(point.qp.g).copy()
 
-    def restore(x, c, theta, zl, zu):
-        """Gauss-Newton steps on the defects from x, inside the bounds: ``(x, (J, c, theta))`` of a
-        point with at most 0.9 of the violation that the filter accepts, or None."""
-        zero = np.zeros((N + 1, stride, stride))
-        start = theta
-        for _ in range(MAX_RESTORATION):
-            Zt, Ut = split(x)
-            A, B = problem.linearize(Zt, Ut)
-            jac[:, :, :n], jac[:, :, n:] = A, B
-            s_l, s_u = x[il] - lo_b, hi_b - x[iu]
-            # proximity to x, and the bounds' curvature keeps the step inside
-            weight = 1.0 + bound_curvature(zl, s_l, zu, s_u)
-            system.set_problem(zero, jac, weight)
-            system.factorize(0.0)
-            dx, _ = system.step(np.zeros(size), c)
-            alpha = min(_largest_step(s_l, dx[il], 0.99), _largest_step(s_u, -dx[iu], 0.99))
-            while alpha > 1e-4:
-                point = evaluate(x + alpha * dx)
-                if point is not None and point[2] <= (1 - 1e-4 * alpha) * theta:
-                    break
-                alpha *= 0.5
-            else:
-                return None
-            x, (J, c, theta) = x + alpha * dx, point
-            phi = barrier(x, J) + float(np.sum(lam * c))
-            if theta <= 0.9 * start and _acceptable(theta, phi, filter_entries, 0.0):
-                return x, (J, c, theta)
-        return None
+    # -- the phases --
+    def start(self, z, u):
+        """The first iterate: ``(z, u)`` with ``z_0`` given, moved at least ``BOUND_PUSH`` inside the
+        bounds (relative to the bound and the gap, IPOPT's bound push), unit bound multipliers."""
+        x = self._stack(z.T, u.T)
+        x[: self.n] = self.problem.z0
+        if self.bounded:
+            lower, upper = self.lower, self.upper
+            gap = upper - lower
+            with np.errstate(invalid="ignore"):
+                push_l = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lower)), BOUND_PUSH * gap)
+                push_u = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(upper)), BOUND_PUSH * gap)
+            x[self.il] = np.maximum(x[self.il], lower[self.il] + push_l[self.il])
+            x[self.iu] = np.minimum(x[self.iu], upper[self.iu] - push_u[self.iu])
+        evaluated = self.evaluate(x)
+        if evaluated is None:
+            raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
+        return Iterate(x, np.zeros((self.N, self.n)), np.ones(self.il.size), np.ones(self.iu.size), *evaluated)
 
-    evaluated = evaluate(x)
-    if evaluated is None:
-        raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
-    J, c, theta = evaluated
-    lam = np.zeros((N, n))
-    reg = _Regularization(factor=10.0, floor=1e-4, compounding=False)
-    theta_max, theta_min = 1e4 * max(1.0, theta), 1e-4 * max(1.0, theta)
-    filter_entries = []  # (theta, phi) pairs a trial point must improve on
-    costs, history = [J], []
-    reason, converged = "maximum iterations reached", False
-    problem.row(f"{'iter':>4} {'cost':>14} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8} "
-                f"{'alpha_du':>8} {'reg':>8}")
-    iteration = offset
-    moved = True
-    sigma = np.zeros(size)
-    while True:
-        Zt, Ut = split(x)
-        if moved:
-            A, B = problem.linearize(Zt, Ut)
-            jac[:, :, :n], jac[:, :, n:] = A, B
-            grad = gradient(Zt, Ut)
-        s_l, s_u = x[il] - lo_b, hi_b - x[iu]
-        # optimality error of the barrier problem (IPOPT's E_mu, scaled by the multipliers' size)
-        dual = grad + system.transposed_product(jac, lam)
-        dual[il] -= zl
-        dual[iu] += zu
-        dual[:n] = 0.0
+    def optimality_error(self, point):
+        """``(stationarity, infeasibility, complementarity)`` at ``point``: IPOPT's scaled optimality
+        error of the barrier problem, ``complementarity(target)`` a function of the barrier target."""
+        s_l, s_u = self.slacks(point.x)
+        lam, zl, zu = point.lam, point.zl, point.zu
+        dual = point.grad + self._flat(self.system.transposed_product(point.qp.AB, lam))
+        dual[self.il] -= zl
+        dual[self.iu] += zu
+        dual[: self.n] = 0.0
         count = lam.size + zl.size + zu.size
         s_d = max(100.0, (np.abs(lam).sum() + zl.sum() + zu.sum()) / count) / 100.0
         s_c = max(100.0, (zl.sum() + zu.sum()) / max(zl.size + zu.size, 1)) / 100.0
-        stationarity = np.abs(dual).max() / s_d
-        infeasibility = np.abs(c).max()
 
         def complementarity(target):
-            if not bounded:
+            if not self.bounded:
                 return 0.0
             return max(np.abs(s_l * zl - target).max(initial=0.0), np.abs(s_u * zu - target).max(initial=0.0)) / s_c
 
-        if bounded:
-            while mu > mu_min and max(stationarity, infeasibility, complementarity(mu)) <= KAPPA_EPS * mu:
-                mu = max(mu_min, min(KAPPA_MU * mu, mu**THETA_MU))
-                filter_entries = []  # a new barrier problem
-        if (max(stationarity, complementarity(0.0)) <= TOLERANCE_KKT and infeasibility <= _FEASIBLE
-                and (not bounded or mu <= mu_min)):
-            reason, converged = "converged", True
-            break
-        if iteration >= offset + max_iterations:
-            break
-        iteration += 1
+        return np.abs(dual).max() / s_d, np.abs(point.c).max(), complementarity
 
-        if moved:
-            Fzz, Fuz, Fuu = model.second_order(Zt[:-1].T, Ut.T, lam)
-            hess[:N] = hess_cost[:N]
-            hess[:N, :n, :n] += Fzz
-            hess[:N, n:, :n] += Fuz
-            hess[:N, :n, n:] += np.swapaxes(Fuz, 1, 2)
-            hess[:N, n:, n:] += Fuu
-        if bounded or moved:
-            sigma = bound_curvature(zl, s_l, zu, s_u)
-            system.set_problem(hess, jac, sigma if bounded else None)
-        moved = False
+    def update_barrier(self, stationarity, infeasibility, complementarity):
+        """Monotone barrier update: shrink ``mu`` while the barrier problem is solved to ``KAPPA_EPS mu``
+        (each new barrier problem starts with an empty filter)."""
+        while self.mu > self.mu_min and max(stationarity, infeasibility, complementarity(self.mu)) <= KAPPA_EPS * self.mu:
+            self.mu = max(self.mu_min, min(KAPPA_MU * self.mu, self.mu**THETA_MU))
+            self.filter = []
+
+    def direction(self, point, refactorize):
+        """The primal-dual Newton direction at ``point`` (None if no regularization below 1e10 makes
+        the KKT matrix definite on the constraints' null space).  ``refactorize``: the matrix changed
+        (a new point, or new bound curvature)."""
+        s_l, s_u = self.slacks(point.x)
+        if refactorize:
+            sigma = self.bound_curvature(point.zl, s_l, point.zu, s_u)
+            self.system.set_problem(point.qp.H, point.qp.AB, self._stages(sigma) if self.bounded else None)
         while True:
             try:
-                system.factorize(reg.mu)
+                self.system.factorize(self.reg.value)
                 break
             except np.linalg.LinAlgError:
-                if not reg.increase():
-                    break
-        if reg.mu > _MU_MAX:
-            reason = _regularization_failure(infeasibility)
-            break
-        g_bar = grad.copy()
+                if not self.reg.increase():
+                    return None
+        mu, il, iu = self.mu, self.il, self.iu
+        g_bar = point.grad.copy()
         g_bar[il] -= mu / s_l
         g_bar[iu] += mu / s_u
-        dx, lam_new = system.step(g_bar, c)
-        dlam = lam_new - lam
-        dzl = mu / s_l - zl - zl / s_l * dx[il]
-        dzu = mu / s_u - zu + zu / s_u * dx[iu]
-        tau = max(0.99, 1.0 - mu)
-        alpha_max = min(_largest_step(s_l, dx[il], tau), _largest_step(s_u, -dx[iu], tau))
-        alpha_du = min(_largest_step(zl, dzl, tau), _largest_step(zu, dzu, tau))
-
-        phi = barrier(x, J)
+        W, lam_new = self.system.step(self._stages(g_bar), point.c)
+        dx = self._flat(W)
+        dlam = lam_new - point.lam
+        dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
+        alpha_max = min(_largest_step(s_l, dx[il], self.tau), _largest_step(s_u, -dx[iu], self.tau))
+        phi = self.barrier_value(point.x, point.J, mu)
         # directional derivative of phi (elementwise: a BLAS dot of this length may start threads,
         # which on a busy machine wait for a core longer than the whole iteration takes)
         slope = float(np.sum(g_bar * dx))
         # the filter's objective measure: the barrier Lagrangian phi + lam'c (see the module docstring)
-        phi += float(np.sum(lam * c))
-        slope += float(np.sum((dlam - lam) * c))
-        noise = 1e-12 * max(1.0, abs(phi))  # near the solution phi is flat to rounding
+        phi += float(np.sum(point.lam * point.c))
+        slope += float(np.sum((dlam - point.lam) * point.c))
+        return Direction(dx, dlam, dzl, dzu, alpha_max, alpha_du, g_bar, phi, slope)
 
-        def judge(trial, alpha):
-            """``(accepted, f_type, (J, c, theta, phi))`` of a trial point reached with step ``alpha``."""
-            evaluated = evaluate(trial)
-            if evaluated is None:
-                return False, False, None
-            phi_t = barrier(trial, evaluated[0])
-            phi_t += float(np.sum((lam + alpha * dlam) * evaluated[1]))
-            theta_t = evaluated[2]
-            if not (np.isfinite(phi_t) and theta_t <= theta_max and _acceptable(theta_t, phi_t, filter_entries, noise)):
-                return False, False, evaluated + (phi_t,)
-            switching = _switching(alpha, slope, theta)
-            armijo = phi_t <= phi + ETA_PHI * alpha * slope + noise
-            if theta <= theta_min and switching:
-                return armijo, True, evaluated + (phi_t,)
-            accepted = theta_t <= (1 - GAMMA_THETA) * theta or phi_t <= phi - GAMMA_PHI * theta + noise
-            return accepted, switching and armijo, evaluated + (phi_t,)
+    def _bound_steps(self, point, s_l, s_u, dx):
+        """The bound multipliers' steps ``dzl``, ``dzu`` for the primal step ``dx`` and their largest
+        fraction-to-boundary step."""
+        mu, zl, zu = self.mu, point.zl, point.zu
+        dzl = mu / s_l - zl - zl / s_l * dx[self.il]
+        dzu = mu / s_u - zu + zu / s_u * dx[self.iu]
+        return dzl, dzu, min(_largest_step(zl, dzl, self.tau), _largest_step(zu, dzu, self.tau))
 
-        alpha = alpha_max
-        accepted, f_type, point = judge(x + alpha * dx, alpha)
-        if not accepted and point is not None and point[2] >= theta:
-            # second-order correction (IPOPT): the same matrix, the defect of the trial point
-            # added to the linearization, so that the step bends with the dynamics
-            c_soc, theta_soc = alpha * c + point[1], theta
-            for _ in range(MAX_SOC):
-                dx_soc, lam_soc = system.step(g_bar, c_soc)
-                a_soc = min(_largest_step(s_l, dx_soc[il], tau), _largest_step(s_u, -dx_soc[iu], tau))
-                ok, f_soc, p_soc = judge(x + a_soc * dx_soc, alpha)
-                if ok:
-                    accepted, f_type, point, alpha, dx, dlam = True, f_soc, p_soc, a_soc, dx_soc, lam_soc - lam
-                    dzl = mu / s_l - zl - zl / s_l * dx[il]
-                    dzu = mu / s_u - zu + zu / s_u * dx[iu]
-                    alpha_du = min(_largest_step(zl, dzl, tau), _largest_step(zu, dzu, tau))
-                    break
-                if p_soc is None or p_soc[2] > KAPPA_SOC * theta_soc:
-                    break
-                c_soc, theta_soc = a_soc * c_soc + p_soc[1], p_soc[2]
-        while not accepted and alpha >= 2 * ALPHA_MIN * alpha_max:
+    def judge(self, point, d, x_trial, alpha, dlam):
+        """``(accepted, f_type, trial)`` of the trial point ``x_trial`` reached with step ``alpha``
+        (IPOPT's filter rules: sufficient decrease against the point and the filter, or, if nearly
+        feasible and the switching condition holds, Armijo's condition on ``phi``); ``f_type``: an
+        Armijo (objective) step, which does not enter the filter."""
+        evaluated = self.evaluate(x_trial)
+        if evaluated is None:
+            return False, False, None
+        J, c, theta_t = evaluated
+        phi_t = self.barrier_value(x_trial, J, self.mu)
+        phi_t += float(np.sum((point.lam + alpha * dlam) * c))
+        trial = Trial(x_trial, J, c, theta_t, phi_t)
+        noise = 1e-12 * max(1.0, abs(d.phi))  # near the solution phi is flat to rounding
+        if not (np.isfinite(phi_t) and theta_t <= self.theta_max and _acceptable(theta_t, phi_t, self.filter, noise)):
+            return False, False, trial
+        switching = _switching(alpha, d.slope, point.theta)
+        armijo = phi_t <= d.phi + ETA_PHI * alpha * d.slope + noise
+        if point.theta <= self.theta_min and switching:
+            return armijo, True, trial
+        accepted = theta_t <= (1 - GAMMA_THETA) * point.theta or phi_t <= d.phi - GAMMA_PHI * point.theta + noise
+        return accepted, switching and armijo, trial
+
+    def line_search(self, point, d):
+        """The filter line search along ``d``: ``(direction, alpha, trial, f_type)`` of the accepted
+        trial (the direction may be a second-order correction), or None if every trial is rejected."""
+        alpha = d.alpha_max
+        accepted, f_type, trial = self.judge(point, d, point.x + alpha * d.dx, alpha, d.dlam)
+        if not accepted and trial is not None and trial.theta >= point.theta:
+            corrected = self.second_order_correction(point, d, alpha, trial)
+            if corrected is not None:
+                return corrected
+        while not accepted and alpha >= 2 * ALPHA_MIN * d.alpha_max:
             alpha *= 0.5
-            accepted, f_type, point = judge(x + alpha * dx, alpha)
-        if not accepted:
-            history.append(IterationRecord(iteration, J, 0.0, -slope, 0.0, reg.mu, infeasibility,
-                                           stationarity, mu))
-            problem.row(f"{iteration:>4} {J:14.6f} {infeasibility:9.2e} {stationarity:9.2e} {_lg(mu):>6} "
-                        f"{'rejected':>8} {'-':>8} {reg.mu:8.1e}")
-            if reg.mu >= RESTORE_AT and infeasibility > _FEASIBLE:
-                # feasibility restoration (IPOPT's remedy for a blocked filter): the current
-                # point enters the filter and Gauss-Newton steps on the defects alone move
-                # to a point the filter accepts
-                filter_entries.append(((1 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
-                restored = restore(x, c, theta, zl, zu)
-                if restored is None:
-                    reason = ("infeasible: the constraint violation cannot be reduced further (the bounds may be "
-                              "inconsistent with the dynamics)")
+            accepted, f_type, trial = self.judge(point, d, point.x + alpha * d.dx, alpha, d.dlam)
+        return (d, alpha, trial, f_type) if accepted else None
+
+    def second_order_correction(self, point, d, alpha, trial):
+        """IPOPT's second-order correction of a rejected first trial that raised the violation: the
+        same matrix, the trial's defects added to the linearization, so that the step bends with the
+        dynamics (up to ``MAX_SOC`` times while the violation falls by ``KAPPA_SOC``).  Returns the
+        line search's answer for an accepted correction, else None."""
+        s_l, s_u = self.slacks(point.x)
+        c_soc, theta_soc = alpha * point.c + trial.c, point.theta
+        for _ in range(MAX_SOC):
+            W, lam_soc = self.system.step(self._stages(d.g_bar), c_soc)
+            dx = self._flat(W)
+            a_soc = min(_largest_step(s_l, dx[self.il], self.tau), _largest_step(s_u, -dx[self.iu], self.tau))
+            ok, f_soc, p_soc = self.judge(point, d, point.x + a_soc * dx, alpha, d.dlam)
+            if ok:
+                dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
+                corrected = d._replace(dx=dx, dlam=lam_soc - point.lam, dzl=dzl, dzu=dzu, alpha_du=alpha_du)
+                return corrected, a_soc, p_soc, f_soc
+            if p_soc is None or p_soc.theta > KAPPA_SOC * theta_soc:
+                return None
+            c_soc, theta_soc = a_soc * c_soc + p_soc.c, p_soc.theta
+        return None
+
+    def restore(self, point):
+        """Feasibility restoration (IPOPT's remedy for a blocked filter): Gauss-Newton steps on the
+        defects from ``point``, inside the bounds, to a point with at most 0.9 of the violation that
+        the filter accepts.  Returns ``(x, J, c, theta)`` or None."""
+        zero = np.zeros((self.N + 1, self.stride, self.stride))
+        x, c, theta, start = point.x, point.c, point.theta, point.theta
+        for _ in range(MAX_RESTORATION):
+            z, u = self._trajectory(x)
+            AB = self.problem.stage_qp(z, u).AB
+            s_l, s_u = self.slacks(x)
+            # proximity to x, and the bounds' curvature keeps the step inside
+            weight = 1.0 + self.bound_curvature(point.zl, s_l, point.zu, s_u)
+            self.system.set_problem(zero, AB, self._stages(weight))
+            self.system.factorize(0.0)
+            W, _ = self.system.step(np.zeros((self.N + 1, self.stride)), c)
+            dx = self._flat(W)
+            alpha = min(_largest_step(s_l, dx[self.il], 0.99), _largest_step(s_u, -dx[self.iu], 0.99))
+            while alpha > 1e-4:
+                evaluated = self.evaluate(x + alpha * dx)
+                if evaluated is not None and evaluated[2] <= (1 - 1e-4 * alpha) * theta:
                     break
-                x, (J, c, theta) = restored
-                problem.row(f"{'':>4} {J:14.6f} {np.abs(c).max():9.2e} {'restored':>9}")
-                reg.mu, moved = 0.0, True
-                continue
-            if not reg.increase():
+                alpha *= 0.5
+            else:
+                return None
+            x, (J, c, theta) = x + alpha * dx, evaluated
+            phi = self.barrier_value(x, J, self.mu) + float(np.sum(point.lam * c))
+            if theta <= 0.9 * start and _acceptable(theta, phi, self.filter, 0.0):
+                return x, J, c, theta
+        return None
+
+    def accept(self, point, d, alpha, trial):
+        """The next iterate: the primal and ``lam`` by ``alpha``, the bound multipliers by ``alpha_du``."""
+        return Iterate(point.x + alpha * d.dx, point.lam + alpha * d.dlam, point.zl + d.alpha_du * d.dzl,
+                       point.zu + d.alpha_du * d.dzu, trial.J, trial.c, trial.theta)
+
+    # -- the loop --
+    def run(self, z, u, max_iterations, offset=0):
+        """Iterate from the states ``z (n, N+1)`` and controls ``u (m, N)`` (moved inside the bounds
+        first) for at most ``max_iterations``; ``offset``: the iterations numbered before this call
+        (a restart continues the history's numbering).  Returns an :class:`Outcome`."""
+        point = self.start(z, u)
+        self.mu = MU_INIT if self.bounded else 0.0
+        self.reg = Regularization(factor=10.0, floor=1e-4, compounding=False)
+        self.theta_max, self.theta_min = 1e4 * max(1.0, point.theta), 1e-4 * max(1.0, point.theta)
+        self.filter = []  # (theta, phi) pairs a trial point must improve on
+        costs, history = [point.J], []
+        reason, converged = "maximum iterations reached", False
+        self._row(f"{'iter':>4} {'cost':>14} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8} "
+                  f"{'alpha_du':>8} {'reg':>8}")
+        iteration = offset
+        moved = True
+        while True:
+            if moved:
+                self.linearize(point)
+            stationarity, infeasibility, complementarity = self.optimality_error(point)
+            if self.bounded:
+                self.update_barrier(stationarity, infeasibility, complementarity)
+            if (max(stationarity, complementarity(0.0)) <= TOLERANCE_KKT and infeasibility <= FEASIBLE
+                    and (not self.bounded or self.mu <= self.mu_min)):
+                reason, converged = "converged", True
+                break
+            if iteration >= offset + max_iterations:
+                break
+            iteration += 1
+            self.tau = max(0.99, 1.0 - self.mu)
+            d = self.direction(point, self.bounded or moved)
+            moved = False
+            if d is None:
                 reason = _regularization_failure(infeasibility)
                 break
-            continue
-        if not f_type:
-            filter_entries.append(((1 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
-        newton = alpha == 1.0 and reg.mu == 0.0 and not bounded
-        x, lam = x + alpha * dx, lam + alpha * dlam
-        zl, zu = zl + alpha_du * dzl, zu + alpha_du * dzu
-        J_old, (J, c, theta, phi_t) = J, point
-        moved = True
-        costs.append(J)
-        history.append(IterationRecord(iteration, J, (phi - phi_t), -alpha * slope, alpha,
-                                       reg.mu, np.abs(c).max(), stationarity, mu))
-        problem.row(f"{iteration:>4} {J:14.6f} {np.abs(c).max():9.2e} {stationarity:9.2e} {_lg(mu):>6} "
-                    f"{alpha:8.4f} {alpha_du:8.4f} {reg.mu:8.1e}")
-        reg.decrease()
-        # A full, unregularized Newton step converges quadratically: after a relative change
-        # delta the next one is of order delta^2, so delta below sqrt(tolerance) is enough.
-        if newton and np.abs(c).max() < _FEASIBLE and (abs(J_old - J) / max(J, 1.0)) ** 2 < problem.tolerance:
-            reason, converged = "converged", True
-            break
+            found = self.line_search(point, d)
+            if found is None:
+                history.append(IterationRecord(iteration, point.J, 0.0, -d.slope, 0.0, self.reg.value, infeasibility,
+                                               stationarity, self.mu))
+                self._row(f"{iteration:>4} {point.J:14.6f} {infeasibility:9.2e} {stationarity:9.2e} {_lg(self.mu):>6} "
+                          f"{'rejected':>8} {'-':>8} {self.reg.value:8.1e}")
+                if self.reg.value >= RESTORE_AT and infeasibility > FEASIBLE:
+                    # the current point enters the filter, then restoration moves to one it accepts
+                    self.filter.append(((1 - GAMMA_THETA) * point.theta, d.phi - GAMMA_PHI * point.theta))
+                    restored = self.restore(point)
+                    if restored is None:
+                        reason = ("infeasible: the constraint violation cannot be reduced further (the bounds may be "
+                                  "inconsistent with the dynamics)")
+                        break
+                    x, J, c, theta = restored
+                    point = Iterate(x, point.lam, point.zl, point.zu, J, c, theta)
+                    self._row(f"{'':>4} {J:14.6f} {np.abs(c).max():9.2e} {'restored':>9}")
+                    self.reg.value, moved = 0.0, True
+                    continue
+                if not self.reg.increase():
+                    reason = _regularization_failure(infeasibility)
+                    break
+                continue
+            d, alpha, trial, f_type = found
+            if not f_type:
+                self.filter.append(((1 - GAMMA_THETA) * point.theta, d.phi - GAMMA_PHI * point.theta))
+            newton = alpha == 1.0 and self.reg.value == 0.0 and not self.bounded
+            J_old = point.J
+            point = self.accept(point, d, alpha, trial)
+            moved = True
+            costs.append(point.J)
+            defect = np.abs(point.c).max()
+            history.append(IterationRecord(iteration, point.J, (d.phi - trial.phi), -alpha * d.slope, alpha,
+                                           self.reg.value, defect, stationarity, self.mu))
+            self._row(f"{iteration:>4} {point.J:14.6f} {defect:9.2e} {stationarity:9.2e} {_lg(self.mu):>6} "
+                      f"{alpha:8.4f} {d.alpha_du:8.4f} {self.reg.value:8.1e}")
+            self.reg.decrease()
+            # A full, unregularized Newton step converges quadratically: after a relative change
+            # delta the next one is of order delta^2, so delta below sqrt(tolerance) is enough.
+            if newton and defect < FEASIBLE and (abs(J_old - point.J) / max(point.J, 1.0)) ** 2 < self.tolerance:
+                reason, converged = "converged", True
+                break
+        _, u = self._trajectory(point.x)
+        barrier = None
+        if self.bounded:  # the bounds' curvature and barrier gradient at the last iterate, for the gains
+            s_l, s_u = self.slacks(point.x)
+            g = np.zeros(self.size)
+            g[self.il] -= self.mu / s_l
+            g[self.iu] += self.mu / s_u
+            barrier = (self._stages(self.bound_curvature(point.zl, s_l, point.zu, s_u)), self._stages(g))
+        return Outcome(u.copy(), costs, history, iteration - offset, converged, reason, barrier)
 
-    _, U = split(x)
-    sigma, g = np.zeros(size), np.zeros(size)
-    if bounded:  # the bounds' curvature and barrier gradient at the last iterate, for the gains
-        s_l, s_u = x[il] - lo_b, hi_b - x[iu]
-        sigma = bound_curvature(zl, s_l, zu, s_u)
-        g[il] -= mu / s_l
-        g[iu] += mu / s_u
-    sig_z, sig_u = split(sigma)
-    g_z, g_u = split(g)
-    return Outcome(U.copy(), costs, history, iteration - offset, converged, reason, sig_z.copy(), sig_u.copy(),
-                   g_z.copy(), g_u.copy())
+    def _row(self, text):
+        if self.verbose:
+            print(text)
+
+
+def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, verbose=False):
+    """The interior point on ``problem`` (an :class:`ocp.Problem`) from ``u_init (m, N)``: an
+    :class:`ocp.ILQRResult` with ``method="sqp"``.
+
+    ``z_init (n, N+1)``: the state guess (default :func:`ocp.state_guess`, through the cost's
+    waypoints).  The returned ``u`` lies inside its bounds and ``z`` is its rollout; the gains
+    come from :meth:`ocp.Problem.gains` with the bounds' barrier at the last iterate.  With state
+    bounds, a failed first attempt is restarted once from the solution with the control bounds
+    alone (which the interior point's bound push lifts inside the state bounds; the attempts share
+    ``max_iterations``, the reason and ``history`` show both).  The model must declare
+    ``second_order``.
+    """
+    if problem.model.second_order is None:
+        raise ValueError("method 'sqp' needs a model with second_order (the dynamics' curvature)")
+    started = time.perf_counter()
+    if z_init is None:
+        z_init = ocp.state_guess(problem.cost, problem.z0, problem.N, model=problem.model)
+    out = InteriorPoint(problem, tolerance, verbose).run(z_init, u_init, max_iterations)
+    if not out.converged and problem.bounds.on_states and out.iterations < max_iterations:
+        out = _restart(problem, u_init, out, max_iterations, tolerance, verbose)
+    z, u = problem.rollout(out.u)
+    if z is None:
+        raise ValueError("the rollout of the solution overflows")
+    J = problem.total(z, u)
+    elapsed = time.perf_counter() - started
+    if verbose:
+        print(f"stopped after {out.iterations} iterations ({elapsed:.3f} s): {out.reason}; J = {J:.6f}")
+
+    def gains():
+        found = problem.gains(z, u, out.barrier)
+        if found is None:
+            return np.zeros((problem.N, problem.m, problem.n)), np.zeros((problem.N, problem.m))
+        return found.K, found.k
+
+    return ocp.ILQRResult(z, u, gains, J, out.costs, out.iterations, out.converged, out.reason, problem.bounds,
+                          elapsed, out.history, "sqp")
+
+
+def _restart(problem, u_init, failed, max_iterations, tolerance, verbose):
+    """The interior point once more, after a failed first attempt with state bounds: from the
+    solution with the control bounds alone (itself from ``u_init`` and the state guess), which the
+    interior point's bound push lifts inside the state bounds.  The attempts share the iteration
+    budget; the history and the reason keep both."""
+    controls_only = ocp.Problem(problem.model, problem.cost, problem.z0, problem.bounds._replace(z_min=None, z_max=None),
+                                horizon_length=problem.N)
+    if verbose:
+        print(f"restart: {failed.reason}; from the solution with the control bounds alone")
+    used = failed.iterations
+    first = InteriorPoint(controls_only, tolerance, verbose).run(
+        ocp.state_guess(problem.cost, problem.z0, problem.N, model=problem.model), u_init, max_iterations - used,
+        offset=used)
+    used += first.iterations
+    z, _ = problem.rollout(first.u)
+    if z is None:
+        return failed
+    last = InteriorPoint(problem, tolerance, verbose).run(z, first.u, max_iterations - used, offset=used)
+    history = failed.history + first.history + last.history
+    if last.reason == failed.reason:
+        reason = f"{last.reason} (also after a restart from the control-bounded solution)"
+    else:
+        reason = f"{last.reason} (restarted from the control-bounded solution after: {failed.reason})"
+    return last._replace(costs=failed.costs + first.costs + last.costs, history=history,
+                         iterations=used + last.iterations, reason=reason)
 
 
 def _regularization_failure(infeasibility):
     """The reason of a stop at the regularization ceiling: "infeasible: ..." if the iterate still is."""
-    if infeasibility > _FEASIBLE:
+    if infeasibility > FEASIBLE:
         return (f"infeasible: regularization above 1e10 with the constraint violation at {infeasibility:.1e} "
                 "(the bounds may be inconsistent with the dynamics)")
     return "regularization above 1e10"
@@ -430,6 +624,9 @@ def _largest_step(s, ds, tau):
     if not shrinking.any():
         return 1.0
     return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
+
+
+largest_step = _largest_step  # public name for the real-time controller's fraction-to-boundary rule
 
 
 def _acceptable(theta, phi, entries, noise):

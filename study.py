@@ -90,13 +90,13 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
 
 
 def call_time_statistics(seconds):
-    """``{"p50", "p99", "max"}`` of controller call times (any shape, in the unit given; numpy's
-    default linear interpolation).  Raises ``ValueError`` if there are none."""
+    """``{"p50", "p99", "max"}`` in **ms** of controller call times given in seconds (any shape;
+    numpy's default linear interpolation).  Raises ``ValueError`` if there are none."""
     times = np.asarray(seconds, dtype=float).ravel()
     if times.size == 0:
         raise ValueError("call_times is empty: the controller was never called")
     p50, p99 = np.percentile(times, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(times.max())}
+    return {"p50": 1e3 * float(p50), "p99": 1e3 * float(p99), "max": 1e3 * float(times.max())}
 
 
 def _statistics(values):
@@ -114,7 +114,9 @@ class RobustnessResult:
     ``errors[name]``: dict of ``position`` (m), ``angle`` (rad) and, where
     checked, ``velocity`` (largest of the three, m/s or rad/s) errors;
     ``step_times``: seconds per control step, every call of every run
-    (``(seeds, N)``);  ``u_min``/``u_max``: the smallest and largest thrust
+    (``(seeds, N)``), wall clock;  ``cpu_times``: the same calls' thread CPU
+    time (``time.thread_time``; the wall time minus what the machine took
+    away);  ``thrust_min``/``thrust_max``: the smallest and largest thrust
     of each run (N);  ``replans``: re-plans per run (None for a controller
     without ``replan_steps``);  ``trajectories``: ``(t, z, u)`` of every run
     if the study kept them, else None;  ``lowest_altitude``: the smallest
@@ -127,11 +129,12 @@ class RobustnessResult:
     passed: dict
     errors: dict
     step_times: np.ndarray
-    u_min: np.ndarray
-    u_max: np.ndarray
+    thrust_min: np.ndarray
+    thrust_max: np.ndarray
     replans: Optional[np.ndarray] = None
     trajectories: Optional[list] = field(default=None, repr=False)
     lowest_altitude: Optional[np.ndarray] = None
+    cpu_times: Optional[np.ndarray] = None
 
     @property
     def success_rate(self):
@@ -141,7 +144,7 @@ class RobustnessResult:
         """Per seed: ``(success, thrust_inside, above_floor)`` of a constrained controller, whose
         run succeeds when the checks pass, every thrust lies in ``u_min..u_max`` and the lowest
         altitude is at least ``floor`` (m)."""
-        inside = (self.u_min >= u_min) & (self.u_max <= u_max)
+        inside = (self.thrust_min >= u_min) & (self.thrust_max <= u_max)
         above = self.lowest_altitude >= floor
         return self.success & inside & above, inside, above
 
@@ -160,11 +163,6 @@ class RobustnessResult:
         """Seconds of the slowest single controller call."""
         return float(self.step_times.max())
 
-    @property
-    def call_time_statistics(self):
-        """Seconds per controller call over all calls of all runs (:func:`call_time_statistics`)."""
-        return call_time_statistics(self.step_times)
-
     def summary(self):
         """JSON-ready dict of the rates, error statistics, lowest altitudes (m) and timings (ms)."""
         out = {
@@ -175,9 +173,12 @@ class RobustnessResult:
             "errors": self.error_statistics,
             "mean_ms_per_step": 1e3 * self.mean_step_time,
             "worst_ms_per_call": 1e3 * self.worst_step_time,
-            "thrust_range_N": [float(self.u_min.min()), float(self.u_max.max())],
-            "ms_per_call": {key: 1e3 * value for key, value in self.call_time_statistics.items()},
+            "thrust_range_N": [float(self.thrust_min.min()), float(self.thrust_max.max())],
+            "ms_per_call": call_time_statistics(self.step_times),
+            "calls_over_10ms": int(np.sum(self.step_times >= 0.01)),
         }
+        if self.cpu_times is not None:
+            out["cpu_ms_per_call"] = call_time_statistics(self.cpu_times)
         if self.lowest_altitude is not None:
             out["lowest_altitude_m"] = {"min": float(self.lowest_altitude.min()),
                                         "median": float(np.median(self.lowest_altitude))}
@@ -190,8 +191,9 @@ class _Run(NamedTuple):
     """What one run of the study reports back (from a worker process, possibly)."""
 
     times: np.ndarray
-    u_min: float
-    u_max: float
+    cpu_times: np.ndarray
+    thrust_min: float
+    thrust_max: float
     lowest_altitude: float
     replans: Optional[int]
     errors: dict
@@ -204,11 +206,12 @@ def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajecto
     controller = make_controller()
     if not callable(controller):
         raise ValueError("make_controller() must return a callable controller(z, i)")
-    run_times = []
+    run_times, cpu_times = [], []
 
     def timed(z, i):
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.thread_time()
         u = controller(z, i)
+        cpu_times.append(time.thread_time() - cpu)
         run_times.append(time.perf_counter() - started)
         return u
 
@@ -217,7 +220,7 @@ def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajecto
     errors, passed = {}, {}
     for c in checks:
         errors[c.name], passed[c.name] = c.evaluate(z)
-    return _Run(np.array(run_times), float(u.min()), float(u.max()), float(z[2].min()),
+    return _Run(np.array(run_times), np.array(cpu_times), float(u.min()), float(u.max()), float(z[2].min()),
                 None if steps is None else len(steps), errors, passed, (t, z, u) if keep_trajectory else None)
 
 
@@ -331,10 +334,11 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
               for c in checks}
     replans = [run.replans for run in runs]
     return RobustnessResult(seeds, checks, success, passed, errors, np.array([run.times for run in runs]),
-                            np.array([run.u_min for run in runs]), np.array([run.u_max for run in runs]),
+                            np.array([run.thrust_min for run in runs]), np.array([run.thrust_max for run in runs]),
                             None if None in replans else np.array(replans),
                             [run.trajectory for run in runs] if keep_trajectories else None,
-                            np.array([run.lowest_altitude for run in runs]))
+                            np.array([run.lowest_altitude for run in runs]),
+                            np.array([run.cpu_times for run in runs]))
 
 
 # ---------------------------------------------------------------------------
@@ -380,8 +384,6 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
     ValueError
         A report without controllers, or a ``realtime`` name it does not have.
     """
-    from matplotlib.figure import Figure
-
     controllers = report.get("controllers") or {}
     if not controllers:
         raise ValueError("report has no controllers")
@@ -390,7 +392,7 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
     unknown = [n for n in realtime if n not in controllers]
     if unknown:
         raise ValueError(f"realtime names {unknown} are not controllers of the report ({names})")
-    fig = Figure(figsize=(14, 4.8), layout="constrained") if fig is None else fig
+    fig = quadrotor.new_figure((14, 4.8)) if fig is None else fig
     fig.clear()
     ax_s, ax_y, ax_t = fig.subplots(1, 3, width_ratios=(1.2, 1.5, 1))
     seeds = report["seeds"][1] - report["seeds"][0] + 1

@@ -21,3 +21,13 @@ def benchmark_script():
         return loaded[name]
 
     return load
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    """Outside a notebook the plot helpers make pyplot figures: close them after every test."""
+    yield
+    import sys
+
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")

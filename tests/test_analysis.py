@@ -171,11 +171,11 @@ def fake_report():
 
 
 def test_call_time_statistics_in_ms():
-    stats = analysis.call_time_statistics([0.003, 0.001, 0.002])
+    stats = study.call_time_statistics([0.003, 0.001, 0.002])
     assert stats["p50"] == pytest.approx(2.0) and stats["max"] == pytest.approx(3.0)
     assert stats["p99"] == pytest.approx(2.98)  # linear interpolation: rank 0.99 * 2
     with pytest.raises(ValueError, match="empty"):
-        analysis.call_time_statistics([])
+        study.call_time_statistics([])
 
 
 def test_check_errors_agree_with_the_robustness_study():
@@ -236,7 +236,8 @@ def test_study_table_lists_every_stored_controller():
 def test_live_check_table_counts_the_limits_and_the_floor_like_the_stored_study():
     report = fake_report()
     live = study.RobustnessResult(seeds=[0, 1, 2], checks=[], success=np.array([True, True, False]), passed={},
-                                  errors={}, u_min=np.array([0.1, 0.1, 0.1]), u_max=np.array([9.0, 10.5, 9.0]),
+                                  errors={}, thrust_min=np.array([0.1, 0.1, 0.1]),
+                                  thrust_max=np.array([9.0, 10.5, 9.0]),
                                   lowest_altitude=np.array([-0.004, 0.0, -0.0021]), step_times=np.full((3, 5), 0.001))
     table = analysis.live_check_table(live, report, "real-time MPC")
     # seed 1 passed its checks but left the thrust limits: a failure, as stored
@@ -281,5 +282,5 @@ def test_plot_paths_and_thrusts_draw_every_plan_with_the_ground_and_the_limits()
         assert sorted(line.get_ydata()[0] for line in ax.lines[2:]) == [0.0, 10.0]
         assert ax.get_xlabel() == "time [s]" and ax.get_ylabel().endswith("[N]") and ax.get_title()
     fig.savefig(io.BytesIO(), format="png")
-    assert plt.get_fignums() == before  # not registered with pyplot
+    assert len(plt.get_fignums()) == len(before) + 2  # outside a notebook they are pyplot's: plt.show() shows them
     plt.close("all")

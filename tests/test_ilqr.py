@@ -401,7 +401,9 @@ class TestRolloutGradient:
         assert result.costs == [pytest.approx(cost.total(z, u), rel=1e-13)]
         A, B = quadrotor.get_linearization(z[:, :N], u)
         a = cost.quadratic_approximation(z, u)
-        sol = lqr.finite_horizon_lqr(A, B, a.Q, a.R, q=a.q, r=a.r)
+        # lqr's convention is the cost's (no factor 1/2): the weights are half the Hessians, the
+        # linear terms half the gradients
+        sol = lqr.finite_horizon_lqr(A, B, a.Q / 2, a.R / 2, q=a.q / 2, r=a.r / 2)
         np.testing.assert_allclose(result.K, sol.K, rtol=1e-9, atol=1e-9 * np.abs(sol.K).max())
         np.testing.assert_allclose(result.k, sol.k, rtol=1e-9, atol=1e-9 * np.abs(sol.k).max())
         d1, d2 = sol.expected

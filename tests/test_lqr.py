@@ -218,13 +218,14 @@ def random_lq_problem(seed, N, n, m=2, affine=True):
 
 
 def lq_cost(prob, dz, du):
-    """Cost of a trajectory dz (N+1, n), du (N, m) with the 1/2 convention of lqr.py."""
+    """Cost of a trajectory dz (N+1, n), du (N, m) in the convention of lqr.py (QuadraticCost's: no
+    factor 1/2 on the weights, a factor 2 on the linear terms)."""
     N = du.shape[0]
     J = 0.0
     for i in range(N):
-        J += 0.5 * dz[i] @ prob["Q"][i] @ dz[i] + prob["q"][i] @ dz[i]
-        J += 0.5 * du[i] @ prob["R"][i] @ du[i] + prob["r"][i] @ du[i] + du[i] @ prob["M"][i] @ dz[i]
-    return J + 0.5 * dz[N] @ prob["Q"][N] @ dz[N] + prob["q"][N] @ dz[N]
+        J += dz[i] @ prob["Q"][i] @ dz[i] + 2 * prob["q"][i] @ dz[i]
+        J += du[i] @ prob["R"][i] @ du[i] + 2 * prob["r"][i] @ du[i] + 2 * du[i] @ prob["M"][i] @ dz[i]
+    return J + dz[N] @ prob["Q"][N] @ dz[N] + 2 * prob["q"][N] @ dz[N]
 
 
 def direct_solve(prob, dz0):
@@ -307,7 +308,7 @@ def test_finite_horizon_value_is_the_cost_to_go_at_every_stage(seed, N, n):
     dz, du = direct_solve(prob, np.random.default_rng(seed).normal(size=n))
     for j in range(N + 1):
         tail = {key: val[j:] for key, val in prob.items()}
-        V = 0.5 * dz[j] @ sol.P[j] @ dz[j] + sol.p[j] @ dz[j] + sol.s[j]
+        V = dz[j] @ sol.P[j] @ dz[j] + 2 * sol.p[j] @ dz[j] + sol.s[j]
         assert V == pytest.approx(lq_cost(tail, dz[j:], du[j:]), rel=1e-9, abs=1e-9)
 
 

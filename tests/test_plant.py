@@ -156,14 +156,16 @@ hover_hold = lqr.hover_controller(0.0, 1.0)
 
 
 def hand_loop(z0, controller, N, params, seed=None):
-    """The closed loop with the oracle step; ``seed`` not None: the course's pushes after steps 0, 100, ..."""
+    """The closed loop with the oracle step; ``seed`` not None: a push once a second, after steps 0, 1 s / dt, ...
+    (the course's 0, 100, ... at dt = 0.01 s)."""
     rng = None if seed is None else np.random.default_rng(seed)
+    every = round(1.0 / params["dt"])
     z = [np.array(z0, dtype=float)]
     u = []
     for i in range(N):
         ui = np.asarray(controller(z[-1].copy(), i), dtype=float)
         nxt = oracle_step(z[-1], ui, **params)
-        if rng is not None and i % 100 == 0:
+        if rng is not None and i % every == 0:
             nxt[[1, 3, 5]] += rng.uniform(-1.0, 1.0, 3)
         u.append(ui)
         z.append(nxt)

@@ -48,20 +48,20 @@ def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
     ctrl = make(cost, ref, horizon=20)
     for i in (0, 60, 124, 200, 240):
         stop = min(i + 20, 250)
-        Z, U = ctrl._newton.step(i, ref.z[i:stop + 1].copy(), ref.u[i:stop].copy(), ctrl._terminal(stop))
-        assert np.abs(U - ref.u[i:stop]).max() < 1e-6, i
-        assert np.abs(Z - ref.z[i:stop + 1]).max() < 1e-6, i
+        Z, U = ctrl.window_step.step(i, ref.z[:, i:stop + 1].T.copy(), ref.u[:, i:stop].T.copy(), ctrl.terminal(stop))
+        assert np.abs(U - ref.u[:, i:stop].T).max() < 1e-6, i
+        assert np.abs(Z - ref.z[:, i:stop + 1].T).max() < 1e-6, i
     # and the full-horizon step from it: the reference is converged
-    Z, U = ctrl._newton.step(0, ref.z.copy(), ref.u.copy(), ctrl._terminal(250))
-    assert np.abs(U - ref.u).max() < 1e-6
+    Z, U = ctrl.window_step.step(0, ref.z.T.copy(), ref.u.T.copy(), ctrl.terminal(250))
+    assert np.abs(U - ref.u.T).max() < 1e-6
 
 
 def test_without_pushes_the_controller_flies_its_reference():
     cost = ilqr.flip_cost(COARSE)
     ref = mpc.reference_plan(cost, model=COARSE, reserve=0.0, **LIMITS)
     t, z, u = fly(make(cost, ref))
-    np.testing.assert_allclose(z, ref.z.T, atol=1e-5)
-    np.testing.assert_allclose(u, ref.u.T, atol=1e-5)
+    np.testing.assert_allclose(z, ref.z, atol=1e-5)
+    np.testing.assert_allclose(u, ref.u, atol=1e-5)
     # the reference is a flip inside the limits that meets the task
     assert np.hypot(z[0, 250] - 3, z[2, 250]) < 0.05 and abs(z[4, 250] - 2 * np.pi) < 0.05
 
@@ -105,19 +105,19 @@ def test_the_controllers_model_is_the_one_it_plans_with():
     # the reference is a rollout of the heavy robot (a hand-written Euler step with its parameters)
     z = np.zeros(6)
     for n in range(250):
-        u1, u2 = ref.u[n]
+        u1, u2 = ref.u[:, n]
         x, vx, y, vy, th, om = z
         z = np.array([x + 0.04 * vx, vx - 0.04 * (u1 + u2) / 0.66 * np.sin(th), y + 0.04 * vy,
                       vy + 0.04 * ((u1 + u2) / 0.66 * np.cos(th) - 9.81), th + 0.04 * om,
                       om + 0.04 * 0.2 * (u1 - u2) / 0.18])
-        np.testing.assert_allclose(ref.z[n + 1], z, atol=1e-9)
+        np.testing.assert_allclose(ref.z[:, n + 1], z, atol=1e-9)
     # flown on the heavy plant, the heavy controller follows its reference; the light one does not
     t, z_heavy, _ = quadrotor.simulate(np.zeros(6), mpc.mpc_controller(cost, reference=ref, model=heavy, **LIMITS),
                                       250, plant=heavy)
-    np.testing.assert_allclose(z_heavy, ref.z.T, atol=1e-5)
+    np.testing.assert_allclose(z_heavy, ref.z, atol=1e-5)
     light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, reserve=0.0, **LIMITS)
     t, z_light, _ = quadrotor.simulate(np.zeros(6), make(ilqr.flip_cost(COARSE), light_ref), 250, plant=heavy)
-    assert np.abs(z_light - ref.z.T).max() > 1e-2
+    assert np.abs(z_light - ref.z).max() > 1e-2
 
 
 def test_a_process_pool_gives_the_serial_study(coarse_flip):

@@ -14,7 +14,7 @@ BEST = {"vertical": 512.993116103, "flip": 3197.306570818}  # IPOPT and converge
 
 def random_stage_problem(rng, N, n, m, definite=True):
     """Hessian blocks H (N+1, n+m, n+m) (terminal: the last block's dz part), dynamics
-    [A, B] (N, n, n+m), a global gradient and defects."""
+    [A, B] (N, n, n+m), a gradient G (N+1, n+m) in stage blocks (zero padding) and defects."""
     s = n + m
     H = np.zeros((N + 1, s, s))
     for i in range(N):
@@ -23,7 +23,14 @@ def random_stage_problem(rng, N, n, m, definite=True):
     X = rng.normal(size=(n, n))
     H[N, :n, :n] = X @ X.T
     AB = rng.normal(size=(N, n, s))
-    return H, AB, rng.normal(size=n + N * s), rng.normal(size=(N, n))
+    G = rng.normal(size=(N + 1, s))
+    G[N, n:] = 0.0
+    return H, AB, G, rng.normal(size=(N, n))
+
+
+def flat(W, n, N):
+    """A stage-block array (N+1, n+m) as the global vector [z_0, u_0, ..., u_{N-1}, z_N]."""
+    return np.asarray(W).reshape(-1)[: n + N * (W.shape[1])]
 
 
 def dense_matrices(N, n, m, H, AB):
@@ -40,8 +47,11 @@ def dense_matrices(N, n, m, H, AB):
     return Hd, Cd
 
 
-def dense_kkt(N, n, m, H, AB, g, c, regularization=0.0, diagonal=None):
-    """The same QP as one dense KKT system (dz_0 eliminated), solved by numpy."""
+def dense_kkt(N, n, m, H, AB, G, c, regularization=0.0, diagonal=None):
+    """The same QP as one dense KKT system (dz_0 eliminated), solved by numpy: the global step and
+    the multipliers (the gradient and the diagonal in stage blocks)."""
+    g = flat(G, n, N)
+    diagonal = None if diagonal is None else flat(diagonal, n, N)
     Hd, Cd = dense_matrices(N, n, m, H, AB)
     size = Hd.shape[0]
     if diagonal is not None:
@@ -63,15 +73,16 @@ def test_kkt_matches_dense_kkt(seed):
     system = kkt.RiccatiKKT(N, n, m)
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     mu = 0.0 if seed % 2 else 0.3
-    D = rng.uniform(0.0, 2.0, system.size) if seed % 3 == 0 else None
-    w, lam = system.solve(H, AB, g, c, regularization=mu, diagonal=D)
+    D = rng.uniform(0.0, 2.0, system.shape) if seed % 3 == 0 else None
+    W, lam = system.solve(H, AB, g, c, regularization=mu, D=D)
+    if D is not None:
+        D[0, :n] = D[N, n:] = 0.0  # the fixed dz_0 and the padding take no curvature
     w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c, regularization=mu, diagonal=D)
-    np.testing.assert_allclose(w, w_ref, atol=1e-9)
+    assert W.shape == (N + 1, n + m)
+    np.testing.assert_allclose(flat(W, n, N), w_ref, atol=1e-9)
     np.testing.assert_allclose(lam, lam_ref, atol=1e-8)
-    dz, du = system.split(w)
-    np.testing.assert_array_equal(dz[0], 0.0)
-    assert dz.shape == (N + 1, n) and du.shape == (N, m)
-    np.testing.assert_array_equal(system.stack(dz, du), w)
+    np.testing.assert_array_equal(W[0, :n], 0.0)
+    np.testing.assert_array_equal(W[N, n:], 0.0)
 
 
 def test_kkt_transposed_product_matches_the_dense_jacobian():
@@ -80,7 +91,9 @@ def test_kkt_transposed_product_matches_the_dense_jacobian():
     H, AB, g, c = random_stage_problem(rng, N, n, m)
     lam = rng.normal(size=(N, n))
     _, Cd = dense_matrices(N, n, m, H, AB)
-    np.testing.assert_allclose(kkt.RiccatiKKT(N, n, m).transposed_product(AB, lam), Cd.T @ lam.ravel(), atol=1e-12)
+    product = kkt.RiccatiKKT(N, n, m).transposed_product(AB, lam)
+    np.testing.assert_allclose(flat(product, n, N), Cd.T @ lam.ravel(), atol=1e-12)
+    np.testing.assert_array_equal(product[N, n:], 0.0)
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -121,10 +134,9 @@ def test_kkt_accepts_curvature_that_is_negative_off_the_constraints():
     H[0, 1, 1], H[1, 0, 0] = 1.0, 1.0      # du_0, dz_1
     H[0, 0, 0] = -5.0                      # dz_0 is fixed: its curvature is irrelevant
     AB = np.array([[[1.0, 1.0]]])          # dz_1 = dz_0 + du + c
-    w, lam = system.solve(H, AB, np.zeros(system.size), np.array([[1.0]]))
-    dz, du = system.split(w)
+    W, lam = system.solve(H, AB, np.zeros(system.shape), np.array([[1.0]]))
     # minimize 1/2 du^2 + 1/2 dz1^2 with dz1 = du + 1: du = -1/2
-    np.testing.assert_allclose([du[0, 0], dz[1, 0]], [-0.5, 0.5], atol=1e-12)
+    np.testing.assert_allclose([W[0, 1], W[1, 0]], [-0.5, 0.5], atol=1e-12)
 
 
 def test_kkt_rejects_negative_curvature_on_the_constraints():
@@ -141,7 +153,7 @@ def test_kkt_rejects_blocks_of_the_wrong_shape_and_a_step_without_a_factorizatio
     H, AB, g, c = random_stage_problem(np.random.default_rng(0), 3, 2, 1)
     with pytest.raises(ValueError, match="H must be"):
         system.set_problem(H[:3], AB)
-    with pytest.raises(ValueError, match="diagonal must be"):
+    with pytest.raises(ValueError, match="D must be"):
         system.set_problem(H, AB, np.ones(3))
     system.set_problem(H, AB)
     with pytest.raises(RuntimeError, match="factorize"):
@@ -157,9 +169,9 @@ def test_kkt_solve_is_exact_on_a_long_horizon():
     system = kkt.RiccatiKKT(N, n, m)
     system.set_problem(H, AB)
     system.factorize(0.0)
-    w, lam = system.step(g, c)
+    W, lam = system.step(g, c)
     w_ref, lam_ref = dense_kkt(N, n, m, H, AB, g, c)
-    assert np.abs(w - w_ref).max() < 1e-8 * np.abs(w_ref).max()
+    assert np.abs(flat(W, n, N) - w_ref).max() < 1e-8 * np.abs(w_ref).max()
     np.testing.assert_allclose(lam, lam_ref, atol=1e-8 * np.abs(lam_ref).max())
 
 

@@ -16,6 +16,7 @@ import pytest
 import ilqr
 import lqr
 import quadrotor
+import replanning
 import study
 import tasks
 
@@ -76,7 +77,7 @@ def test_robustness_statistics_match_a_hand_computation():
 
 def test_robustness_study_counts_replans_and_times_mpc():
     cost = point_cost(60)
-    result = ilqr.robustness_study(lambda: ilqr.mpc_controller(cost, replan_every=20), [0, 1],
+    result = ilqr.robustness_study(lambda: replanning.replanning_controller(cost, replan_every=20), [0, 1],
                                    [ilqr.SuccessCheck("end", 60, cost.z_ref[:, 60], 1.0, 1.0)])
     assert result.replans.tolist() == [3, 3]
     assert result.trajectories is None
@@ -129,21 +130,27 @@ def test_lowest_altitude_and_call_time_statistics_by_hand():
     np.testing.assert_array_equal(result.lowest_altitude, lowest)
     assert (result.lowest_altitude < 0.5).all()  # the pushes move it off its hover point
     times = np.sort(result.step_times.ravel())  # 750 calls: ranks 0.5 * 749 and 0.99 * 749
-    stats = result.call_time_statistics
-    assert stats["p50"] == pytest.approx(0.5 * (times[374] + times[375]), rel=1e-12)
-    assert stats["p99"] == pytest.approx(times[741] + 0.51 * (times[742] - times[741]), rel=1e-12)
-    assert stats["max"] == times[-1] == result.worst_step_time
+    stats = study.call_time_statistics(result.step_times)  # in ms
+    assert stats["p50"] == pytest.approx(1e3 * 0.5 * (times[374] + times[375]), rel=1e-12)
+    assert stats["p99"] == pytest.approx(1e3 * (times[741] + 0.51 * (times[742] - times[741])), rel=1e-12)
+    assert stats["max"] == 1e3 * times[-1] == 1e3 * result.worst_step_time
     summary = result.summary()
-    assert summary["ms_per_call"] == {k: pytest.approx(1e3 * v) for k, v in stats.items()}
+    assert summary["ms_per_call"] == stats
+    assert summary["calls_over_10ms"] == int(np.sum(times >= 0.01))
+    assert result.cpu_times.shape == result.step_times.shape and (result.cpu_times >= 0).all()
+    assert summary["cpu_ms_per_call"] == study.call_time_statistics(result.cpu_times)
     assert summary["lowest_altitude_m"] == {"min": min(lowest), "median": sorted(lowest)[1]}
-    assert summary["thrust_range_N"] == [result.u_min.min(), result.u_max.max()]
+    assert summary["thrust_range_N"] == [result.thrust_min.min(), result.thrust_max.max()]
+    with pytest.raises(ValueError, match="empty"):
+        study.call_time_statistics([])
 
 
 def test_constrained_success_needs_the_checks_the_thrust_limits_and_the_floor():
     # four seeds: all good; thrust below 0; thrust above 10 N; below the floor; (and a failed check)
     res = study.RobustnessResult(seeds=[0, 1, 2, 3, 4], checks=[], success=np.array([True, True, True, True, False]),
                                  passed={}, errors={}, step_times=np.zeros((5, 1)),
-                                 u_min=np.array([0.0, -0.01, 1.0, 1.0, 1.0]), u_max=np.array([10.0, 5.0, 10.2, 5.0, 5.0]),
+                                 thrust_min=np.array([0.0, -0.01, 1.0, 1.0, 1.0]),
+                                 thrust_max=np.array([10.0, 5.0, 10.2, 5.0, 5.0]),
                                  lowest_altitude=np.array([-0.05, 0.0, 0.0, -0.06, 0.0]))
     success, inside, above = res.within(0.0, 10.0, -0.05)
     assert success.tolist() == [True, False, False, False, False]
@@ -187,7 +194,7 @@ def assert_same_runs(a, b):
         assert a.errors[name].keys() == b.errors[name].keys()
         for metric in a.errors[name]:
             np.testing.assert_array_equal(a.errors[name][metric], b.errors[name][metric])
-    for field in ("u_min", "u_max", "lowest_altitude"):
+    for field in ("thrust_min", "thrust_max", "lowest_altitude"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert (a.replans is None) == (b.replans is None)
     if a.replans is not None:
@@ -198,7 +205,7 @@ def assert_same_runs(a, b):
         for xa, xb in zip(ra, rb):
             np.testing.assert_array_equal(xa, xb)
     sa, sb = a.summary(), b.summary()
-    for key in ("mean_ms_per_step", "worst_ms_per_call", "ms_per_call"):
+    for key in ("mean_ms_per_step", "worst_ms_per_call", "ms_per_call", "cpu_ms_per_call", "calls_over_10ms"):
         sa.pop(key), sb.pop(key)
     assert sa == sb
 
@@ -217,7 +224,7 @@ def test_a_process_pool_gives_the_serial_results_seed_by_seed():
         # a stateful controller (MPC, re-plans counted per run) and the picklable policy factory
         cost = point_cost(60)
         end = [ilqr.SuccessCheck("end", 60, cost.z_ref[:, 60], 1.0, 1.0)]
-        mpc = functools.partial(ilqr.mpc_controller, cost, replan_every=20)
+        mpc = functools.partial(replanning.replanning_controller, cost, replan_every=20)
         mpc_serial = ilqr.robustness_study(mpc, [0, 1, 2], end)
         mpc_parallel = ilqr.robustness_study(mpc, [0, 1, 2], end, executor=pool)
         plan = ilqr.solve(np.zeros(6), ilqr.hover_guess(60), cost)
@@ -248,7 +255,7 @@ def test_executor_arguments_are_checked():
             ilqr.robustness_study(lambda: lqr.hover_controller(), [0], checks, executor=pool)
         with pytest.raises(ValueError, match="plant must be picklable"):
             ilqr.robustness_study(functools.partial(lqr.hover_controller), [0], checks, executor=pool,
-                                  plant=ilqr.Model(lambda z, u: z, None))
+                                  plant=ilqr.Model(lambda z, u: z, lambda z, u: None, dt=0.01))
         with pytest.raises(ValueError, match="must return a callable"):  # raised in the worker, re-raised here
             ilqr.robustness_study(not_a_controller, [0, 1], checks, executor=pool)
     with pytest.raises(ValueError, match="executor"):
@@ -301,7 +308,7 @@ def test_plot_study_draws_success_altitudes_and_call_times():
     before = plt.get_fignums()
     report = stored_report()
     fig = study.plot_study(report)
-    assert plt.get_fignums() == before  # not registered with pyplot
+    assert len(plt.get_fignums()) == len(before) + 1  # pyplot's outside a notebook: plt.show() shows it
     ax_s, ax_y, ax_t = fig.axes
     widths = [patch.get_width() for patch in ax_s.patches]
     assert widths == pytest.approx([75.0, 100.0, 25.0])

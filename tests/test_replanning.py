@@ -1,6 +1,5 @@
-"""The re-planning receding-horizon controller (``mpc.replanning_controller``, reached through
-``ilqr.mpc_controller`` when its arguments are given); the real-time controller is tested in
-test_realtime.py, the robustness study in test_study.py.
+"""The re-planning receding-horizon controller (``replanning.replanning_controller``) and the cost's
+windows; the real-time controller is tested in test_realtime.py, the robustness study in test_study.py.
 
 Oracles: plain slicing and Python loops for the cost windows, and the open-loop
 optimum of ``ilqr.solve`` for MPC without disturbance (no push: the plan is
@@ -14,6 +13,7 @@ import pytest
 import ilqr
 import mpc
 import quadrotor
+import replanning
 
 HOVER = quadrotor.U_HOVER
 
@@ -127,14 +127,14 @@ def test_window_rejects_bad_bounds(start, stop, name):
 # ---------------------------------------------------------------------------
 def test_shift_pads_with_hover_exactly():
     u = np.random.default_rng(3).normal(size=(2, 10))
-    out = ilqr.shift_controls(u, 3, 10)
+    out = replanning.shift_controls(u, 3, 10)
     assert out.shape == (2, 10)
     np.testing.assert_array_equal(out[:, :7], u[:, 3:])
     np.testing.assert_array_equal(out[:, 7:], np.tile(HOVER[:, None], (1, 3)))
-    np.testing.assert_array_equal(ilqr.shift_controls(u, 2, 4), u[:, 2:6])  # truncated
-    np.testing.assert_array_equal(ilqr.shift_controls(u, 0, 10), u)
-    np.testing.assert_array_equal(ilqr.shift_controls(u, 12, 3), np.tile(HOVER[:, None], (1, 3)))
-    np.testing.assert_array_equal(ilqr.shift_controls(u, 8, 4, fill=[1.0, 2.0])[:, 2:], [[1, 1], [2, 2]])
+    np.testing.assert_array_equal(replanning.shift_controls(u, 2, 4), u[:, 2:6])  # truncated
+    np.testing.assert_array_equal(replanning.shift_controls(u, 0, 10), u)
+    np.testing.assert_array_equal(replanning.shift_controls(u, 12, 3), np.tile(HOVER[:, None], (1, 3)))
+    np.testing.assert_array_equal(replanning.shift_controls(u, 8, 4, fill=[1.0, 2.0])[:, 2:], [[1, 1], [2, 2]])
     out[:] = 0.0
     assert np.all(u != 0.0)  # a copy, not a view
 
@@ -142,14 +142,14 @@ def test_shift_pads_with_hover_exactly():
 @pytest.mark.parametrize("args, name", [((-1, 5), "steps"), ((1, 0), "length"), ((1.5, 3), "steps")])
 def test_shift_rejects_bad_arguments(args, name):
     with pytest.raises(ValueError, match=name):
-        ilqr.shift_controls(np.zeros((2, 5)), *args)
+        replanning.shift_controls(np.zeros((2, 5)), *args)
 
 
 def test_closed_loop_guess_follows_the_plan_and_its_gains():
     cost = point_cost(60)
     plan = ilqr.solve(np.zeros(6), ilqr.hover_guess(60), cost)
     # from the planned state the feedback rollout is the plan itself, then hover
-    guess, states = ilqr._closed_loop_guess(quadrotor.step, plan.z[:, 20], plan, 20, 50, None, None)
+    guess, states = replanning.closed_loop_guess(ilqr.QUADROTOR, plan.z[:, 20], plan, 20, 50)
     assert guess.shape == (2, 50) and states.shape == (6, 51)
     np.testing.assert_allclose(guess[:, :40], plan.u[:, 20:], atol=1e-12)
     np.testing.assert_allclose(states[:, :41], plan.z[:, 20:], atol=1e-12)
@@ -157,14 +157,14 @@ def test_closed_loop_guess_follows_the_plan_and_its_gains():
     np.testing.assert_array_equal(states, quadrotor.rollout(plan.z[:, 20], guess))
     # from a pushed state: u_n = u_plan + K (z_n - z_plan) along the model
     z = plan.z[:, 20] + np.array([0.1, 0.3, -0.1, 0.2, 0.05, -0.4])
-    guess, states = ilqr._closed_loop_guess(quadrotor.step, z, plan, 20, 40, None, None)
+    guess, states = replanning.closed_loop_guess(ilqr.QUADROTOR, z, plan, 20, 40)
     x = z.copy()
     for n in range(40):
         u = plan.u[:, 20 + n] + plan.K[20 + n] @ (x - plan.z[:, 20 + n])
         np.testing.assert_allclose(guess[:, n], u, atol=1e-12)
         x = quadrotor.step(x, u)
         np.testing.assert_allclose(states[:, n + 1], x, atol=1e-12)
-    clipped, _ = ilqr._closed_loop_guess(quadrotor.step, z, plan, 20, 40, np.full(2, 2.9), np.full(2, 3.0))
+    clipped, _ = replanning.closed_loop_guess(ilqr.QUADROTOR, z, plan, 20, 40, np.full(2, 2.9), np.full(2, 3.0))
     assert clipped.min() >= 2.9 and clipped.max() <= 3.0
 
 
@@ -172,9 +172,9 @@ def test_closed_loop_guess_falls_back_to_the_shift_on_overflow():
     cost = point_cost(30)
     plan = ilqr.solve(np.zeros(6), ilqr.hover_guess(30), cost)
     plan.K[:] = 1e200  # any deviation overflows
-    guess, states = ilqr._closed_loop_guess(quadrotor.step, plan.z[:, 5] + 1.0, plan, 5, 30, None, None)
+    guess, states = replanning.closed_loop_guess(ilqr.QUADROTOR, plan.z[:, 5] + 1.0, plan, 5, 30)
     assert states is None
-    np.testing.assert_array_equal(guess, ilqr.shift_controls(plan.u, 5, 30))
+    np.testing.assert_array_equal(guess, replanning.shift_controls(plan.u, 5, 30))
 
 
 # ---------------------------------------------------------------------------
@@ -185,7 +185,7 @@ def test_mpc_without_disturbance_reproduces_the_open_loop_optimum():
     cost = point_cost(N)
     best = ilqr.solve(np.zeros(6), ilqr.hover_guess(N), cost)
     for options in ({"replan_every": 1}, {"replan_every": 7, "max_iterations": 2}):
-        ctrl = mpc.replanning_controller(cost, **options)
+        ctrl = replanning.replanning_controller(cost, **options)
         t, z, u = quadrotor.simulate(np.zeros(6), ctrl, N)
         np.testing.assert_allclose(u, best.u, atol=1e-5)
         np.testing.assert_allclose(z, best.z, atol=1e-5)
@@ -199,7 +199,7 @@ def test_receding_horizon_mpc_on_a_cost_without_horizon_reaches_the_target():
     # constant reference and weights: the cost has no N, the controller runs as long as it is called
     target = np.array([1.0, 0.0, 0.5, 0.0, 0.0, 0.0])
     cost = ilqr.QuadraticCost(target, np.diag([10.0, 1, 10, 1, 1, 1]), HOVER, 0.1 * np.eye(2))
-    ctrl = mpc.replanning_controller(cost, horizon=100, replan_every=5, max_iterations=2)
+    ctrl = replanning.replanning_controller(cost, horizon=100, replan_every=5, max_iterations=2)
     t, z, u = quadrotor.simulate(np.zeros(6), ctrl, 400)
     assert np.abs(z[:, -1] - target).max() < 0.02
     assert ctrl.plan.u.shape[1] == 100  # the windows never shrink
@@ -209,11 +209,11 @@ def test_receding_horizon_mpc_on_a_cost_without_horizon_reaches_the_target():
 def test_two_controllers_do_not_share_state():
     N = 100
     cost = point_cost(N)
-    first, second = mpc.replanning_controller(cost, replan_every=5), mpc.replanning_controller(cost, replan_every=5)
+    first, second = replanning.replanning_controller(cost, replan_every=5), replanning.replanning_controller(cost, replan_every=5)
     _, z_first, _ = quadrotor.simulate(np.zeros(6), first, N, disturbance=True, seed=0)
     assert second.plan is None and second.solve_times == [] and second.replan_steps == []
     _, z_second, _ = quadrotor.simulate(np.zeros(6), second, N)
-    _, z_fresh, _ = quadrotor.simulate(np.zeros(6), mpc.replanning_controller(cost, replan_every=5), N)
+    _, z_fresh, _ = quadrotor.simulate(np.zeros(6), replanning.replanning_controller(cost, replan_every=5), N)
     np.testing.assert_array_equal(z_second, z_fresh)
     assert first.solve_times is not second.solve_times and first.plan is not second.plan
     assert not np.array_equal(z_first, z_second)
@@ -221,7 +221,7 @@ def test_two_controllers_do_not_share_state():
 
 def test_controller_follows_one_run_forward_and_reset_restarts():
     cost = point_cost(50)
-    ctrl = mpc.replanning_controller(cost, replan_every=3)
+    ctrl = replanning.replanning_controller(cost, replan_every=3)
     quadrotor.simulate(np.zeros(6), ctrl, 50)
     with pytest.raises(ValueError, match="reset"):
         ctrl(np.zeros(6), 0)
@@ -234,7 +234,7 @@ def test_controller_follows_one_run_forward_and_reset_restarts():
 def test_mpc_with_bounds_stays_within_them():
     N = 150
     cost = point_cost(N, target=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0))
-    ctrl = mpc.replanning_controller(cost, replan_every=10, u_min=2.0, u_max=4.5)
+    ctrl = replanning.replanning_controller(cost, replan_every=10, u_min=2.0, u_max=4.5)
     _, z, u = quadrotor.simulate(np.zeros(6), ctrl, N, disturbance=True, seed=4)
     assert u.min() >= 2.0 and u.max() <= 4.5
 
@@ -251,18 +251,22 @@ def test_mpc_lands_the_flip_where_the_fixed_gains_miss(flip_plan):
     cost, plan = flip_plan
     checks = ilqr.task_checks(cost)
     fixed = ilqr.robustness_study(lambda: plan.policy, [5, 64], checks)
-    replanned = ilqr.robustness_study(lambda: mpc.replanning_controller(cost, replan_every=10, u_init=plan.u),
+    replanned = ilqr.robustness_study(lambda: replanning.replanning_controller(cost, replan_every=10, u_init=plan.u),
                                       [5, 64], checks)
     assert not fixed.success.any()
     assert replanned.success.all()
     assert replanned.replans.tolist() == [100, 100]
 
 
-def test_ilqr_mpc_controller_with_replanning_arguments_builds_the_replanning_controller(flip_plan):
-    # other notebooks call ilqr.mpc_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
+def test_mpc_controller_refuses_the_replanning_arguments_and_names_them(flip_plan):
+    # earlier versions built the re-planning controller from these, dropping the other arguments
     cost, plan = flip_plan
-    ctrl = ilqr.mpc_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
-    assert isinstance(ctrl, mpc.MPCController) and ctrl.replan_every == 10 and ctrl.horizon is None
+    with pytest.raises(TypeError, match=r"replan_every.*replanning\.replanning_controller"):
+        ilqr.mpc_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
+    with pytest.raises(TypeError, match="horizn"):
+        mpc.mpc_controller(cost, horizn=10)
+    ctrl = replanning.replanning_controller(cost, replan_every=10, max_iterations=1, u_init=plan.u)
+    assert isinstance(ctrl, replanning.ReplanningController) and ctrl.replan_every == 10 and ctrl.horizon is None
 
 
 # ---------------------------------------------------------------------------
@@ -274,19 +278,24 @@ def test_ilqr_mpc_controller_with_replanning_arguments_builds_the_replanning_con
     ({"horizon": 5, "replan_every": 6}, "replan_every"),
     ({"max_iterations": -1}, "max_iterations"), ({"first_iterations": -2}, "first_iterations"),
     ({"u_init": np.zeros((3, 10))}, "u_init"), ({"u_min": 5.0, "u_max": 1.0}, "u_min"),
-    ({"z0": np.zeros(6)}, "z0"), ({"z_init": np.zeros((6, 21))}, "z_init"),
 ])
-def test_mpc_controller_rejects_bad_arguments(kwargs, name):
+def test_replanning_controller_rejects_bad_arguments(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        mpc.replanning_controller(point_cost(20), **kwargs)
+        replanning.replanning_controller(point_cost(20), **kwargs)
 
 
-def test_mpc_controller_rejects_bad_cost_and_steps():
+@pytest.mark.parametrize("name", ["z0", "z_init", "z_min", "max_iter"])
+def test_replanning_controller_refuses_options_it_does_not_pass_on(name):
+    with pytest.raises(TypeError, match=name):
+        replanning.replanning_controller(point_cost(20), **{name: np.zeros(6)})
+
+
+def test_replanning_controller_rejects_bad_cost_and_steps():
     with pytest.raises(ValueError, match="cost"):
-        mpc.replanning_controller("flip")
+        replanning.replanning_controller("flip")
     with pytest.raises(ValueError, match="horizon"):
-        mpc.replanning_controller(ilqr.QuadraticCost(np.zeros(6), np.eye(6), HOVER, np.eye(2)))
-    ctrl = mpc.replanning_controller(point_cost(20))
+        replanning.replanning_controller(ilqr.QuadraticCost(np.zeros(6), np.eye(6), HOVER, np.eye(2)))
+    ctrl = replanning.replanning_controller(point_cost(20))
     for i in (-1, 20, 1.0):
         with pytest.raises(ValueError, match="^i "):
             ctrl(np.zeros(6), i)
