@@ -467,12 +467,16 @@ def _feedforward_box(k_lower, k_upper, N, m):
 def hover_controller(x0=0.0, y0=0.0, Q=None, R=None):
     """LQR controller ``u = U_HOVER + K (z - z*)`` holding ``z* = [x0, 0, y0, 0, 0, 0]`` at rest.
 
-    ``Q`` (6, 6) and ``R`` (2, 2) default to identities.  Returns
+    ``x0``, ``y0``: the target position in m (numbers); ``Q`` (6, 6) and ``R`` (2, 2) default to
+    identities (give them by name: ``hover_controller(Q=..., R=...)``).  Returns
     ``controller(z, i)`` for :func:`quadrotor.simulate`; the gain is
     ``controller.K`` and the target ``controller.z_target``.
     """
-    z_star = np.array([x0, 0.0, y0, 0.0, 0.0, 0.0], dtype=float)
-    quadrotor.as_array(z_star, "target (x0, y0)", (6,))
+    for name, value in (("x0", x0), ("y0", y0)):
+        if np.ndim(value) != 0:
+            raise ValueError(f"{name} must be a number (the target's position in m), got an array of shape "
+                             f"{np.shape(value)}; weights go by name: hover_controller(x0, y0, Q=..., R=...)")
+    z_star = quadrotor.as_array([x0, 0.0, y0, 0.0, 0.0, 0.0], "target (x0, y0)", (6,))
     A, B = quadrotor.get_linearization(z_star, quadrotor.U_HOVER)
     K, _ = infinite_horizon_lqr(A, B, np.eye(6) if Q is None else Q, np.eye(2) if R is None else R)
     u_star = quadrotor.U_HOVER.copy()
