@@ -465,6 +465,11 @@ class ExtendedKalmanFilter:
         self.gain, self.nis, self.pushes = None, math.nan, 0
 
     @property
+    def exact(self):
+        """Every component is measured exactly (``measurement_std`` all 0)."""
+        return bool(self._exact.all())
+
+    @property
     def estimate(self):
         """State estimate ``z_hat (6,)`` (a copy)."""
         return self._a[:N_STATES].copy()
@@ -505,10 +510,10 @@ class ExtendedKalmanFilter:
 
     def forecast(self, u):
         """State ``(6,)`` reached from the estimate under the controls ``u (2, k)`` (``d`` held, ``P`` unchanged)."""
-        return self._forecast(quadrotor.as_array(u, "u", (N_CONTROLS, None)).T)
+        return self.forecast_through(quadrotor.as_array(u, "u", (N_CONTROLS, None)).T)
 
-    def _forecast(self, controls):
-        """:meth:`forecast` through an iterable of ``(2,)`` controls, no checks."""
+    def forecast_through(self, controls):
+        """:meth:`forecast` through an iterable of ``(2,)`` controls (e.g. a queue of commands sent), no checks."""
         z, d = self.estimate, self._a[N_STATES:]
         for u in controls:
             z = self.disturbance_model.step(z, u, d)
@@ -652,7 +657,7 @@ class ObservedController:
             f.predict(self.acting)
         f.update(y)
         queue = self._queue
-        z_pred = f._forecast(queue)
+        z_pred = f.forecast_through(queue)
         u = np.array(self.controller(z_pred, i + self.delay_steps), dtype=float)
         if u.shape != (N_CONTROLS,) or not np.isfinite(u).all():
             raise ValueError(f"controller returned {u!r} at step {i + self.delay_steps}, expected 2 finite numbers")

@@ -32,11 +32,13 @@ Sign convention of the fallback law: ``u = u_n + K_n (z - z_n)`` around the refe
 """
 from __future__ import annotations
 
+import collections
 import time
 from typing import NamedTuple, Optional
 
 import numpy as np
 
+import estimator
 import kkt
 import quadrotor
 import sqp
@@ -123,24 +125,6 @@ def _relaxed_log(s, delta):
     return d1, d2
 
 
-class _ControlOffset:
-    """A model driven at ``u + offset``: what the plant makes of the commanded controls, as the
-    controller estimates it (offset-free MPC)."""
-
-    def __init__(self, model, offset):
-        self.model, self.offset = model, offset
-        self.dt, self.u_hover, self.second_order = model.dt, model.u_hover, None
-
-    def step(self, z, u):
-        return self.model.step(z, u + self.offset)
-
-    def step_batch(self, z, u):
-        return self.model.step_batch(z, u + self.offset[:, None])
-
-    def linearize(self, z, u):
-        return self.model.linearize(z, u + self.offset[:, None])
-
-
 class WindowStep:
     """One Gauss-Newton step of the fixed-barrier problem on the window of steps ``[start, start + L)``.
 
@@ -159,14 +143,13 @@ class WindowStep:
         # the Riccati systems of every window length, built before the first call (offline)
         self._systems = {L: kkt.RiccatiKKT(L, self.n, self.m) for L in lengths}
 
-    def step(self, start, Z, U, terminal, offset=None, model=None):
-        """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` measured), ``U (L, m)`` (stage-first);
-        returns the new pair.
+    def step(self, start, Z, U, terminal, model=None):
+        """Step from the window iterate ``Z (L+1, n)`` (``Z[0]`` the current state), ``U (L, m)``
+        (stage-first); returns the new pair.
 
         ``terminal = (H (n, n), z_t (n,), g_t (n,))``: the end term's Hessian and its gradient
-        ``g_t + H (z - z_t)``;  ``offset (m,)``: the controller's estimate of the plant's control
-        error, the model is run at ``u + offset``;  ``model``: the model to predict with (default
-        the problem's).
+        ``g_t + H (z - z_t)``;  ``model``: the model to predict with (default the problem's; the
+        controller passes its filter's, with the estimated model error).
         """
         n, c = self.n, self.constraints
         L = U.shape[0]
@@ -175,8 +158,6 @@ class WindowStep:
         if system is None:
             system = self._systems[L] = kkt.RiccatiKKT(L, n, self.m)
         model = self.problem.model if model is None else model
-        if offset is not None:
-            model = _ControlOffset(model, offset)
         qp = self.problem.window(start, stop, model=model).stage_qp(Z.T, U.T)
         H_t, z_t, g_t = terminal
         qp.H[L, :n, :n] = H_t
@@ -279,117 +260,74 @@ def _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxat
                        quadrotor.as_positive(soft_weight, "soft_weight"), quadrotor.as_positive(relaxation, "relaxation"))
 
 
-class _MassAndInertia:
-    """Recursive least squares of the plant's ``1 / mass`` and ``1 / inertia`` from its measured
-    accelerations, for a :class:`quadrotor.QuadrotorModel` (arm, gravity and time step known).
-
-    One Euler step gives ``(dvx, dvy + g dt) / dt = (u1 + u2) (-sin theta, cos theta) / mass``
-    and ``domega / dt = r (u1 - u2) / inertia``: two scalar regressions, each a pair of
-    sums with forgetting factor ``forgetting`` per step (memory about 1 / (1 - forgetting)
-    steps).  Each starts from the controller's model with the weight of ``prior`` steps of
-    hover-sized excitation and never drops below that weight (held at the current
-    estimate), so a stretch without excitation (``u1 = u2`` for the inertia) keeps the
-    estimate instead of letting it wander.  Estimates stay within a factor 2 of the model.
-    ``model``: the controller's model with the current estimates.
-    """
-
-    def __init__(self, model, forgetting=0.99, prior=10.0):
-        self.base, self.forgetting = model, forgetting
-        # excitation of one hover step: thrust m g (translation), 1 N of differential thrust (rotation)
-        self.floor = prior * np.array([(model.mass * model.gravity) ** 2, model.length ** 2])
-        self.s_aa = self.floor.copy()
-        self.s_ab = self.floor / np.array([model.mass, model.inertia])
-        self.model = model
-
-    def update(self, z_prev, u, z):
-        """Add the step ``z_prev --u--> z`` (measured) and refresh :attr:`model`."""
-        base = self.base
-        dt, thrust, theta = base.dt, u[0] + u[1], z_prev[4]
-        a_lin = thrust * np.array([-np.sin(theta), np.cos(theta)])
-        b_lin = np.array([z[1] - z_prev[1], z[3] - z_prev[3] + base.gravity * dt]) / dt
-        a_rot, b_rot = base.length * (u[0] - u[1]), (z[5] - z_prev[5]) / dt
-        estimate = self.s_ab / self.s_aa
-        self.s_aa = self.forgetting * self.s_aa + np.array([a_lin @ a_lin, a_rot * a_rot])
-        self.s_ab = self.forgetting * self.s_ab + np.array([a_lin @ b_lin, a_rot * b_rot])
-        short = self.s_aa < self.floor  # too little excitation in memory: hold the estimate
-        self.s_ab[short] += (self.floor[short] - self.s_aa[short]) * estimate[short]
-        self.s_aa[short] = self.floor[short]
-        nominal = np.array([1.0 / base.mass, 1.0 / base.inertia])
-        inverse = np.clip(self.s_ab / self.s_aa, 0.5 * nominal, 2.0 * nominal)
-        self.model = quadrotor.model(1.0 / inverse[0], 1.0 / inverse[1], base.length, base.gravity, dt)
-
-
 class RealTimeController:
-    """Real-time iteration MPC ``controller(z, i) -> u`` (built by :func:`mpc_controller`).
+    """Real-time iteration MPC ``controller(y, i) -> u`` (built by :func:`mpc_controller`).
 
-    Every call does a fixed amount of work: shift the previous window solution
-    by the elapsed steps (the new tail from the reference), put the measured
-    state in front, take ``iterations`` Newton steps of the window problem,
-    return its first control.  No call solves to convergence, none waits for
-    a line search or a regularization loop, so every call costs about the same.
+    Every call does a fixed amount of work:
 
-    ``call_times``: seconds of every call;  ``reference``: the offline
-    :class:`Reference`;  ``window_step``: the :class:`WindowStep` of its windows;
-    ``offset``: the control-error estimate (N per rotor);
-    ``prediction_model``: the model the windows predict with (with the estimated
-    mass and inertia if ``adapt``);  ``reset()`` forgets the window and the
-    estimates (to start another run).
+    1. **estimate**: the extended Kalman filter (:class:`estimator.ExtendedKalmanFilter`)
+       predicts with the control that acted over the last step and updates with the
+       measurement ``y`` of step ``i`` (exact when ``measurement_std`` is None; NaN
+       components are missing otherwise); its disturbance states estimate the model
+       error (for a quadrotor the plant's mass, inertia and rotor 2's share);
+    2. **delay**: it predicts the estimate forward through the ``delay_steps`` controls
+       already sent, to the step ``j = i + delay_steps`` the new control will act at;
+    3. **plan**: shifts the previous window solution, puts the predicted state in front,
+       takes ``iterations`` Newton steps of the window problem from step ``j`` with the
+       filter's model (:class:`WindowStep`), and returns the window's first control.
+
+    No call solves to convergence, none waits for a line search or a regularization
+    loop, so every call costs about the same.  A window that fails (a non-finite step)
+    falls back on the reference's feedback law, inside the thrust limits.
+
+    Attributes
+    ----------
+    reference : the offline :class:`Reference`;  window_step : the :class:`WindowStep`;
+    filter : the :class:`estimator.ExtendedKalmanFilter`;  delay_steps : int;
+    call_times, cpu_times : list of float, wall and thread CPU seconds of every call;
+    estimates, estimate_std, disturbances : ``(6, calls)``, ``(6, calls)``, ``(p, calls)``,
+    the filter's state estimate (of step ``i``), its standard deviation and the
+    disturbance estimate after every call;  prediction_model : the model the windows
+    predict with (the filter's).  ``reset()`` forgets the window, the filter's estimates,
+    the commands in flight and the records (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, horizon, iterations, estimator=0.5, push_threshold=0.1,
-                 adapt=True):
+    def __init__(self, cost, model, constraints, reference, horizon, iterations, filter, delay_steps=0):
         self.cost, self.model, self.constraints = cost, model, constraints
         self.reference, self.horizon, self.iterations = reference, horizon, iterations
-        self.estimator, self.push_threshold = estimator, push_threshold
-        self.adapt = adapt
+        self.filter, self.delay_steps = filter, delay_steps
         N = cost.horizon_length
         self._ref_z, self._ref_u = reference.z.T.copy(), reference.u.T.copy()  # stage-first rows
-        self.window_step = WindowStep(Problem(model, cost, np.zeros(cost.n)), constraints, range(1, min(horizon, N) + 1))
+        self._hover = np.asarray(model.u_hover if model.u_hover is not None else self._ref_u[0], dtype=float)
+        self.window_step = WindowStep(Problem(model, cost, np.zeros(cost.n)), constraints,
+                                      range(1, min(horizon, N) + 1))
         self.reset()
 
     def reset(self):
-        """Forget the window solution, the model estimates and the timings."""
+        """Forget the window solution, the filter's estimates, the commands in flight and the records."""
         self._start, self._Z, self._U = None, None, None
-        self._last = None  # (i, z, u) of the last call
-        self.offset = np.zeros(self.cost.m)
-        self.parameters = _MassAndInertia(self.model) if self.adapt else None
-        self.call_times = []
+        self._next = None  # the step of the next call, once the first has come
+        self._in_flight = collections.deque(self._hover.copy() for _ in range(self.delay_steps))
+        self._acting = None  # the control acting at the step of the last call
+        self.filter.reset()
+        self.prediction_model = self.model
+        self.call_times, self.cpu_times = [], []
+        self._records = []
 
     @property
-    def prediction_model(self):
-        """The model the windows predict with: the controller's, with the estimated mass and
-        inertia if it adapts (``mass``, ``inertia`` attributes)."""
-        return self.model if self.parameters is None else self.parameters.model
+    def estimates(self):
+        """The filter's state estimates ``(6, calls)`` (of the step of each call)."""
+        return np.array([r[0] for r in self._records]).reshape(-1, self.cost.n).T
 
-    def _estimate(self, z, i):
-        """Learn the plant from the one-step prediction error of the last call.
+    @property
+    def estimate_std(self):
+        """Their standard deviations ``(6, calls)``."""
+        return np.array([r[1] for r in self._records]).reshape(-1, self.cost.n).T
 
-        A plant heavier than the model (or with more inertia) turns a commanded
-        thrust into less acceleration than predicted.  With ``adapt`` the mass
-        and inertia are estimated (:class:`_MassAndInertia`: the structure of
-        that error, a gain on the thrusts); what remains, ``e = z - F(z_prev,
-        u_prev + offset)`` with the estimated model, is mapped to the controls
-        by the least-squares inverse of ``B = dF/du`` and ``offset`` moves by
-        ``estimator`` times that (offset-free MPC); the windows then predict
-        with the estimated model at ``u + offset``.  Errors above
-        ``push_threshold`` in any component are pushes, not model error, and
-        are left out of both.
-        """
-        last, self._last = self._last, None
-        if last is None or last[0] != i - 1:
-            return
-        z_prev, u_prev = last[1], last[2]
-        model = self.prediction_model
-        error = z - model.step(z_prev, u_prev + self.offset)
-        if np.abs(error).max() > self.push_threshold:
-            return
-        if self.parameters is not None:
-            self.parameters.update(z_prev, u_prev, z)
-            model = self.parameters.model
-            error = z - model.step(z_prev, u_prev + self.offset)
-        if self.estimator:
-            _, B = model.linearize(z_prev[:, None], (u_prev + self.offset)[:, None])
-            self.offset += self.estimator * np.linalg.lstsq(B[0], error, rcond=None)[0]
+    @property
+    def disturbances(self):
+        """The disturbance estimates ``(p, calls)`` (``(k_T, k_R, k_2)`` for a quadrotor)."""
+        return np.array([r[2] for r in self._records]).reshape(len(self._records), -1).T
 
     def terminal(self, stop):
         """The end term ``(H, z_t, g_t)`` of a window ending at ``stop``: the task's terminal cost at N,
@@ -399,20 +337,60 @@ class RealTimeController:
         ref = self.reference
         return 2 * ref.P[stop], self._ref_z[stop], 2 * ref.p[stop]
 
-    def __call__(self, z, i):
-        started = time.perf_counter()
+    def __call__(self, y, i):
+        started, cpu = time.perf_counter(), time.thread_time()
         N = self.cost.horizon_length
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
             raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
         i = int(i)
-        z = quadrotor.as_array(z, "z", (self.cost.n,))
-        self._estimate(z, i)
-        stop = min(i + self.horizon, N)
+        y = self._measurement(y)
+        z = self._estimate(y, i)
+        j = i + self.delay_steps  # the step the control returned now acts at
+        if j < N:
+            u = self._plan(z, j)
+        else:  # it would act after the task's end: keep the last command
+            u = (self._in_flight[-1] if self._in_flight else self._acting).copy()
+        self._in_flight.append(u)
+        self._acting = self._in_flight.popleft()
+        self._next = i + 1
+        f = self.filter
+        self._records.append((f.estimate, f.state_std, f.disturbance))
+        self.cpu_times.append(time.thread_time() - cpu)
+        self.call_times.append(time.perf_counter() - started)
+        return u
+
+    def _measurement(self, y):
+        """``y`` checked: finite and (6,) with exact measurements, NaN allowed (missing) with noisy ones."""
+        if self.filter.exact:
+            return quadrotor.as_array(y, "z", (self.cost.n,))
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.cost.n,) or np.isinf(y).any():
+            raise ValueError(f"z must be a measurement of shape ({self.cost.n},) (NaN: missing), got {y!r}")
+        return y
+
+    def _estimate(self, y, i):
+        """Filter the measurement ``y`` of step ``i``; the estimate forecast to step ``i + delay_steps``."""
+        f = self.filter
+        if self._next == i:
+            f.predict(self._acting)  # the control that acted over step i - 1
+        elif self._next is not None:
+            raise ValueError(f"i = {i} does not follow the last call ({self._next - 1}): a controller follows one "
+                             "run forward in time; call reset() or build a new one")
+        else:  # the first call: the filter starts at this measurement (the reference where it is missing)
+            f.reset(np.where(np.isnan(y), self._ref_z[i], y))
+        f.update(y)
+        self.prediction_model = f.prediction_model()
+        return f.forecast_through(self._in_flight)
+
+    def _plan(self, z, j):
+        """The first control of the window from step ``j`` with the state ``z`` in front."""
+        N = self.cost.horizon_length
+        stop = min(j + self.horizon, N)
         ref_z, ref_u = self._ref_z, self._ref_u
-        if self._start is None or not self._start <= i < self._start + self._U.shape[0]:
-            Z, U = ref_z[i:stop + 1].copy(), ref_u[i:stop].copy()  # (re)start from the reference
+        if self._start is None or not self._start <= j < self._start + self._U.shape[0]:
+            Z, U = ref_z[j:stop + 1].copy(), ref_u[j:stop].copy()  # (re)start from the reference
         else:
-            k = i - self._start  # shift by the elapsed steps; the tail comes from the reference
+            k = j - self._start  # shift by the elapsed steps; the tail comes from the reference
             old_stop = self._start + self._U.shape[0]
             Z = np.concatenate([self._Z[k:], ref_z[old_stop + 1:stop + 1]])
             U = np.concatenate([self._U[k:], ref_u[old_stop:stop]])  # the reference is inside the bounds
@@ -421,20 +399,17 @@ class RealTimeController:
         try:
             with np.errstate(all="raise"):
                 for _ in range(self.iterations):
-                    Z, U = self.window_step.step(i, Z, U, terminal, self.offset, self.prediction_model)
+                    Z, U = self.window_step.step(j, Z, U, terminal, self.prediction_model)
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
         if ok:
-            self._start, self._Z, self._U = i, Z, U
-            u = U[0].copy()
-            self._last = (i, z, u)
-        else:  # never crash in flight: fall back on the reference's feedback law and restart
-            fallback = ref_u[i] + self.reference.K[i] @ (z - ref_z[i])
-            u = self.constraints.inside(fallback[:, None], i)[:, 0]
-            self._start = None
-        self.call_times.append(time.perf_counter() - started)
-        return u
+            self._start, self._Z, self._U = j, Z, U
+            return U[0].copy()
+        # never crash in flight: fall back on the reference's feedback law and restart
+        fallback = ref_u[j] + self.reference.K[j] @ (z - ref_z[j])
+        self._start = None
+        return self.constraints.inside(fallback[:, None], j)[:, 0]
 
 
 #: The re-planning controller's own arguments: given to mpc_controller they raise (not silently dropped).
@@ -442,16 +417,17 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
                     "method", "z_init")
 
 
-def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
-                   iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, estimator=0.5,
-                   adapt=True, **unknown):
-    """A fresh real-time MPC controller ``controller(z, i)`` for :func:`quadrotor.simulate`.
+def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
+                   iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, measurement_std=None,
+                   delay_steps=0, adapt=True, **unknown):
+    """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
-    ``horizon`` steps (default 100): each call shifts the previous window
-    solution, puts the measured state in front and takes ``iterations``
-    Newton steps of the window problem (:class:`WindowStep`: multiple shooting,
-    Gauss-Newton Hessian, one Riccati solve), then applies the first control.
+    ``horizon`` steps: each call filters the measurement, predicts it over the
+    actuation delay, shifts the previous window solution, puts the state in
+    front and takes ``iterations`` Newton steps of the window problem
+    (:class:`WindowStep`: multiple shooting, Gauss-Newton Hessian, one Riccati
+    solve), then returns the first control (see :class:`RealTimeController`).
     The window ends with the offline plan's cost-to-go, so a short window still
     knows where the task goes; near the end it shrinks to the task's own
     terminal cost.
@@ -469,7 +445,7 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
     Parameters
     ----------
     cost : QuadraticCost with a horizon (the task).
-    horizon : None or int >= 1, steps per window (None: 100).
+    horizon : int >= 1, steps per window.
     u_min, u_max, z_min, z_max : bounds (see above).
     model : the controller's model (``quadrotor.model(...)``); the plant may differ.
     z0 : (n,), the state the offline plan starts from (default the origin).
@@ -481,10 +457,16 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
     relaxation : float > 0, where the states' barrier turns quadratic (see :class:`Constraints`).
     reference : a :class:`Reference` from :func:`reference_plan` for the same
         cost, model and constraints (then no offline work here).
-    estimator : number in [0, 1], the gain of the control-error (offset) estimate per step
-        (0: none).
-    adapt : bool, estimate the plant's mass and inertia in flight and predict with them
-        (:class:`_MassAndInertia`; needs a ``quadrotor.QuadrotorModel``).
+    measurement_std : None, float or (6,)
+        The standard deviations of the measurement noise (as ``simulate``'s); the filter
+        weighs the measurements by them.  None: the measurements are the exact state.
+    delay_steps : int >= 0
+        Steps between a measurement and the step its control acts at (``simulate``'s
+        ``delay_steps``); the controller predicts over them through the controls it sent.
+    adapt : bool
+        Estimate the model error in flight, as the filter's disturbance states (for a
+        ``quadrotor.model``: the plant's mass, inertia and rotor 2's share; for other
+        models an offset on the controls), and predict with it.
 
     Returns
     -------
@@ -496,29 +478,28 @@ def mpc_controller(cost, horizon=None, u_min=None, u_max=None, z_min=None, z_max
         An argument this builder does not take (e.g. the re-planning controller's
         ``replan_every``: that controller is ``replanning.replanning_controller``).
     ValueError
-        Bad ``cost``, ``horizon``, ``iterations``, bounds, weights, ``model`` or ``reference``
-        (named); when called, ``i`` outside ``0..N-1``.
+        Bad ``cost``, ``horizon``, ``iterations``, bounds, weights, ``model``, ``reference``,
+        ``measurement_std`` or ``delay_steps`` (named); when called, ``i`` outside ``0..N-1``.
     """
     if unknown:
         names = ", ".join(sorted(unknown))
         hint = ""
         if any(name in _REPLANNING_ONLY for name in unknown):
             hint = " (arguments of the re-planning controller: use replanning.replanning_controller)"
+        elif "estimator" in unknown:
+            hint = " (the control-error estimate is now the filter's disturbance states: adapt=True)"
         raise TypeError(f"mpc_controller() got unexpected argument(s) {names}{hint}")
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
     check_model(model)
-    if adapt and not isinstance(model, quadrotor.QuadrotorModel):
-        raise ValueError(f"adapt=True estimates mass and inertia and needs a quadrotor.model(...); "
-                         f"got a {type(model).__name__}: pass adapt=False")
-    horizon = 100 if horizon is None else quadrotor.as_count(horizon, "horizon", 1)
+    horizon = quadrotor.as_count(horizon, "horizon", 1)
     iterations = quadrotor.as_count(iterations, "iterations", 1)
+    delay_steps = quadrotor.as_count(delay_steps, "delay_steps", 0)
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
+                                            disturbance="auto" if adapt else None)
     if reference is None:
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    estimator = quadrotor.as_positive(estimator, "estimator", allow_zero=True)
-    if estimator > 1:
-        raise ValueError(f"estimator must be a number in [0, 1], got {estimator!r}")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations, estimator, adapt=bool(adapt))
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations, filter, delay_steps)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -174,12 +175,21 @@ def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=G
     return _jacobians(z, u, mass, inertia, length, gravity, dt)
 
 
-def _jacobian_point(theta, total, mass, inertia, length, dt):
-    """``A (6, 6)``, ``B (6, 2)`` at one point: the angle ``theta`` and the total thrust ``total``."""
-    s, c = math.sin(theta), math.cos(theta)
-    thrust = total / mass
+@functools.lru_cache(maxsize=8)
+def _kinematics(dt):
+    """The constant part of ``A``: the identity plus ``dt`` where a position integrates its velocity."""
     A = np.eye(NUMBER_STATES)
     A[0, 1] = A[2, 3] = A[4, 5] = dt
+    A.setflags(write=False)
+    return A
+
+
+def _jacobian_point(theta, total, mass, inertia, length, dt):
+    """``A (6, 6)``, ``B (6, 2)`` at one point: the angle ``theta`` and the total thrust ``total``
+    (the batched :func:`_jacobians`' arithmetic, entry for entry)."""
+    s, c = math.sin(theta), math.cos(theta)
+    thrust = total / mass
+    A = _kinematics(dt).copy()  # the identity plus dt on (x, vx), (y, vy), (theta, omega)
     A[1, 4] = -dt * thrust * c
     A[3, 4] = -dt * thrust * s
     B = np.zeros((NUMBER_STATES, NUMBER_CONTROLS))

@@ -149,7 +149,8 @@ def test_reference_time_and_pickling(coarse_flip):
     ({"horizon": 0}, "horizon"), ({"horizon": 2.5}, "horizon"), ({"iterations": 0}, "iterations"),
     ({"barrier": -1.0}, "barrier"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
     ({"u_min": 5.0, "u_max": 1.0}, "u_min"), ({"z_min": np.zeros(5)}, "z_min"),
-    ({"reference": "plan"}, "reference"),
+    ({"reference": "plan"}, "reference"), ({"measurement_std": -1.0}, "measurement_std"),
+    ({"delay_steps": -1}, "delay_steps"),
 ])
 def test_bad_arguments_are_named(coarse_flip, kwargs, name):
     cost, ref = coarse_flip
@@ -170,64 +171,90 @@ def test_bad_calls_are_named(coarse_flip):
         ctrl(np.zeros(5), 0)
 
 
-def test_the_control_error_estimate_recovers_a_heavier_plant(coarse_flip):
-    cost, ref = coarse_flip
-    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
-    runs = {}
-    for gain in (0.0, 0.5):
-        ctrl = make(cost, ref, estimator=gain, adapt=False)
-        runs[gain] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
-    # the plant turns u into the thrust the model gives for about u / 1.1: the estimated control error
-    # is negative, about 9 % of the thrust on both rotors
-    ctrl, (t, z, u) = runs[0.5]
-    ratio = ctrl.offset / u[:, -1]
-    assert np.all(ratio < -0.03) and np.all(ratio > -0.2), ratio
-    # and it flies the heavier robot closer to the task: a lower cost, and a smaller miss at the end
-    final = {g: np.abs(runs[g][1][1][:, 250] - cost.z_ref[:, 250]).max() for g in runs}
-    assert final[0.5] < 0.5 * final[0.0], final
-    assert cost.total(runs[0.5][1][1], runs[0.5][1][2]) < cost.total(runs[0.0][1][1], runs[0.0][1][2])
-    assert np.all(runs[0.0][0].offset == 0.0)
-
-
-def test_the_mass_and_inertia_estimate_finds_the_plant_from_its_own_flight():
-    # oracle: a plant with other parameters, excited by random thrusts (noise-free Euler steps, so
-    # the least-squares estimate is exact once the prior has been forgotten)
-    plant = quadrotor.model(mass=0.66, inertia=0.18)
-    estimate = mpc._MassAndInertia(quadrotor.model())
-    rng = np.random.default_rng(0)
-    z = np.zeros(6)
-    for _ in range(2000):
-        u = rng.uniform(0.0, 10.0, 2)
-        z_next = plant.step(z, u)
-        estimate.update(z, u, z_next)
-        z = z_next
-    assert estimate.model.mass == pytest.approx(0.66, rel=1e-6)
-    assert estimate.model.inertia == pytest.approx(0.18, rel=1e-6)
-    assert estimate.model.length == plant.length and estimate.model.dt == plant.dt
-    # without differential thrust there is nothing to learn the inertia from: it stays where it was
-    for _ in range(2000):
-        u = np.full(2, rng.uniform(2.0, 4.0))
-        z_next = plant.step(z, u)
-        estimate.update(z, u, z_next)
-        z = z_next
-    assert estimate.model.inertia == pytest.approx(0.18, rel=1e-6)
-
-
-def test_the_adaptive_controller_learns_the_heavier_plant_in_flight(coarse_flip):
+def test_the_filter_learns_the_heavier_plant_in_flight(coarse_flip):
+    # the disturbance states of the filter are the plant's mass and inertia (as factors): with exact
+    # measurements they converge to 1/1.1 and 1/1.2, and the controller predicts with that robot
     cost, ref = coarse_flip
     heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
     runs = {}
     for adapt in (False, True):
-        ctrl = make(cost, ref, estimator=0.0, adapt=adapt)
+        ctrl = make(cost, ref, adapt=adapt)
         runs[adapt] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
-    learned = runs[True][0].prediction_model
-    assert learned.mass == pytest.approx(0.66, rel=1e-3) and learned.inertia == pytest.approx(0.18, rel=1e-2)
-    assert runs[False][0].prediction_model is runs[False][0].model  # nothing learned without adapt
+    learned = runs[True][0]
+    np.testing.assert_allclose(learned.disturbances[:, -1], [1 / 1.1, 1 / 1.2, 1.0], rtol=1e-3)
+    assert learned.prediction_model.mass == pytest.approx(0.66, rel=1e-3)
+    assert learned.prediction_model.inertia == pytest.approx(0.18, rel=1e-2)
+    assert runs[False][0].disturbances.shape == (0, 250)  # nothing to learn without adapt
     waypoint = {a: runs[a][1][1][[0, 2, 4], 125] - [1.5, 3.0, np.pi] for a in runs}
     assert np.hypot(*waypoint[True][:2]) < 0.5 * np.hypot(*waypoint[False][:2]), waypoint
     assert cost.total(runs[True][1][1], runs[True][1][2]) < cost.total(runs[False][1][1], runs[False][1][2])
-    # on the model itself the estimate stays the model
+    # on the model itself the factors stay 1
     ctrl = make(cost, ref)
     fly(ctrl)
-    assert ctrl.prediction_model.mass == pytest.approx(COARSE.mass, rel=1e-9)
-    assert ctrl.prediction_model.inertia == pytest.approx(COARSE.inertia, rel=1e-9)
+    np.testing.assert_allclose(ctrl.disturbances[:, -1], 1.0, atol=1e-9)
+
+
+def test_a_weakened_rotor_is_learned_not_told(coarse_flip):
+    cost, ref = coarse_flip
+    ctrl = make(cost, ref)
+    fault = quadrotor.RotorFault(rotor=2, efficiency=0.8, time=3.0)
+    t, z, u = quadrotor.simulate(np.zeros(6), ctrl, 250, plant=COARSE, fault=fault)
+    k_2 = ctrl.disturbances[2]
+    assert abs(k_2[70] - 1.0) < 1e-6  # before the fault (t = 2.8 s)
+    assert abs(k_2[-1] - 0.8) < 0.01  # rotor 2 gives 80 % of its command
+    assert u.min() > 0.0 and u.max() < 10.0 and z[2].min() > -0.05
+
+
+NOISE = np.array([0.002, 0.05, 0.002, 0.05, 0.005, 0.05])
+
+
+def test_noisy_delayed_measurements_are_filtered_and_predicted(coarse_flip):
+    cost, ref = coarse_flip
+    ctrl = make(cost, ref, measurement_std=NOISE, delay_steps=1)
+    sim = quadrotor.simulate(np.zeros(6), ctrl, 250, disturbance=True, seed=2, plant=COARSE, measurement_std=NOISE,
+                             delay_steps=1)
+    assert sim.u.min() > 0.0 and sim.u.max() < 10.0 and sim.z[2].min() > -0.05
+    error = ctrl.estimates - sim.z[:, :-1]
+    # the estimate is better than the measurement on every component, and inside its own 3-sigma band
+    assert np.all(np.sqrt((error**2).mean(axis=1)) < np.sqrt(((sim.measurements - sim.z[:, :-1])**2).mean(axis=1)))
+    inside = np.abs(error) <= 3 * ctrl.estimate_std
+    assert inside.mean() > 0.95
+    np.testing.assert_array_equal(sim.u[:, 1:], sim.commanded[:, :-1])  # the plant applied them a step late
+
+
+def test_with_a_delay_and_no_pushes_the_flight_is_the_undelayed_one(coarse_flip):
+    # oracle: the undelayed controller, first called at step `delay` after `delay` steps of hover (what
+    # the delayed plant gets before the first control arrives); the delayed controller predicts through
+    # the controls it sent, so from then on it must fly the same flight
+    cost, ref = coarse_flip
+    for delay in (1, 3):
+        plain = make(cost, ref)
+        hover_first = lambda z, i: COARSE.u_hover if i < delay else plain(z, i)  # noqa: E731
+        expected = quadrotor.simulate(np.zeros(6), hover_first, 250, plant=COARSE)
+        delayed = quadrotor.simulate(np.zeros(6), make(cost, ref, delay_steps=delay), 250, plant=COARSE,
+                                     delay_steps=delay)
+        np.testing.assert_allclose(delayed.z, expected.z, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(delayed.u, expected.u, rtol=0, atol=1e-8)
+
+
+def test_dropped_measurements_leave_the_flight_going(coarse_flip):
+    cost, ref = coarse_flip
+    ctrl = make(cost, ref, measurement_std=NOISE)
+    rng = np.random.default_rng(0)
+
+    def with_dropouts(y, i):
+        y = y.copy()
+        if 105 <= i < 113:
+            y[:] = np.nan  # eight frames lost, between two pushes
+        elif rng.uniform() < 0.1:
+            y[rng.integers(0, 6)] = np.nan  # a component missing now and then
+        return ctrl(y, i)
+
+    sim = quadrotor.simulate(np.zeros(6), with_dropouts, 250, disturbance=True, seed=1, plant=COARSE,
+                             measurement_std=NOISE)
+    assert np.isfinite(sim.z).all() and sim.z[2].min() > -0.05
+    assert np.abs(ctrl.estimates[:, 105:113] - sim.z[:, 105:113]).max() < 0.2
+    assert (ctrl.estimate_std[:, 112] > ctrl.estimate_std[:, 104]).all()  # less certain after the blackout
+    exact = make(cost, ref)
+    with pytest.raises(ValueError, match="^z "):  # exact measurements: a NaN state is an error, as before
+        exact(np.full(6, np.nan), 0)
