@@ -47,6 +47,8 @@ inside a Python loop over the stages.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from numba import njit
 
@@ -61,6 +63,7 @@ class RiccatiKKT:
     """
 
     def __init__(self, N, n, m):
+        _announce_compilation()
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
         self.shape = (N + 1, self.stride)  #: the stage layout of ``G``, ``D`` and ``W``
@@ -127,6 +130,24 @@ class RiccatiKKT:
         self.set_problem(H, AB, D)
         self.factorize(regularization)
         return self.step(G, c)
+
+
+_ANNOUNCED = []
+
+
+def _announce_compilation():
+    """Say so, once, when the kernels are about to be compiled (the first solve after an install):
+    that takes seconds, later processes load them from Numba's cache."""
+    if _ANNOUNCED:
+        return
+    _ANNOUNCED.append(True)
+    try:  # Numba's cache index of the largest kernel; its location is Numba's (beside this file, or a user cache)
+        cached = all(Path(kernel._cache._cache_file._index_path).exists() for kernel in (_factor, _solve))
+    except AttributeError:
+        return
+    if not cached:
+        print("kkt: compiling the Riccati kernels with Numba (once after an install, about 10 s; then cached)",
+              flush=True)
 
 
 # ---------------------------------------------------------------------------

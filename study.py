@@ -201,7 +201,7 @@ class _Run(NamedTuple):
     trajectory: Optional[tuple]
 
 
-def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajectory):
+def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajectory, sensors):
     """One run of the study: a fresh controller, every call timed, the checks evaluated (picklable, module level)."""
     controller = make_controller()
     if not callable(controller):
@@ -215,7 +215,7 @@ def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajecto
         run_times.append(time.perf_counter() - started)
         return u
 
-    t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed, plant=plant)
+    t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed, plant=plant, **sensors)
     steps = getattr(controller, "replan_steps", None)
     errors, passed = {}, {}
     for c in checks:
@@ -238,7 +238,8 @@ def policy_factory(result):
 
 
 def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=None, disturbance=True,
-                     keep_trajectories=False, executor=None, plant=None):
+                     keep_trajectories=False, executor=None, plant=None, measurement_std=None, delay_steps=0,
+                     fault=None):
     """Run a controller over many disturbance seeds and score it against ``checks``.
 
     For each seed ``s``: ``quadrotor.simulate(z0, make_controller(), N,
@@ -272,6 +273,8 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     plant : None or a model (``quadrotor.model(...)``), the robot that flies
         (``simulate``'s ``plant``; default the course robot).  The controller
         keeps whatever model it was built with.
+    measurement_std, delay_steps, fault : ``simulate``'s: noisy measurements, a late
+        actuator, a rotor that weakens in flight (default: none of them).
 
     Returns
     -------
@@ -308,8 +311,9 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         raise ValueError(f"executor must be a concurrent.futures.Executor (with submit), got {executor!r}")
 
     args = (z0, N, disturbance)
+    sensors = {"measurement_std": measurement_std, "delay_steps": delay_steps, "fault": fault}
     if executor is None:
-        runs = [_fly(make_controller, *args, seed, plant, checks, keep_trajectories) for seed in seeds]
+        runs = [_fly(make_controller, *args, seed, plant, checks, keep_trajectories, sensors) for seed in seeds]
     else:
         if not isinstance(executor, ThreadPoolExecutor):  # threads share the objects, others pickle them
             for name, value in (("make_controller", make_controller), ("plant", plant)):
@@ -318,7 +322,7 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
                 except Exception as exc:  # lambdas, closures, local classes: PicklingError, AttributeError, ...
                     raise ValueError(f"{name} must be picklable to run on an executor (a module-level function "
                                      f"or a functools.partial of one, not a lambda or a closure): {exc}") from None
-        futures = [executor.submit(_fly, make_controller, *args, seed, plant, checks, keep_trajectories)
+        futures = [executor.submit(_fly, make_controller, *args, seed, plant, checks, keep_trajectories, sensors)
                    for seed in seeds]
         try:
             runs = [future.result() for future in futures]

@@ -1,43 +1,54 @@
 """Robustness study: the flip under random pushes, inside the robot's limits, every call timed.
 
-Run from the repository root (about 15 minutes on 2 cores)::
+Run from the repository root (about an hour on 2 cores)::
 
     python benchmarks/robustness.py [--seeds 100] [--workers 2] [--output docs/robustness.json]
+                                    [--rows NAME ...] [--no-bounds]
 
 For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
-seed=s, plant=...)`` (pushes uniform(-1, 1) on vx, vy, omega after every step
-i % 100 == 0) and the flip's checks (``study.task_checks``: within 10 cm and
-0.1 rad of the waypoint at t = 5 s and of the final state at t = 10 s, every
-final velocity within 0.1).  A run of a constrained controller *succeeds* when
-those checks pass, every thrust lies in 0..10 N and the robot never goes below
-y = -0.05 m.  Controllers:
+seed=s, plant=..., measurement_std=..., delay_steps=..., fault=...)`` (pushes
+uniform(-1, 1) on vx, vy, omega once a second: after every step i % 100 == 0
+at the course's dt, i % 25 == 0 on the 2025 robot) and the flip's checks
+(``study.task_checks``: within 10 cm and 0.1 rad of the waypoint at t = 5 s
+and of the final state at t = 10 s, every final velocity within 0.1).  A run
+of a constrained controller *succeeds* when those checks pass, every thrust
+lies in 0..10 N and the robot never goes below y = -0.05 m.
 
-* ``real-time MPC``: ``mpc.mpc_controller(flip_cost(), u_min=0, u_max=10,
-  z_min=ground)`` at its defaults (real-time iteration, 100-step window, three
-  Newton steps per call), the offline reference built once (timed) and shared;
-  flown on the model itself and on a plant 10 % heavier with 20 % more inertia;
-  also without constraints, and on the 2025 course's robot (0.45 kg,
-  0.09 kg m^2, 0.14 m, dt = 0.04 s);
-* the previous controllers for comparison: the fixed-gain policy of the
-  offline plan and the re-planning iLQR MPC (``mpc.replanning_controller``,
-  ``replan_every=10``), without and with the thrust limits (they know no ground).
+Rows (:func:`realtime_rows`): the real-time MPC, ``mpc.mpc_controller(cost,
+u_min=0, u_max=10, z_min=ground, measurement_std=..., delay_steps=...)`` at
+its defaults, the offline reference built once (timed) and shared, flown
+
+* with the exact state and no delay, on the model and on a plant 10 % heavier
+  with 20 % more inertia (the controller not told);
+* with measurement noise of std (2 mm, 5 cm/s, 2 mm, 5 cm/s, 0.005 rad,
+  0.05 rad/s) and each control acting one step late, on both plants (the
+  controller told the noise and the delay);
+* on a plant whose rotor 2 gives 80 % of its command from t = 3 s (not told);
+* without constraints, and on the 2025 course's robot (0.45 kg, 0.09 kg m^2,
+  0.14 m, dt = 0.04 s, pushed every 25 steps);
+
+and, for comparison, the previous controllers on a process pool: the
+fixed-gain policy of the offline plan and the re-planning iLQR MPC
+(``replanning.replanning_controller``, ``replan_every=10``), without and with
+the thrust limits (they know no ground).
+
+Every real-time row is stated against its own bound (:func:`push_bound`):
+from rest on the target just before the last push before the final check (the
+best a controller that cannot foresee that push can do), which of the seeds'
+pushes any controller could still correct on that row's plant (known exactly;
+for the noise rows the noise-free bound), decided by ``ilqr.solve`` with the
+check's box as hard bounds and each "no" confirmed by CasADi + IPOPT if
+installed.
 
 Real-time controllers run one seed after the other in this process, so that
-their per-call times (p50, p99, max over every call) are not disturbed by the
-other core; the others run on a ``ProcessPoolExecutor`` (``--workers``).  The
-speed-up of the pool is measured on the nominal real-time study (the same
-seeds serially and on the pool, results compared seed by seed).  For every
-failed run of the nominal real-time controller an oracle checks whether any
-controller could have met the failed check from the state right after the
-last push before it (``ilqr.solve`` with the check's tolerance box as hard
-state bounds: feasible or not).  The same test bounds the success of *any*
-controller (``push_bound``): from rest on the target just before the push at
-t = 9 s (the best a controller that cannot foresee the push can do), which
-of the seeds' pushes can still be corrected, on the model and on the heavier
-plant (known exactly); CasADi + IPOPT, if installed, confirms each verdict
-of "no" independently (the smallest achievable check error, scaled by the
-tolerances, above 1).  Writes ``docs/robustness.json``, which Part 5 of
-``project1.ipynb`` reads.
+their per-call times are not disturbed by the other core; every call's wall
+time and thread CPU time (``time.thread_time``) are kept: p50, p99 and max of
+both, and the calls of 10 ms wall or more counted apart (the machine stalls a
+process now and then, which no code controls; CPU time is what the code
+controls).  For every failed run of the nominal real-time controller an
+oracle checks whether any controller could have met the failed check from the
+state right after the last push before it.  Writes ``docs/robustness.json``,
+which Part 5 of ``project1.ipynb`` reads.
 """
 from __future__ import annotations
 
@@ -59,6 +70,7 @@ sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
 import mpc  # noqa: E402
 import quadrotor  # noqa: E402
+import replanning  # noqa: E402
 import study  # noqa: E402
 
 INF = np.inf
@@ -67,6 +79,8 @@ LIMITS = {"u_min": 0.0, "u_max": 10.0}
 FLOOR = -0.05  # m: lowest altitude a run may reach
 HEAVY = {"mass": 1.1 * quadrotor.MASS, "inertia": 1.2 * quadrotor.INERTIA}
 COURSE_2025 = {"mass": 0.45, "inertia": 0.09, "length": 0.14, "dt": 0.04}
+NOISE = (0.002, 0.05, 0.002, 0.05, 0.005, 0.05)  # std of x, vx, y, vy, theta, omega: m, m/s, rad, rad/s
+WEAK_ROTOR = quadrotor.RotorFault(rotor=2, efficiency=0.8, time=3.0)
 CALL_BINS_MS = np.concatenate([np.arange(0.0, 5.0, 0.1), np.arange(5.0, 20.01, 0.5)])
 
 
@@ -80,11 +94,12 @@ def git_commit():
         return None
 
 
-def run(name, factory, seeds, checks, constrained, executor=None, plant=None, horizon_length=None, keep=False):
+def run(name, factory, seeds, checks, constrained, executor=None, plant=None, horizon_length=None, keep=False,
+        **sensors):
     """One study: its summary (JSON-ready) with success counting the limits and the ground."""
     started = time.perf_counter()
     res = study.robustness_study(factory, seeds, checks, executor=executor, plant=plant,
-                                 horizon_length=horizon_length, keep_trajectories=keep)
+                                 horizon_length=horizon_length, keep_trajectories=keep, **sensors)
     wall = time.perf_counter() - started
     bounded, inside, above = res.within(LIMITS["u_min"], LIMITS["u_max"], FLOOR)
     success = bounded if constrained else res.success
@@ -95,22 +110,25 @@ def run(name, factory, seeds, checks, constrained, executor=None, plant=None, ho
         "thrust_inside_rate": float(np.mean(inside)), "above_floor_rate": float(np.mean(above)),
         "failed_seeds": [int(s) for s, ok in zip(seeds, success) if not ok],
         "per_seed": {"success": success.tolist(), "lowest_altitude_m": np.round(res.lowest_altitude, 5).tolist(),
-                     "thrust_min_N": np.round(res.u_min, 5).tolist(), "thrust_max_N": np.round(res.u_max, 5).tolist(),
+                     "thrust_min_N": np.round(res.thrust_min, 5).tolist(), "thrust_max_N": np.round(res.thrust_max, 5).tolist(),
                      "errors": {c: {k: np.round(v, 6).tolist() for k, v in e.items()} for c, e in res.errors.items()}},
         "call_ms_histogram": {"bins": CALL_BINS_MS.tolist(),
                               "counts": np.histogram(np.minimum(1e3 * res.step_times.ravel(), CALL_BINS_MS[-1]),
                                                      CALL_BINS_MS)[0].tolist()},
     })
-    ms = summary["ms_per_call"]
+    ms, cpu = summary["ms_per_call"], summary["cpu_ms_per_call"]
     print(f"{name:44s} {100 * summary['success_rate']:5.0f}% {100 * summary['checks_rate']:5.0f}% "
-          f"{summary['lowest_altitude_m']['min']:8.3f} {ms['p50']:6.2f} {ms['p99']:6.2f} {ms['max']:6.2f} "
-          f"{wall:7.1f}", flush=True)
+          f"{summary['lowest_altitude_m']['min']:8.3f} {ms['p50']:8.2f} {ms['p99']:6.2f} {ms['max']:6.2f} "
+          f"{cpu['p50']:7.2f} {cpu['p99']:6.2f} {cpu['max']:6.2f} {summary['calls_over_10ms']:5d} {wall:7.1f}",
+          flush=True)
     return res, summary
 
 
-def last_push_step(check):
-    """The first step after the last push before ``check`` (pushes follow steps i % 100 == 0)."""
-    return (check.step - 1) // 100 * 100 + 1
+def last_push_step(check, dt=quadrotor.DELTA_T):
+    """The first step after the last push before ``check`` (pushes follow the steps i % every == 0, one a
+    second: ``quadrotor.push_interval(dt)``)."""
+    every = quadrotor.push_interval(dt)
+    return (check.step - 1) // every * every + 1
 
 
 def correctable(cost, check, z_start, start, model, floor=FLOOR):
@@ -171,7 +189,7 @@ def push_bound(cost, check, seeds, plant, heights=(0.0, 0.05, 0.1, 0.2)):
     A controller cannot foresee the push, so the best it can do before it is to wait at
     rest on the target; the share of correctable pushes from there bounds its success.
     """
-    start = last_push_step(check)
+    start = last_push_step(check, plant.dt)
     drawn = pushes(seeds, start, cost.horizon_length, plant)
     out = {"check": check.name, "push_after_step": start - 1, "heights_m": {}}
 
@@ -232,11 +250,36 @@ def ipopt_cross_check(check, start, plant, starts):
     return out
 
 
+def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025):
+    """The real-time rows: ``name -> (factory, simulate options, bound key, constrained)``."""
+    constrained = dict(LIMITS, z_min=GROUND)
+    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, **constrained)
+    sensed = functools.partial(realtime, measurement_std=NOISE, delay_steps=1)
+    heavy = quadrotor.model(**HEAVY)
+    return {
+        "real-time MPC": (realtime, {}, "model", True),
+        "real-time MPC, heavier plant": (realtime, {"plant": heavy}, "heavier plant", True),
+        "real-time MPC, noise and delay": (sensed, {"measurement_std": NOISE, "delay_steps": 1}, "model", True),
+        "real-time MPC, heavier plant, noise and delay": (
+            sensed, {"plant": heavy, "measurement_std": NOISE, "delay_steps": 1}, "heavier plant", True),
+        "real-time MPC, rotor 2 at 80 % from t = 3 s": (realtime, {"fault": WEAK_ROTOR}, "rotor 2 at 80 %", True),
+        "real-time MPC, no constraints": (functools.partial(mpc.mpc_controller, cost, reference=free_reference), {},
+                                          None, False),
+        "real-time MPC, 2025 robot": (
+            functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
+                              **constrained),
+            {"plant": model_2025, "horizon_length": cost_2025.horizon_length, "checks": study.task_checks(cost_2025)},
+            "2025 robot", True),
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=100, help="seeds 0..S-1 (default 100)")
     parser.add_argument("--workers", type=int, default=2, help="processes for the non-real-time studies")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
+    parser.add_argument("--rows", nargs="*", help="only these real-time rows (default all); no pooled rows then")
+    parser.add_argument("--no-bounds", action="store_true", help="skip the bounds (push_bound) and the oracle")
     args = parser.parse_args(argv)
     commit = git_commit()  # the code this run uses, read before anyone can commit during it
     seeds = list(range(args.seeds))
@@ -252,9 +295,8 @@ def main(argv=None):
         offline[label] = time.perf_counter() - started
         return out
 
-    free_plan = timed("free plan (ilqr.solve)", lambda: ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost))
-    bounded_plan = timed("bounded plan (ilqr.solve, 0 <= u <= 10)",
-                         lambda: ilqr.solve(np.zeros(6), ilqr.hover_guess(1000), cost, **LIMITS))
+    free_plan = timed("free plan (ilqr.solve)", lambda: ilqr.solve(np.zeros(6), cost=cost))
+    bounded_plan = timed("bounded plan (ilqr.solve, 0 <= u <= 10)", lambda: ilqr.solve(np.zeros(6), cost=cost, **LIMITS))
     reference = timed("real-time reference (mpc.reference_plan, limits + ground)",
                       lambda: mpc.reference_plan(cost, **constrained))
     free_reference = timed("real-time reference, no constraints", lambda: mpc.reference_plan(cost))
@@ -267,54 +309,69 @@ def main(argv=None):
     print(f"reference plan: J = {reference.plan.cost:.3f} ({reference.plan.iterations} iterations), "
           f"thrust {reference.u.min():.2f}..{reference.u.max():.2f} N", flush=True)
 
-    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, **constrained)
-    print(f"\n{len(seeds)} seeds\n{'controller':44s} {'succ':>6} {'checks':>6} {'lowest':>8} {'p50':>6} {'p99':>6} "
-          f"{'max':>6} {'wall s':>7}\n{'':44s} {'':>6} {'':>6} {'[m]':>8} {'[ms per call]':>20}", flush=True)
-    results, studies = {}, {}
-    studies["real-time MPC"], results["real-time MPC"] = run(
-        "real-time MPC, 0 <= u <= 10 N, y >= 0", realtime, seeds, checks, True, keep=True)
-    _, results["real-time MPC, heavier plant"] = run(
-        "real-time MPC, plant +10% mass, +20% inertia", realtime, seeds, checks, True,
-        plant=quadrotor.model(**HEAVY))
-    _, results["real-time MPC, no constraints"] = run(
-        "real-time MPC, no constraints", functools.partial(mpc.mpc_controller, cost, reference=free_reference),
-        seeds, checks, False)
-    _, results["real-time MPC, 2025 robot"] = run(
-        "real-time MPC, 2025 robot (dt = 0.04 s)",
-        functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
-                          **constrained),
-        seeds, study.task_checks(cost_2025), True, plant=model_2025, horizon_length=cost_2025.horizon_length)
+    rows = realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025)
+    if args.rows:
+        unknown = set(args.rows) - set(rows)
+        if unknown:
+            parser.error(f"unknown rows {sorted(unknown)}; rows: {list(rows)}")
+        rows = {name: rows[name] for name in args.rows}
+    print(f"\n{len(seeds)} seeds\n{'controller':44s} {'succ':>6} {'checks':>6} {'lowest':>8} {'wall p50':>8} "
+          f"{'p99':>6} {'max':>6} {'cpu p50':>7} {'p99':>6} {'max':>6} {'>10ms':>5} {'wall s':>7}\n"
+          f"{'':44s} {'':>6} {'':>6} {'[m]':>8} {'[ms per call]':>50}", flush=True)
+    results, studies, bound_of = {}, {}, {}
+    for name, (factory, options, bound, constrained_row) in rows.items():
+        options = dict(options)
+        row_checks = options.pop("checks", checks)
+        studies[name], results[name] = run(name, factory, seeds, row_checks, constrained_row,
+                                           keep=name == "real-time MPC", **options)
+        results[name]["bound"] = bound
+        bound_of[name] = bound
 
-    with ProcessPoolExecutor(args.workers) as pool:
-        pooled, summary = run(f"real-time MPC again, on {args.workers} processes", realtime, seeds, checks, True,
-                              executor=pool)
-        same = all(np.array_equal(studies["real-time MPC"].errors[c][k], pooled.errors[c][k])
-                   for c in pooled.errors for k in pooled.errors[c])
-        speedup = {"serial_s": results["real-time MPC"]["wall_s"], "pool_s": summary["wall_s"],
-                   "workers": args.workers, "speedup": results["real-time MPC"]["wall_s"] / summary["wall_s"],
-                   "identical_results": bool(same)}
-        print(f"process pool: {speedup['serial_s']:.1f} s serial, {speedup['pool_s']:.1f} s on "
-              f"{args.workers} processes ({speedup['speedup']:.2f}x), identical results: {same}", flush=True)
-        for name, factory, bounds in (
-                ("fixed-gain", study.policy_factory(free_plan), False),
-                ("re-planning MPC", functools.partial(mpc.replanning_controller, cost, replan_every=10,
-                                                      u_init=free_plan.u), False),
-                ("fixed-gain, 0 <= u <= 10 N", study.policy_factory(bounded_plan), True),
-                ("re-planning MPC, 0 <= u <= 10 N", functools.partial(
-                    mpc.replanning_controller, cost, replan_every=10, u_init=bounded_plan.u, **LIMITS), True)):
-            _, results[name] = run(name, factory, seeds, checks, bounds, executor=pool)
+    speedup = None
+    if not args.rows:
+        realtime = rows["real-time MPC"][0]
+        with ProcessPoolExecutor(args.workers) as pool:
+            pooled, summary = run(f"real-time MPC again, on {args.workers} processes", realtime, seeds, checks, True,
+                                  executor=pool)
+            same = all(np.array_equal(studies["real-time MPC"].errors[c][k], pooled.errors[c][k])
+                       for c in pooled.errors for k in pooled.errors[c])
+            speedup = {"serial_s": results["real-time MPC"]["wall_s"], "pool_s": summary["wall_s"],
+                       "workers": args.workers, "speedup": results["real-time MPC"]["wall_s"] / summary["wall_s"],
+                       "identical_results": bool(same)}
+            print(f"process pool: {speedup['serial_s']:.1f} s serial, {speedup['pool_s']:.1f} s on "
+                  f"{args.workers} processes ({speedup['speedup']:.2f}x), identical results: {same}", flush=True)
+            for name, factory, bounds in (
+                    ("fixed-gain", study.policy_factory(free_plan), False),
+                    ("re-planning MPC", functools.partial(replanning.replanning_controller, cost, replan_every=10,
+                                                          u_init=free_plan.u), False),
+                    ("fixed-gain, 0 <= u <= 10 N", study.policy_factory(bounded_plan), True),
+                    ("re-planning MPC, 0 <= u <= 10 N", functools.partial(
+                        replanning.replanning_controller, cost, replan_every=10, u_init=bounded_plan.u, **LIMITS),
+                     True)):
+                _, results[name] = run(name, factory, seeds, checks, bounds, executor=pool)
+                results[name]["bound"] = None
 
-    verdicts = oracle(cost, studies["real-time MPC"], checks, seeds)
-    unreachable = sum(not v["reachable"] for v in verdicts.values())
-    print(f"oracle: of {len(verdicts)} failed nominal real-time runs, {unreachable} could not have met the failed "
-          "check from the state after the last push (any thrust in 0..10 N, above the floor)", flush=True)
-    bounds = {}
-    for name, plant in (("real-time MPC", quadrotor.model()),
-                        ("real-time MPC, heavier plant", quadrotor.model(**HEAVY))):
-        bounds[name] = bound = push_bound(cost, checks[-1], seeds, plant)
-        print(f"bound ({name}): from rest {bound['best_height_m']:g} m above the target before the push at "
-              f"t = 9 s, {100 * bound['bound']:.0f}% of the pushes can be corrected; IPOPT's smallest scaled "
-              f"error on the others: {bound['ipopt_worst_scaled_error']}", flush=True)
+    verdicts, unreachable, bounds = {}, 0, {}
+    if not args.no_bounds:
+        if "real-time MPC" in studies:
+            verdicts = oracle(cost, studies["real-time MPC"], checks, seeds)
+            unreachable = sum(not v["reachable"] for v in verdicts.values())
+            print(f"oracle: of {len(verdicts)} failed nominal real-time runs, {unreachable} could not have met the "
+                  "failed check from the state after the last push (any thrust in 0..10 N, above the floor)",
+                  flush=True)
+        plants = {"model": (cost, quadrotor.model()), "heavier plant": (cost, quadrotor.model(**HEAVY)),
+                  "rotor 2 at 80 %": (cost, WEAK_ROTOR.apply(quadrotor.model())),
+                  "2025 robot": (cost_2025, model_2025)}
+        for key in sorted({b for b in bound_of.values() if b is not None}, key=list(plants).index):
+            task, plant = plants[key]
+            bounds[key] = bound = push_bound(task, study.task_checks(task)[-1], seeds, plant)
+            print(f"bound ({key}): from rest {bound['best_height_m']:g} m above the target before the push at "
+                  f"step {bound['push_after_step']}, {100 * bound['bound']:.0f}% of the pushes can be corrected; "
+                  f"IPOPT's smallest scaled error on the others: {bound['ipopt_worst_scaled_error']}", flush=True)
+        print("\nsuccess against the bound of each row:")
+        for name, bound in bound_of.items():
+            if bound is not None:
+                print(f"  {name:50s} {100 * results[name]['success_rate']:5.0f}%  bound {100 * bounds[bound]['bound']:5.0f}%")
 
     report = {
         "generated_by": "benchmarks/robustness.py",
@@ -327,7 +384,8 @@ def main(argv=None):
         "checks": [{"name": c.name, "step": c.step, "target": c.target.tolist(), "position_tol_m": c.position_tol,
                     "angle_tol_rad": c.angle_tol, "velocity_tol": c.velocity_tol} for c in checks],
         "limits_N": [LIMITS["u_min"], LIMITS["u_max"]], "floor_m": FLOOR,
-        "heavier_plant": HEAVY, "course_2025": COURSE_2025,
+        "heavier_plant": HEAVY, "course_2025": COURSE_2025, "measurement_std": list(NOISE), "delay_steps": 1,
+        "weak_rotor": WEAK_ROTOR._asdict(),
         "offline_s": offline,
         "reference": {"J": reference.plan.cost, "iterations": reference.plan.iterations,
                       "thrust_range_N": [float(reference.u.min()), float(reference.u.max())]},
@@ -337,9 +395,10 @@ def main(argv=None):
         "controllers": results,
         "notes": "success of a constrained controller = the checks pass, every thrust in 0..10 N and the lowest "
                  "altitude >= -0.05 m; checks_rate = the checks alone; per_seed lists follow the seeds; "
-                 "ms_per_call = p50/p99/max over every call of every run (real-time controllers serially, the "
-                 "others on the process pool); call_ms_histogram: counts per bin in ms (the last bin holds "
-                 "everything slower).",
+                 "ms_per_call / cpu_ms_per_call = p50/p99/max of the wall / thread CPU time over every call of every "
+                 "run (real-time controllers serially, the others on the process pool); calls_over_10ms counts the "
+                 "calls of 10 ms wall or more; call_ms_histogram: counts per bin in ms (the last bin holds "
+                 "everything slower); bound: the key of push_bound the row is stated against (None: no bound).",
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
