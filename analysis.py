@@ -11,10 +11,10 @@ trajectory ``u`` is ``(2, N)``, times ``t`` are ``(N+1,)`` in s.
   (Part 2), :func:`circle_linearization`, :func:`tracking_table`,
   :func:`seed_study` (Part 3), :func:`replay_table`, :func:`solver_table` (Part 4),
   :func:`constrained_plans_table`, :func:`flight_table`, :func:`study_table`,
-  :func:`live_check_table`, :func:`stored_study_summary` (Part 5, with
+  :func:`stored_study_summary` (Part 5), :func:`plan_table` (Part 6, with
   :func:`check_errors`; call times through ``study.call_time_statistics``);
-* Part 5 figures: :func:`plot_paths`, :func:`plot_thrusts` (the study's figure is
-  ``study.plot_study``);
+* Part 5 figures: :func:`plot_paths`, :func:`plot_thrusts`, :func:`plot_estimation`,
+  :func:`plot_estimation_error` (the study's figure is ``study.plot_study``);
 * figures: :func:`figure_description` and :func:`enable_figure_alt_text`
   (alternative text of the figures in the HTML report, see ``html_report``).
 """
@@ -513,93 +513,53 @@ def flight_table(flights, checks):
     return table
 
 
-def study_table(report):
+def study_table(report, wide=False):
     """Part 5: every controller of a stored robustness study (``docs/robustness.json``).
 
     Parameters
     ----------
     report : dict
         The JSON written by ``benchmarks/robustness.py``.
+    wide : bool
+        Also the thrust and floor columns and the median lowest altitude.
 
     Returns
     -------
     Table
-        Per controller: whether it is constrained (``bounds``: thrust limits, and for the
-        real-time controllers the ground), success [%] (checks, thrust limits and floor for a constrained
-        controller; the checks alone otherwise), the checks alone [%], thrust inside the
-        limits [%], above the floor [%], the lowest altitude over the runs and its median [m]
-        and the p50/p99/max time per controller call [ms] over every call of every run.
+        Per controller: success [%] (checks, thrust limits and floor for a constrained
+        controller; the checks alone otherwise), the bound on any controller's success on
+        that row's plant (``push_bound``; "-" where there is none), the lowest altitude over
+        the runs [m], the p50/p99/max wall time per controller call [ms], the largest
+        thread CPU time of a call [ms] and the calls of 10 ms wall or more; ``wide`` adds the
+        checks alone, thrust inside the limits and above the floor [%].
     """
     floor, (lo, hi) = report["floor_m"], report["limits_N"]
-    table = Table([Column("name", "controller", 32), Column("constrained", "bounds", 6),
-                   Column("success", "success", 7, ".0%"),
-                   Column("checks", "checks", 6, ".0%"), Column("inside", f"{lo:g}..{hi:g} N", 8, ".0%"),
-                   Column("above", f"y>={floor:g}", 8, ".0%"), Column("lowest", "lowest y [m]", 12, ".3f"),
-                   Column("median", "median [m]", 10, ".3f"), Column("p50", "p50 [ms]", 8, ".3f"),
-                   Column("p99", "p99 [ms]", 8, ".2f"), Column("max", "max [ms]", 8, ".1f")],
-                  title=f"{report['seeds'][1] - report['seeds'][0] + 1} seeds "
-                        f"({report['seeds'][0]}..{report['seeds'][1]}); success of a constrained controller "
-                        f"needs the checks, every thrust in {lo:g}..{hi:g} N and y >= {floor:g} m")
+    columns = [Column("name", "controller", 46), Column("success", "success", 7, ".0%"),
+               Column("bound", "bound", 6, align=">")]
+    if wide:
+        columns += [Column("checks", "checks", 6, ".0%"), Column("inside", f"{lo:g}..{hi:g} N", 8, ".0%"),
+                    Column("above", f"y>={floor:g}", 8, ".0%"), Column("median", "median y [m]", 12, ".3f")]
+    columns += [Column("lowest", "lowest y [m]", 12, ".3f"), Column("p50", "p50 [ms]", 8, ".2f"),
+                Column("p99", "p99 [ms]", 8, ".2f"), Column("max", "max [ms]", 8, ".1f"),
+                Column("cpu", "CPU max [ms]", 12, ".1f"), Column("slow", ">=10 ms", 7, "d")]
+    table = Table(columns, title=f"{report['seeds'][1] - report['seeds'][0] + 1} seeds "
+                                 f"({report['seeds'][0]}..{report['seeds'][1]}); success of a constrained controller "
+                                 f"needs the checks, every thrust in {lo:g}..{hi:g} N and y >= {floor:g} m")
+    bounds = report.get("push_bound") or {}
     for name, s in report["controllers"].items():
-        ms = s["ms_per_call"]
-        table.rows.append(dict(name=name, constrained="yes" if s.get("constrained") else "no",
-                               success=s["success_rate"], checks=s["checks_rate"], inside=s["thrust_inside_rate"],
-                               above=s["above_floor_rate"], lowest=s["lowest_altitude_m"]["min"],
-                               median=s["lowest_altitude_m"]["median"], p50=ms["p50"], p99=ms["p99"],
-                               max=ms["max"]))
-    return table
-
-
-def live_check_table(result, report, name, altitude_tol=1e-5):
-    """Part 5: a live re-run of some seeds against the stored per-seed values of controller ``name``.
-
-    Success is counted as in the stored study: the checks, and for a constrained
-    controller every thrust inside ``report["limits_N"]`` and the lowest altitude at or
-    above ``report["floor_m"]``.
-
-    Parameters
-    ----------
-    result : study.RobustnessResult
-        The live study (its seeds index the stored ``per_seed`` lists).
-    report : dict
-        The stored study (``docs/robustness.json``).
-    name : str
-        Controller of ``report["controllers"]``.
-    altitude_tol : float
-        Largest difference [m] of the lowest altitude that counts as the same (the JSON
-        stores it rounded to 5 decimals).
-
-    Returns
-    -------
-    Table
-        Per seed: success and lowest altitude, live and stored, ``match`` (``"yes"`` when both
-        agree) and this run's p50/p99/max time per call [ms].
-    """
-    stored = report["controllers"][name]
-    lo, hi = report["limits_N"]
-    success = np.asarray(result.success, dtype=bool)
-    if stored.get("constrained"):
-        success = result.within(lo, hi, report["floor_m"])[0]
-    first = report["seeds"][0]
-    table = Table([Column("seed", "seed", 4, "d"), Column("success", "success", 7, align=">"),
-                   Column("stored_success", "stored", 6, align=">"), Column("lowest", "lowest y [m]", 12, ".5f"),
-                   Column("stored_lowest", "stored [m]", 10, ".5f"), Column("match", "match", 5, align=">"),
-                   Column("p50", "p50 [ms]", 8, ".3f"), Column("p99", "p99 [ms]", 8, ".3f"),
-                   Column("max", "max [ms]", 8, ".2f")],
-                  title=f"{name}: this run against docs/robustness.json (timings: this run)")
-    for k, seed in enumerate(result.seeds):
-        j = seed - first
-        ok_stored, low_stored = bool(stored["per_seed"]["success"][j]), stored["per_seed"]["lowest_altitude_m"][j]
-        low = float(result.lowest_altitude[k])
-        same = bool(success[k]) == ok_stored and abs(low - low_stored) <= altitude_tol
-        table.rows.append(dict(seed=seed, success=str(bool(success[k])), stored_success=str(ok_stored), lowest=low,
-                               stored_lowest=low_stored, match="yes" if same else "NO",
-                               **study.call_time_statistics(result.step_times[k])))
+        ms, cpu = s["ms_per_call"], s.get("cpu_ms_per_call", {"max": float("nan")})
+        key = s.get("bound")
+        bound = f"{bounds[key]['bound']:.0%}" if key in bounds else "-"
+        table.rows.append(dict(name=name, success=s["success_rate"], bound=bound, checks=s["checks_rate"],
+                               inside=s["thrust_inside_rate"], above=s["above_floor_rate"],
+                               lowest=s["lowest_altitude_m"]["min"], median=s["lowest_altitude_m"]["median"],
+                               p50=ms["p50"], p99=ms["p99"], max=ms["max"], cpu=cpu["max"],
+                               slow=s.get("calls_over_10ms", 0)))
     return table
 
 
 def stored_study_summary(report):
-    """Part 5: where a stored robustness study comes from and its process-pool and oracle results.
+    """Part 5: where a stored robustness study comes from, its bounds and its process-pool and oracle results.
 
     Parameters
     ----------
@@ -609,30 +569,132 @@ def stored_study_summary(report):
     Returns
     -------
     str
-        Lines: date, commit and machine; the offline times; the real-time reference plan;
-        the process pool's speed-up (and whether its results equal the serial ones); the
-        oracle's verdict on the failed runs of the nominal real-time controller; the bound on any
-        controller's success (``push_bound``, if the report has one).
+        Lines: date, commit and machine; the real-time reference plan; each bound on any
+        controller's success (``push_bound``: the plant, the push it is taken before, the
+        share of correctable pushes and the seeds that are not); the oracle's verdict on the
+        failed runs of the nominal real-time controller; the process pool's speed-up.
     """
-    m, pool, oracle, ref = report["machine"], report["process_pool"], report["oracle"], report["reference"]
+    m, oracle, ref = report["machine"], report["oracle"], report["reference"]
     lines = [f"docs/robustness.json: {report['date']}, commit {report['commit']}, {m['cpus']} CPUs, "
-             f"Python {m['python']}, numpy {m['numpy']}"]
-    lines += [f"  offline: {label}: {seconds:.2f} s" for label, seconds in report["offline_s"].items()]
-    lines.append(f"real-time reference plan: J = {ref['J']:.3f} ({ref['iterations']} iterations), thrust "
-                 f"{ref['thrust_range_N'][0]:.2f}..{ref['thrust_range_N'][1]:.2f} N")
-    lines.append(f"process pool: {pool['serial_s']:.1f} s serial, {pool['pool_s']:.1f} s on {pool['workers']} "
-                 f"processes: speed-up {pool['speedup']:.2f}x, identical results: {pool['identical_results']}")
-    reached = [int(s) for s, v in oracle["per_seed"].items() if v["reachable"]]
-    seeds = f" (seeds {reached})" if reached else ""
-    lines.append(f"oracle: {oracle['failed']} failed nominal real-time runs; from the state after the last push "
-                 f"before the failed check, no thrust in the limits could have met it in {oracle['unreachable']}, "
-                 f"some could in {len(reached)}{seeds}")
-    for name, bound in report.get("push_bound", {}).items():
+             f"Python {m['python']}, numpy {m['numpy']}",
+             f"real-time reference plan: J = {ref['J']:.3f} ({ref['iterations']} iterations), thrust "
+             f"{ref['thrust_range_N'][0]:.2f}..{ref['thrust_range_N'][1]:.2f} N"]
+    for name, bound in (report.get("push_bound") or {}).items():
         best = bound["heights_m"][f"{bound['best_height_m']:g}"]
-        lines.append(f"bound ({name}): from rest on the target before the push at t = 9 s, "
+        lines.append(f"bound ({name}): from rest on the target before the push after step {bound['push_after_step']}, "
                      f"{100 * bound['bound']:.0f}% of the seeds' pushes can be corrected; not seeds "
                      f"{best['uncorrectable_seeds']}")
+    if oracle["failed"]:
+        reached = [int(s) for s, v in oracle["per_seed"].items() if v["reachable"]]
+        lines.append(f"oracle: {oracle['failed']} failed nominal real-time runs; from the state after the last push, "
+                     f"no thrust in the limits could have met the failed check in {oracle['unreachable']}, some could "
+                     f"in {len(reached)}" + (f" (seeds {reached})" if reached else ""))
+    pool = report.get("process_pool")
+    if pool:
+        lines.append(f"process pool: {pool['serial_s']:.1f} s serial, {pool['pool_s']:.1f} s on {pool['workers']} "
+                     f"processes, identical results: {pool['identical_results']}")
     return "\n".join(lines)
+
+
+def plot_estimation(flight, controller, title="what the controller sees", fig=None):
+    """Part 5: the true flight, the measurements the controller got and its filter's estimate.
+
+    Parameters
+    ----------
+    flight : quadrotor.Simulation
+        ``quadrotor.simulate(..., measurement_std=...)`` (``z``, ``measurements``, ``t``).
+    controller : mpc.RealTimeController (or anything with ``estimates (6, N)``)
+    title : str
+    fig : matplotlib.figure.Figure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        (a) the x-y path: true, measured (dots), estimated; (b) vx and (c) omega against time,
+        the components the sensors measure worst.
+    """
+    t, z, y, est = flight.t[:-1], flight.z[:, :-1], flight.measurements, controller.estimates
+    fig = quadrotor.new_figure((13, 3.8)) if fig is None else fig
+    fig.clear()
+    ax_xy, ax_v, ax_w = fig.subplots(1, 3, width_ratios=(1.1, 1, 1))
+    ax_xy.plot(y[0], y[2], ".", ms=1.5, color="0.6", label="measured")
+    ax_xy.plot(z[0], z[2], "k", lw=1.2, label="true")
+    ax_xy.plot(est[0], est[2], "C1--", lw=1.2, label="estimate")
+    ax_xy.set(xlabel="x [m]", ylabel="y [m]", title="(a) path")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    for ax, j, name, unit in ((ax_v, 1, "vx", "m/s"), (ax_w, 5, "omega", "rad/s")):
+        ax.plot(t, y[j], ".", ms=1.5, color="0.6", label="measured")
+        ax.plot(t, z[j], "k", lw=1.0, label="true")
+        ax.plot(t, est[j], "C1--", lw=1.0, label="estimate")
+        ax.set(xlabel="time [s]", ylabel=f"{name} [{unit}]", title=f"({'b' if j == 1 else 'c'}) {name}")
+    ax_xy.legend(fontsize="small")
+    for ax in (ax_xy, ax_v, ax_w):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_estimation_error(flight, controller, title="estimation error and its 3-sigma band", fig=None):
+    """Part 5: the filter's error on each state component with the band of three of its standard deviations.
+
+    Parameters
+    ----------
+    flight : quadrotor.Simulation
+    controller : mpc.RealTimeController (``estimates``, ``estimate_std`` ``(6, N)``)
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per component: ``estimate - true`` and ``+-3 std`` against time; each
+        panel's title gives the share of steps inside the band.
+    """
+    t, error, std = flight.t[:-1], controller.estimates - flight.z[:, :-1], controller.estimate_std
+    fig = quadrotor.new_figure((13, 5.2)) if fig is None else fig
+    fig.clear()
+    axes = fig.subplots(2, 3, sharex=True).ravel()
+    for j, ax in enumerate(axes):
+        ax.fill_between(t, -3 * std[j], 3 * std[j], color="C0", alpha=0.25, lw=0, label="3 std")
+        ax.plot(t, error[j], "k", lw=0.6, label="estimate - true")
+        inside = np.mean(np.abs(error[j]) <= 3 * std[j])
+        ax.set(ylabel=f"{quadrotor.STATE_NAMES[j]} [{quadrotor.STATE_UNITS[j]}]",
+               title=f"{quadrotor.STATE_NAMES[j]}: {100 * inside:.1f} % inside")
+        ax.grid(True, alpha=0.3)
+        if j >= 3:
+            ax.set_xlabel("time [s]")
+    axes[0].legend(fontsize="small", loc="upper right")
+    fig.suptitle(title)
+    return fig
+
+
+def plan_table(results, bounds=(0.0, 10.0), floor=0.0):
+    """Part 6: solves side by side, as the 2025 assignment asks: iterations, J, time and violation.
+
+    Parameters
+    ----------
+    results : dict
+        ``label -> ILQRResult``.
+    bounds : (float, float)
+        The thrust limits [N] the violation is measured against.
+    floor : float or None
+        The lowest allowed altitude [m] (None: not a constraint).
+
+    Returns
+    -------
+    Table
+        Per solve: method, iterations, J, solve time [s], whether it converged, and the
+        constraint violation of the returned trajectory: the largest excess of a thrust over
+        its limits [N] and of the ground over the altitude [m] (0 where met).
+    """
+    table = Table([Column("label", "solve", 26), Column("method", "method", 6), Column("iterations", "iterations", 10, "d"),
+                   Column("J", "J", 10, ".3f"), Column("time", "time [s]", 8, ".2f"),
+                   Column("converged", "converged", 9, align=">"), Column("thrust", "thrust viol. [N]", 16, ".1e"),
+                   Column("ground", "ground viol. [m]", 16, ".1e")])
+    for label, res in results.items():
+        thrust = max(0.0, float(np.max(bounds[0] - res.u)), float(np.max(res.u - bounds[1])))
+        ground = 0.0 if floor is None else max(0.0, float(np.max(floor - res.z[2, 1:])))
+        table.rows.append(dict(label=label, method=res.method, iterations=res.iterations, J=res.cost,
+                               time=res.solve_time, converged=str(res.converged), thrust=thrust, ground=ground))
+    return table
 
 
 def plot_paths(results, ground=0.0, waypoints=((1.5, 3.0), (3.0, 0.0)), title="flip: planned paths", fig=None):

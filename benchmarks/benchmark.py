@@ -247,6 +247,19 @@ def extras(runs):
     return {"dare": dare, "simulate_10s_ms": sim_ms}
 
 
+def course_ilqr_with_limits():
+    """The course's iLQR (control-limited DDP) on the flip with 0..10 N from the hover guess: where it
+    stops (a local optimum above the interior point's), in how many iterations and how long (one run)."""
+    started = time.perf_counter()
+    res = ilqr.solve(np.zeros(6), cost=ilqr.flip_cost(), method="ilqr", **CONSTRAINTS["0<=u<=10"])
+    seconds = time.perf_counter() - started
+    best = ilqr.solve(np.zeros(6), cost=ilqr.flip_cost(), **CONSTRAINTS["0<=u<=10"])
+    print(f"course iLQR with 0..10 N from hover: J = {res.cost:.2f} after {res.iterations} iterations "
+          f"({seconds:.1f} s), {res.reason}; the interior point's J = {best.cost:.2f}")
+    return {"J": res.cost, "iterations": res.iterations, "seconds": seconds, "converged": res.converged,
+            "reason": res.reason, "interior_point_J": best.cost}
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="timed runs per solver (spec problems)")
@@ -285,6 +298,8 @@ def main():
             print(f"{N:>6s} {label:15s} {o['iterations']:7d} {1e3 * o['median_s'] / max(o['iterations'], 1):6.2f}"
                   + (f" {p['iterations']:8d} {1e3 * p['median_s'] / max(p['iterations'], 1):6.2f}" if p else ""))
     out["extras"] = extras(runs)
+    if not args.quick:
+        out["course_ilqr_with_limits"] = course_ilqr_with_limits()
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
 

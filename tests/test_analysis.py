@@ -152,11 +152,12 @@ def test_enable_figure_alt_text_keeps_the_image_and_adds_metadata():
 
 def fake_report():
     """A stored study in the structure of benchmarks/robustness.py, two controllers, seeds 0..2."""
-    def controller(success, lowest, constrained, p50):
+    def controller(success, lowest, constrained, p50, bound):
         return {"success_rate": float(np.mean(success)), "checks_rate": 1.0, "constrained": constrained,
                 "thrust_inside_rate": 1.0 if constrained else 0.0, "above_floor_rate": float(np.mean(np.array(lowest) >= -0.05)),
                 "lowest_altitude_m": {"min": min(lowest), "median": float(np.median(lowest))},
                 "ms_per_call": {"p50": p50, "p99": 2 * p50, "max": 3 * p50}, "mean_ms_per_step": p50,
+                "cpu_ms_per_call": {"p50": p50, "p99": 2 * p50, "max": 2.5 * p50}, "calls_over_10ms": 1, "bound": bound,
                 "per_seed": {"success": success, "lowest_altitude_m": lowest},
                 "call_ms_histogram": {"bins": [0.0, 1.0, 2.0, 20.0], "counts": [90, 9, 1]}}
     return {"seeds": [0, 2], "floor_m": -0.05, "limits_N": [0.0, 10.0],
@@ -164,10 +165,10 @@ def fake_report():
             "offline_s": {"plan": 0.5}, "reference": {"J": 3431.0, "iterations": 36, "thrust_range_N": [0.9, 7.9]},
             "process_pool": {"serial_s": 90.0, "pool_s": 50.0, "workers": 2, "speedup": 1.8, "identical_results": True},
             "oracle": {"failed": 2, "unreachable": 1, "per_seed": {"1": {"reachable": False}, "2": {"reachable": True}}},
-            "push_bound": {"real-time MPC": {"best_height_m": 0.0, "bound": 0.5, "heights_m": {
+            "push_bound": {"model": {"best_height_m": 0.0, "bound": 0.5, "push_after_step": 900, "heights_m": {
                 "0": {"correctable_rate": 0.5, "uncorrectable_seeds": [1]}}}},
-            "controllers": {"real-time MPC": controller([True, False, False], [-0.004, 0.0, -0.002], True, 0.7),
-                            "fixed-gain": controller([True, True, False], [-0.5, -0.6, -0.7], False, 0.003)}}
+            "controllers": {"real-time MPC": controller([True, False, False], [-0.004, 0.0, -0.002], True, 0.7, "model"),
+                            "fixed-gain": controller([True, True, False], [-0.5, -0.6, -0.7], False, 0.003, None)}}
 
 
 def test_call_time_statistics_in_ms():
@@ -222,43 +223,47 @@ def test_flight_table_scores_the_checks_and_the_call_times():
     assert "final pos [m]" in str(table).splitlines()[0]
 
 
-def test_study_table_lists_every_stored_controller():
+def test_study_table_lists_every_stored_controller_against_its_bound():
     report = fake_report()
     table = analysis.study_table(report)
     assert table.column("name") == list(report["controllers"])
-    assert table.column("constrained") == ["yes", "no"]
+    assert table.column("bound") == ["50%", "-"]
     lines = str(table).splitlines()
     assert lines[0].startswith("3 seeds (0..2)")
-    assert lines[2].split()[:5] == ["real-time", "MPC", "yes", "33%", "100%"]
-    assert lines[3].split()[-3:] == ["0.003", "0.01", "0.0"]
+    assert lines[2].split()[:4] == ["real-time", "MPC", "33%", "50%"]
+    assert lines[3].split()[-5:] == ["0.00", "0.01", "0.0", "0.0", "1"]  # p50, p99, max, CPU max, slow calls
+    wide = analysis.study_table(report, wide=True)
+    assert wide.column("inside") == [1.0, 0.0]
 
 
-def test_live_check_table_counts_the_limits_and_the_floor_like_the_stored_study():
-    report = fake_report()
-    live = study.RobustnessResult(seeds=[0, 1, 2], checks=[], success=np.array([True, True, False]), passed={},
-                                  errors={}, thrust_min=np.array([0.1, 0.1, 0.1]),
-                                  thrust_max=np.array([9.0, 10.5, 9.0]),
-                                  lowest_altitude=np.array([-0.004, 0.0, -0.0021]), step_times=np.full((3, 5), 0.001))
-    table = analysis.live_check_table(live, report, "real-time MPC")
-    # seed 1 passed its checks but left the thrust limits: a failure, as stored
-    assert table.column("success") == ["True", "False", "False"]
-    assert table.column("match") == ["yes", "yes", "NO"]  # seed 2: 0.1 mm lower than stored
-    assert table.rows[0]["p50"] == pytest.approx(1.0)
-    live.lowest_altitude = np.array([-0.5, -0.6, -0.7])
-    unconstrained = analysis.live_check_table(live, report, "fixed-gain")
-    assert unconstrained.column("success") == ["True", "True", "False"]  # no limits for an unconstrained one
-    assert unconstrained.column("match") == ["yes", "yes", "yes"]
-
-
-def test_stored_study_summary_quotes_the_pool_the_oracle_and_the_bound():
+def test_stored_study_summary_quotes_the_bounds_the_oracle_and_the_pool():
     text = analysis.stored_study_summary(fake_report())
-    fake_report_without_bound = fake_report()
-    assert "commit abc1234" in text and "speed-up 1.80x" in text and "identical results: True" in text
-    assert "2 failed nominal real-time runs" in text and "could have met it in 1, some could in 1 (seeds [2])" in text
-    assert "bound (real-time MPC): from rest on the target before the push at t = 9 s, 50% of the seeds' pushes " \
+    assert "commit abc1234" in text and "identical results: True" in text
+    assert "2 failed nominal real-time runs" in text and "check in 1, some could in 1 (seeds [2])" in text
+    assert "bound (model): from rest on the target before the push after step 900, 50% of the seeds' pushes " \
            "can be corrected; not seeds [1]" in text
-    del fake_report_without_bound["push_bound"]  # an older report: no bound line
-    assert "bound (" not in analysis.stored_study_summary(fake_report_without_bound)
+    older = fake_report()
+    del older["push_bound"], older["process_pool"]
+    assert "bound (" not in analysis.stored_study_summary(older)
+
+
+def test_estimation_figures_and_the_plan_table():
+    import ilqr
+    import mpc
+
+    sim = quadrotor.simulate(np.zeros(6), lambda z, i: quadrotor.U_HOVER, 20, measurement_std=0.01, seed=0)
+    est = SimpleNamespace(estimates=sim.z[:, :-1] + 0.001, estimate_std=np.full((6, 20), 0.001))
+    fig = analysis.plot_estimation(sim, est)
+    assert [ax.get_xlabel() for ax in fig.axes] == ["x [m]", "time [s]", "time [s]"]
+    fig = analysis.plot_estimation_error(sim, est)
+    assert len(fig.axes) == 6 and fig.axes[0].get_title() == "x: 100.0 % inside"
+    assert all(ax.get_ylabel().endswith("]") for ax in fig.axes)
+    res = SimpleNamespace(method="sqp", iterations=12, cost=1.5, solve_time=0.1, converged=True,
+                          u=np.array([[0.0, 10.5], [1.0, 2.0]]), z=np.array([[0.0] * 3, [0] * 3, [0, -0.2, 1], [0] * 3,
+                                                                             [0] * 3, [0] * 3]))
+    row = analysis.plan_table({"loop": res}).rows[0]
+    assert row["thrust"] == pytest.approx(0.5) and row["ground"] == pytest.approx(0.2)
+    assert mpc and ilqr  # the helpers take what these return (Simulation, RealTimeController)
 
 
 def test_plot_paths_and_thrusts_draw_every_plan_with_the_ground_and_the_limits():

@@ -7,8 +7,10 @@ executed (no second run) with ``html_report``, the README's main job.
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
+import re
 import time
 from pathlib import Path
 
@@ -52,8 +54,16 @@ def test_notebook_executes_cleanly(tmp_path):
         resources={"metadata": {"path": str(REPO_ROOT)}},
     )
     started = time.perf_counter()
-    client.execute()  # raises CellExecutionError on the first failing cell
-    wall = time.perf_counter() - started
+    with client.setup_kernel():
+        for index, cell in enumerate(nb.cells):
+            client.execute_cell(cell, index)  # raises CellExecutionError on the first failing cell
+        wall = time.perf_counter() - started
+        # a student re-runs a part: Parts 4 onward once more in the same kernel (on copies of the cells, so
+        # the outputs checked below are the first run's) must not fail on a name a later cell rebinds
+        first = next(i for i, c in enumerate(nb.cells) if c.cell_type == "markdown" and c.source.startswith("## Part 4"))
+        for index in range(first, len(nb.cells)):
+            if nb.cells[index].cell_type == "code":
+                client.execute_cell(copy.deepcopy(nb.cells[index]), index)
 
     stderr, figures_as_text, images = [], [], {}
     for i, cell in enumerate(nb.cells):
@@ -81,7 +91,65 @@ def test_notebook_executes_cleanly(tmp_path):
                    if "image/png" in out.get("data", {}) and not out.get("metadata", {}).get("image/png", {}).get("alt")]
     assert not missing_alt, f"figures without alternative text in cells {missing_alt}"
 
+    stale = numbers_not_in_outputs(nb)
+    assert not stale, "numbers in the text that no cell of their part prints or uses:\n" + "\n".join(
+        f"  {tok!r} in ...{context}..." for tok, context in stale)
     check_html_report(nb, tmp_path)
+
+
+#: Numbers of the text that are parameters or citations, not measurements (with the reason).
+NOT_MEASURED = {"10": "seconds of the horizon, weights, newtons of the thrust limit",
+                "1000": "the horizon N", "2005": "a citation's year", "0.01": "the time step"}
+_TEXT_NUMBER = re.compile(r"(?<![\w.])(\d+\.\d+|\d{2,})(?![\w.]*\d)")
+_OUTPUT_NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def numbers_not_in_outputs(nb):
+    """Numbers of the markdown cells (decimals, and integers of two or more digits) that no code cell of
+    the same part (a ``## `` section) prints or has in its source, to the text's rounding: each
+    number in the text is either printed by a cell or a parameter the cells use."""
+    def text(outputs):
+        parts = []
+        for o in outputs:
+            for value in (o.get("text", ""), o.get("data", {}).get("text/plain", "")):
+                parts.append("".join(value) if isinstance(value, list) else value)
+        return "\n".join(parts)
+
+    parts, current = [], []
+    for cell in nb.cells:
+        if cell.cell_type == "markdown" and cell.source.startswith("## "):
+            parts.append(current)
+            current = []
+        current.append(cell)
+    parts.append(current)
+    stale = []
+    for part in parts:
+        code = [c for c in part if c.cell_type == "code"]
+        printed = "\n".join([text(c.get("outputs", [])) for c in code] + [c.source for c in code])
+        values = [float(m.group()) for m in _OUTPUT_NUMBER.finditer(printed)]
+        for cell in part:
+            if cell.cell_type != "markdown":
+                continue
+            for m in _TEXT_NUMBER.finditer(cell.source):
+                token = m.group(1)
+                decimals = len(token.split(".")[1]) if "." in token else 0
+                if token in NOT_MEASURED or any(abs(round(abs(v), decimals) - float(token)) < 1e-9 for v in values):
+                    continue
+                stale.append((token, cell.source[max(0, m.start() - 50):m.end() + 20].replace("\n", " ")))
+    return stale
+
+
+def test_the_number_check_finds_a_stale_number():
+    nbformat = pytest.importorskip("nbformat")
+    printed = nbformat.v4.new_code_cell("print(17)", outputs=[nbformat.v4.new_output("stream", text="14\n")])
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("## Part 4"), printed,
+                                         nbformat.v4.new_markdown_cell("The flip needs 14 iterations, J = 3.25."),
+                                         nbformat.v4.new_code_cell("x = 3.2512", outputs=[])])
+    assert numbers_not_in_outputs(nb) == []
+    nb.cells[2].source = "The flip needs 17 iterations, J = 3.26."  # 17 is in the source, not in an output: fine
+    assert [t for t, _ in numbers_not_in_outputs(nb)] == ["3.26"]
+    nb.cells[2].source = "The flip needs 15 iterations."
+    assert [t for t, _ in numbers_not_in_outputs(nb)] == ["15"]
 
 
 def check_html_report(nb, folder):
