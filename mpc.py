@@ -125,6 +125,49 @@ def _relaxed_log(s, delta):
     return d1, d2
 
 
+class CheckBarrier:
+    """A relaxed log barrier on the tolerance box of a success check, on the state at the check's step.
+
+    The task's quadratic terminal cost trades an error on one component against the others; a
+    success check is a box: ``|(x, y) - target| <= r``, ``|theta - target| <= a`` and, where
+    checked, each velocity within ``v``.  With the scaled slacks ``s = 1 - (d / (margin r))^2``
+    for the position disc and ``s = 1 -+ e / (margin tol)`` for each side of the other
+    components, the barrier is ``weight * sum B(s)`` (``B`` the relaxed barrier of
+    :class:`Constraints`, relaxation ``delta``): inside ``margin`` of each tolerance it is
+    mild, outside the box finite and steep, so the controller steers into the box without
+    the problem ever becoming infeasible.  :meth:`terms` gives its exact gradient and Hessian
+    (positive semidefinite: ``B`` is convex and decreasing, the slacks concave).
+
+    ``check``: a :class:`study.SuccessCheck` (``step``, ``target (n,)``, ``position_tol``,
+    ``angle_tol``, ``velocity_tol`` or None).
+    """
+
+    def __init__(self, check, weight, margin, delta, n):
+        self.step = int(check.step)
+        self.target = np.asarray(check.target, dtype=float)
+        self.weight, self.delta, self.n = float(weight), float(delta), n
+        self.radius = margin * float(check.position_tol)
+        self.sides = [(4, margin * float(check.angle_tol))]
+        if check.velocity_tol is not None:
+            self.sides += [(j, margin * float(check.velocity_tol)) for j in (1, 3, 5)]
+
+    def terms(self, z):
+        """``(gradient (n,), Hessian (n, n))`` of the barrier at the state ``z (n,)``."""
+        w, e = self.weight, z - self.target
+        g, H = np.zeros(self.n), np.zeros((self.n, self.n))
+        s = 1.0 - (e[0] ** 2 + e[2] ** 2) / self.radius**2  # the position disc
+        d1, d2 = (float(v[0]) for v in _relaxed_log(np.array([s]), self.delta))
+        ds = np.array([-2 * e[0], -2 * e[2]]) / self.radius**2
+        xy = np.array([0, 2])
+        g[xy] += w * d1 * ds
+        H[np.ix_(xy, xy)] += w * (d2 * np.outer(ds, ds) - d1 * 2.0 / self.radius**2 * np.eye(2))
+        for j, tol in self.sides:  # both sides of the angle (and the velocities)
+            d1, d2 = _relaxed_log(np.array([1.0 - e[j] / tol, 1.0 + e[j] / tol]), self.delta)
+            g[j] += w * (d1[1] - d1[0]) / tol
+            H[j, j] += w * (d2[0] + d2[1]) / tol**2
+        return g, H
+
+
 class WindowStep:
     """One Gauss-Newton step of the fixed-barrier problem on the window of steps ``[start, start + L)``.
 
@@ -137,8 +180,9 @@ class WindowStep:
     taken in full, shortened only by the fraction-to-boundary rule for the controls.
     """
 
-    def __init__(self, problem, constraints, lengths=()):
+    def __init__(self, problem, constraints, lengths=(), checks=()):
         self.problem, self.constraints = problem, constraints
+        self.checks = list(checks)  # CheckBarrier terms on single steps' states
         self.n, self.m, self.N = problem.n, problem.m, problem.N
         # the Riccati systems of every window length, built before the first call (offline)
         self._systems = {L: kkt.RiccatiKKT(L, self.n, self.m) for L in lengths}
@@ -162,6 +206,12 @@ class WindowStep:
         H_t, z_t, g_t = terminal
         qp.H[L, :n, :n] = H_t
         qp.g[L, :n] = g_t + H_t @ (Z[-1] - z_t)
+        for check in self.checks:  # the success checks' boxes inside the window (the current state excluded)
+            k = check.step - start
+            if 0 < k <= L:
+                g_k, H_k = check.terms(Z[k])
+                qp.g[k, :n] += g_k
+                qp.H[k, :n, :n] += H_k
         D = np.zeros(system.shape)
         g_u, h_u, g_z, h_z = c.terms(start, U, Z[1:])
         if g_u is not None:
@@ -292,15 +342,19 @@ class RealTimeController:
     the commands in flight and the records (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, horizon, iterations, filter, delay_steps=0):
+    def __init__(self, cost, model, constraints, reference, horizon, iterations, filter, delay_steps=0, checks=(),
+                 push_iterations=None, push_calls=0):
         self.cost, self.model, self.constraints = cost, model, constraints
         self.reference, self.horizon, self.iterations = reference, horizon, iterations
         self.filter, self.delay_steps = filter, delay_steps
+        # after a push the filter detects: `push_iterations` Newton steps in each of the next `push_calls` calls
+        self.push_iterations = iterations if push_iterations is None else push_iterations
+        self.push_calls = push_calls
         N = cost.horizon_length
         self._ref_z, self._ref_u = reference.z.T.copy(), reference.u.T.copy()  # stage-first rows
         self._hover = np.asarray(model.u_hover if model.u_hover is not None else self._ref_u[0], dtype=float)
         self.window_step = WindowStep(Problem(model, cost, np.zeros(cost.n)), constraints,
-                                      range(1, min(horizon, N) + 1))
+                                      range(1, min(horizon, N) + 1), checks)
         self.reset()
 
     def reset(self):
@@ -309,6 +363,7 @@ class RealTimeController:
         self._next = None  # the step of the next call, once the first has come
         self._in_flight = collections.deque(self._hover.copy() for _ in range(self.delay_steps))
         self._acting = None  # the control acting at the step of the last call
+        self._boost = 0  # calls left with push_iterations
         self.filter.reset()
         self.prediction_model = self.model
         self.call_times, self.cpu_times = [], []
@@ -378,7 +433,10 @@ class RealTimeController:
                              "run forward in time; call reset() or build a new one")
         else:  # the first call: the filter starts at this measurement (the reference where it is missing)
             f.reset(np.where(np.isnan(y), self._ref_z[i], y))
+        pushes = f.pushes
         f.update(y)
+        if f.pushes > pushes:  # a push: the next calls take more Newton steps to re-plan the landing
+            self._boost = self.push_calls
         self.prediction_model = f.prediction_model()
         return f.forecast_through(self._in_flight)
 
@@ -396,9 +454,13 @@ class RealTimeController:
             U = np.concatenate([self._U[k:], ref_u[old_stop:stop]])  # the reference is inside the bounds
         Z[0] = z
         terminal = self.terminal(stop)
+        iterations = self.iterations
+        if self._boost:
+            self._boost -= 1
+            iterations = max(iterations, self.push_iterations)
         try:
             with np.errstate(all="raise"):
-                for _ in range(self.iterations):
+                for _ in range(iterations):
                     Z, U = self.window_step.step(j, Z, U, terminal, self.prediction_model)
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
@@ -419,7 +481,8 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
 
 def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
                    iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, measurement_std=None,
-                   delay_steps=0, adapt=True, **unknown):
+                   delay_steps=0, adapt=True, checks=None, check_weight=10.0, check_margin=0.9, check_relaxation=0.05,
+                   push_iterations=None, push_calls=0, **unknown):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -467,6 +530,14 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
         Estimate the model error in flight, as the filter's disturbance states (for a
         ``quadrotor.model``: the plant's mass, inertia and rotor 2's share; for other
         models an offset on the controls), and predict with it.
+    checks : None or a list of ``study.SuccessCheck`` (e.g. ``study.task_checks(cost)``)
+        Each adds the relaxed log barrier of its tolerance box (:class:`CheckBarrier`) on the
+        state at its step whenever a window holds that step, of weight ``check_weight``,
+        keeping ``check_margin`` of each tolerance, turning quadratic at ``check_relaxation``
+        of the scaled slack.
+    push_iterations, push_calls : int
+        After a push the filter detects, the next ``push_calls`` calls take ``push_iterations``
+        Newton steps instead of ``iterations`` (default: never): a fixed bound per call still.
 
     Returns
     -------
@@ -498,8 +569,21 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
                                             disturbance="auto" if adapt else None)
+    push_iterations = iterations if push_iterations is None else quadrotor.as_count(push_iterations,
+                                                                                       "push_iterations", 1)
+    push_calls = quadrotor.as_count(push_calls, "push_calls", 0)
+    barriers = []
+    if checks is not None:
+        weight = quadrotor.as_positive(check_weight, "check_weight")
+        margin = quadrotor.as_positive(check_margin, "check_margin")
+        delta = quadrotor.as_positive(check_relaxation, "check_relaxation")
+        for check in checks:
+            if not 0 < int(check.step) <= cost.horizon_length:
+                raise ValueError(f"checks: a check's step must lie in 1..{cost.horizon_length}, got {check.step!r}")
+            barriers.append(CheckBarrier(check, weight, margin, delta, cost.n))
     if reference is None:
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations, filter, delay_steps)
+    return RealTimeController(cost, model, constraints, reference, horizon, iterations, filter, delay_steps,
+                              barriers, push_iterations, push_calls)

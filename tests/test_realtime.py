@@ -150,7 +150,8 @@ def test_reference_time_and_pickling(coarse_flip):
     ({"barrier": -1.0}, "barrier"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
     ({"u_min": 5.0, "u_max": 1.0}, "u_min"), ({"z_min": np.zeros(5)}, "z_min"),
     ({"reference": "plan"}, "reference"), ({"measurement_std": -1.0}, "measurement_std"),
-    ({"delay_steps": -1}, "delay_steps"),
+    ({"delay_steps": -1}, "delay_steps"), ({"check_weight": 0.0, "checks": []}, "check_weight"),
+    ({"push_iterations": 0}, "push_iterations"),
 ])
 def test_bad_arguments_are_named(coarse_flip, kwargs, name):
     cost, ref = coarse_flip
@@ -258,3 +259,42 @@ def test_dropped_measurements_leave_the_flight_going(coarse_flip):
     exact = make(cost, ref)
     with pytest.raises(ValueError, match="^z "):  # exact measurements: a NaN state is an error, as before
         exact(np.full(6, np.nan), 0)
+
+
+def relaxed_log_value(s, delta):
+    """The relaxed barrier, written out: -log s above delta, its quadratic continuation below."""
+    return -np.log(s) if s >= delta else -np.log(delta) + 1.5 + (s * s - 4 * delta * s) / (2 * delta * delta)
+
+
+@pytest.mark.parametrize("offset", [(0.02, 0.0, -0.03, 0.01, 0.02, -0.01), (0.2, 0.05, 0.1, -0.3, 0.15, 0.2)])
+def test_the_check_barrier_has_the_derivatives_of_its_value(offset):
+    # inside the box and outside (the quadratic continuation): central differences of the value
+    check = study.SuccessCheck("final", 250, np.array([3.0, 0, 0, 0, 2 * np.pi, 0]), 0.1, 0.1, 0.1)
+    barrier = mpc.CheckBarrier(check, weight=10.0, margin=0.9, delta=0.05, n=6)
+
+    def value(z):
+        e = z - check.target
+        total = relaxed_log_value(1 - (e[0] ** 2 + e[2] ** 2) / 0.09**2, 0.05)
+        for j in (4, 1, 3, 5):
+            total += relaxed_log_value(1 - e[j] / 0.09, 0.05) + relaxed_log_value(1 + e[j] / 0.09, 0.05)
+        return 10.0 * total
+
+    z = check.target + np.array(offset)
+    g, H = barrier.terms(z)
+    h, eye = 1e-6, np.eye(6)
+    np.testing.assert_allclose(g, [(value(z + h * e) - value(z - h * e)) / (2 * h) for e in eye], rtol=1e-5, atol=1e-4)
+    fd = np.array([(barrier.terms(z + h * e)[0] - barrier.terms(z - h * e)[0]) / (2 * h) for e in eye])
+    np.testing.assert_allclose(H, fd, rtol=1e-5, atol=1e-3)
+    assert np.linalg.eigvalsh(H).min() >= -1e-9  # convex
+
+
+def test_the_check_barrier_brings_a_late_push_into_the_box(coarse_flip):
+    # seed 24 on the coarse flip (seeds 0..29 searched; the stored study has the 100-seed version):
+    # the quadratic cost alone lands outside the tolerances, with the checks' boxes inside
+    cost, ref = coarse_flip
+    checks = study.task_checks(cost)
+    passed = {}
+    for label, options in (("plain", {}), ("box", {"checks": checks})):
+        z = fly(make(cost, ref, **options), seed=24)[1]
+        passed[label] = all(c.evaluate(z)[1] for c in checks)
+    assert passed == {"plain": False, "box": True}
