@@ -482,7 +482,7 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
 def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
                    iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, measurement_std=None,
                    delay_steps=0, adapt=True, checks=None, check_weight=10.0, check_margin=0.9, check_relaxation=0.05,
-                   push_iterations=None, push_calls=0, **unknown):
+                   push_iterations=10, push_calls=10, **unknown):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -537,7 +537,10 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
         of the scaled slack.
     push_iterations, push_calls : int
         After a push the filter detects, the next ``push_calls`` calls take ``push_iterations``
-        Newton steps instead of ``iterations`` (default: never): a fixed bound per call still.
+        Newton steps instead of ``iterations`` (``push_calls=0``: never): a fixed bound per call
+        still.  A barrier on a check's box is stiff: three steps per call leave a landing short
+        of the box that a converged window meets, ten steps in the ten calls after a push close
+        that gap.
 
     Returns
     -------
@@ -569,8 +572,7 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
                                             disturbance="auto" if adapt else None)
-    push_iterations = iterations if push_iterations is None else quadrotor.as_count(push_iterations,
-                                                                                       "push_iterations", 1)
+    push_iterations = quadrotor.as_count(push_iterations, "push_iterations", 1)
     push_calls = quadrotor.as_count(push_calls, "push_calls", 0)
     barriers = []
     if checks is not None:

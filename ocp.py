@@ -299,7 +299,8 @@ class QuadraticCost:
         ``J(z + dz, u + du) = J + sum q_n'dz_n + r_n'du_n + 1/2 dz_n'Q_n dz_n + 1/2 du_n'R_n du_n``.
         """
         dz, Q, du, R = self._deviations(z, u)
-        return QuadraticApproximation(2 * np.einsum("nij,nj->ni", Q, dz), 2 * Q, 2 * np.einsum("nij,nj->ni", R, du), 2 * R)
+        q, r = _gradients(dz, Q, du, R)
+        return QuadraticApproximation(q, 2 * Q, r, 2 * R)
 
     # names of the course's graded functions
     def compute_cost(self, z, u, horizon_length):
@@ -316,6 +317,11 @@ class QuadraticCost:
     def _check_horizon(u, horizon_length):
         if np.shape(u)[-1] != horizon_length:
             raise ValueError(f"horizon_length {horizon_length} does not match u with {np.shape(u)[-1]} steps")
+
+
+def _gradients(dz, Q, du, R):
+    """The cost's gradients ``2 Q_n dz_n`` and ``2 R_n du_n`` of stage-first deviations."""
+    return 2 * np.einsum("nij,nj->ni", Q, dz), 2 * np.einsum("nij,nj->ni", R, du)
 
 
 def _weighted(dz, Q, du, R):
@@ -552,8 +558,7 @@ class Problem:
         if not np.isfinite(AB).all():
             raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
         g = np.zeros((N + 1, n + self.m))
-        g[:, :n] = 2 * np.einsum("nij,nj->ni", self._Q, zt - self._zr)
-        g[:N, n:] = 2 * np.einsum("nij,nj->ni", self._R, u.T - self._ur)
+        g[:, :n], g[:N, n:] = _gradients(zt - self._zr, self._Q, u.T - self._ur, self._R)
         H = self._hessian.copy()
         if lam is not None:
             Fzz, Fuz, Fuu = self.model.second_order(zs, u, lam)

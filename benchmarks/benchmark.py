@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -269,7 +270,8 @@ def main():
     parser.add_argument("--json", type=Path, help="write the results to this file")
     args = parser.parse_args()
     runs = 3 if args.quick else args.runs
-    out = {"machine": {"python": platform.python_version(), "numpy": np.__version__,
+    out = {"machine": {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), "cpus": os.cpu_count(),
+                       "python": platform.python_version(), "numpy": np.__version__,
                        "processor": platform.processor() or platform.machine()}, "spec": {}, "random": {},
            "stretched": {}}
     print(f"{'problem':16s} {'constraints':15s} {'solver':26s} {'iters':>5s} {'J (rollout)':>14s} "

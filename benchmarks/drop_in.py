@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/drop_in.py [--calls 20000] [--repeats 7]
+    python benchmarks/drop_in.py [--calls 20000] [--repeats 7] [--json docs/drop_in.json]
 
 The peer is the course module's ``get_next_state`` (and a ``get_linearization``
 in the same style), written here from its formulas: unpack ``z``, fill a
@@ -15,6 +15,8 @@ ours / peer (below 1: ours is faster).  Every call of ours checks its inputs
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import statistics
 import sys
@@ -68,6 +70,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20000)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--json", type=Path, help="write the results to this file")
     args = parser.parse_args(argv)
     z, u = np.array([0.3, -1.0, 2.0, 0.5, 0.7, -0.2]), np.array([2.0, 3.5])
     np.testing.assert_allclose(quadrotor.get_next_state(z, u), course_next_state(z, u), rtol=1e-14)
@@ -78,13 +81,19 @@ def main(argv=None):
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; "
           f"median of {args.repeats} x {args.calls} calls, interleaved")
     print(f"{'function':18s} {'ours [us]':>10} {'course [us]':>12} {'ratio':>6}")
+    out = {"machine": {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), "cpus": os.cpu_count(),
+                       "python": platform.python_version(), "numpy": np.__version__},
+           "calls": args.calls, "repeats": args.repeats, "functions": {}}
     for name, (ours, peer) in pairs.items():
         times = {"ours": [], "peer": []}
         for _ in range(args.repeats):
             times["ours"].append(per_call(ours, z, u, args.calls))
             times["peer"].append(per_call(peer, z, u, args.calls))
         a, b = statistics.median(times["ours"]), statistics.median(times["peer"])
+        out["functions"][name] = {"ours_us": a, "course_us": b}
         print(f"{name:18s} {a:10.2f} {b:12.2f} {a / b:6.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

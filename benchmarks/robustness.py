@@ -15,8 +15,9 @@ of a constrained controller *succeeds* when those checks pass, every thrust
 lies in 0..10 N and the robot never goes below y = -0.05 m.
 
 Rows (:func:`realtime_rows`): the real-time MPC, ``mpc.mpc_controller(cost,
-u_min=0, u_max=10, z_min=ground, measurement_std=..., delay_steps=...)`` at
-its defaults, the offline reference built once (timed) and shared, flown
+u_min=0, u_max=10, z_min=ground, checks=study.task_checks(cost),
+measurement_std=..., delay_steps=...)`` at its defaults otherwise, the
+offline reference built once (timed) and shared, flown
 
 * with the exact state and no delay, on the model and on a plant 10 % heavier
   with 20 % more inertia (the controller not told);
@@ -81,6 +82,8 @@ HEAVY = {"mass": 1.1 * quadrotor.MASS, "inertia": 1.2 * quadrotor.INERTIA}
 COURSE_2025 = {"mass": 0.45, "inertia": 0.09, "length": 0.14, "dt": 0.04}
 NOISE = (0.002, 0.05, 0.002, 0.05, 0.005, 0.05)  # std of x, vx, y, vy, theta, omega: m, m/s, rad, rad/s
 WEAK_ROTOR = quadrotor.RotorFault(rotor=2, efficiency=0.8, time=3.0)
+#: The real-time controller's options beyond its defaults (none: the defaults are what is measured).
+CONTROLLER = {}
 CALL_BINS_MS = np.concatenate([np.arange(0.0, 5.0, 0.1), np.arange(5.0, 20.01, 0.5)])
 
 
@@ -139,7 +142,11 @@ def correctable(cost, check, z_start, start, model, floor=FLOOR):
     The box (every tolerance of the check on its component, the position disc inside
     x +- tol, y +- tol) contains the check, so an infeasible box is a check no
     controller could have met from there.  The solver is local: its "infeasible"
-    is a verdict, which :func:`ipopt_cross_check` confirms independently.
+    is a verdict, which :func:`ipopt_cross_check` confirms independently.  A feasible
+    box is a "yes" only with a witness: the solution's final state meets the check
+    itself (the box's corners lie outside the position disc); where it does not,
+    IPOPT's smallest scaled check error decides (at most 1: yes), and without CasADi
+    the "yes" stands (then the bound is an upper bound, as the box is).
     """
     window = cost.window(start, check.step)
     L = window.horizon_length
@@ -152,7 +159,14 @@ def correctable(cost, check, z_start, start, model, floor=FLOOR):
     z_min[:, -1] = np.maximum(z_min[:, -1], check.target - tol)
     z_max[:, -1] = check.target + tol
     res = ilqr.solve(z_start, ilqr.hover_guess(L, model), window, model=model, z_min=z_min, z_max=z_max, **LIMITS)
-    return bool(res.converged), res.reason
+    if not res.converged:
+        return False, res.reason
+    if check._replace(step=L).evaluate(res.z)[1]:
+        return True, "converged: a flight that meets the check"
+    scaled = ipopt_cross_check(check, start, model, {0: z_start})
+    if scaled is None:
+        return True, "converged inside the box, outside the check's disc (no CasADi to decide)"
+    return scaled[0] is not None and scaled[0] <= 1.0, f"IPOPT's smallest scaled check error: {scaled[0]}"
 
 
 def oracle(cost, res, checks, seeds):
@@ -253,7 +267,8 @@ def ipopt_cross_check(check, start, plant, starts):
 def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025):
     """The real-time rows: ``name -> (factory, simulate options, bound key, constrained)``."""
     constrained = dict(LIMITS, z_min=GROUND)
-    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, **constrained)
+    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, checks=study.task_checks(cost),
+                                 **CONTROLLER, **constrained)
     sensed = functools.partial(realtime, measurement_std=NOISE, delay_steps=1)
     heavy = quadrotor.model(**HEAVY)
     return {
@@ -263,11 +278,12 @@ def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, mo
         "real-time MPC, heavier plant, noise and delay": (
             sensed, {"plant": heavy, "measurement_std": NOISE, "delay_steps": 1}, "heavier plant", True),
         "real-time MPC, rotor 2 at 80 % from t = 3 s": (realtime, {"fault": WEAK_ROTOR}, "rotor 2 at 80 %", True),
-        "real-time MPC, no constraints": (functools.partial(mpc.mpc_controller, cost, reference=free_reference), {},
+        "real-time MPC, no constraints": (functools.partial(mpc.mpc_controller, cost, reference=free_reference,
+                                                            checks=study.task_checks(cost), **CONTROLLER), {},
                                           None, False),
         "real-time MPC, 2025 robot": (
             functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
-                              **constrained),
+                              checks=study.task_checks(cost_2025), **CONTROLLER, **constrained),
             {"plant": model_2025, "horizon_length": cost_2025.horizon_length, "checks": study.task_checks(cost_2025)},
             "2025 robot", True),
     }

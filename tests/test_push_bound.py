@@ -41,7 +41,7 @@ def test_correctable_decides_pushes_physics_settles(robustness, final_check, pus
     z[1::2] += push
     feasible, reason = robustness.correctable(ilqr.flip_cost(), final_check, z, 901, ilqr.QUADROTOR)
     assert feasible is expected
-    assert reason == "converged" if expected else reason.startswith("infeasible")
+    assert reason.startswith("converged: a flight that meets the check") if expected else reason.startswith("infeasible")
 
 
 def test_push_bound_counts_the_uncorrectable_seeds(robustness, final_check):

@@ -288,13 +288,16 @@ def test_the_check_barrier_has_the_derivatives_of_its_value(offset):
     assert np.linalg.eigvalsh(H).min() >= -1e-9  # convex
 
 
-def test_the_check_barrier_brings_a_late_push_into_the_box(coarse_flip):
-    # seed 24 on the coarse flip (seeds 0..29 searched; the stored study has the 100-seed version):
-    # the quadratic cost alone lands outside the tolerances, with the checks' boxes inside
-    cost, ref = coarse_flip
+@pytest.mark.slow
+def test_the_check_barrier_brings_a_late_push_into_the_box():
+    # the full flip, seed 17 (one of the stored study's failures whose last push any controller could still
+    # correct): the quadratic cost alone lands outside the final check's tolerances, with the boxes inside
+    cost = ilqr.flip_cost()
+    ref = mpc.reference_plan(cost, **LIMITS)
     checks = study.task_checks(cost)
     passed = {}
     for label, options in (("plain", {}), ("box", {"checks": checks})):
-        z = fly(make(cost, ref, **options), seed=24)[1]
+        z = quadrotor.simulate(np.zeros(6), mpc.mpc_controller(cost, reference=ref, **LIMITS, **options), 1000,
+                               disturbance=True, seed=17).z
         passed[label] = all(c.evaluate(z)[1] for c in checks)
     assert passed == {"plain": False, "box": True}
