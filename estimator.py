@@ -77,18 +77,14 @@ Defaults, and why
   walk seen through an innovation of sensitivity ``h`` and noise ``W`` the
   filter's time constant is ``(1 + x) / x`` steps with ``x^2 = rho (1 + x)``,
   ``rho = (h walk_std / W)^2``; for ``k_2`` at hover (``h = 0.06`` through ``vy``
-  and ``omega``, ``W`` the 0.005 of ``process_std``) about 17 steps.  Measured
-  with exact measurements under a hover LQR: a rotor losing 20 % of its thrust
-  is tracked to 2 % in about 0.5 s (0.003: 0.9 s, 0.01: 0.3 s), and the drop
-  (NIS about 3) stays far below the push gate (27.9 at six degrees of freedom;
-  with 0.002 on the velocities it reaches 19).  With measurement std
-  ``(0.002, 0.05, 0.002, 0.05, 0.005, 0.05)`` ``k_2`` then wanders by about
-  0.01 (std; 0.016 with ``walk_std`` 0.01, 0.005 with 0.003).  ``k_R`` is seen
-  only through the differential thrust ``u1 - u2``: at hover it is barely
-  observable, its variance grows as a random walk does, and in a closed loop
-  it drifts (measured over 10 s of noisy hover under ``lqr.hover_controller``:
-  off by 0.2 to 0.3 on average, about one std of the filter's own ``P``); with
-  differential thrust to see it converges (the tests: within 3 %).  To hold a
+  and ``omega``, ``W`` the 0.005 of ``process_std``) about 17 steps: a rotor
+  that loses a fifth of its thrust is tracked within a fraction of a second,
+  and the jump of the innovation stays far below the push gate.  A larger
+  ``walk_std`` tracks faster and wanders more under noisy measurements.
+  ``k_R`` is seen only through the differential thrust ``u1 - u2``: at hover it
+  is barely observable, its variance grows as a random walk does, and in a
+  closed loop it drifts by about one standard deviation of the filter's own
+  ``P``; with differential thrust to see it converges.  To hold a
   factor fixed give it ``walk_std`` and ``initial_std`` 0, e.g.
   ``ModelFactors(model, (0.005, 0, 0.005), (0.2, 0, 0.2))``.
 * :class:`ControlOffset` ``walk_std = 0.015`` N per step (the same size per rotor),
@@ -111,11 +107,8 @@ Use
 ``ekf.prediction_model()`` is the robot an MPC should plan with.
 
 Cost: one ``predict`` + ``update`` is NumPy on 9 x 9 matrices plus one
-:func:`quadrotor.get_linearization`; nothing builds a model object in the loop.
-Counted with callgrind (Python 3.11, NumPy 2.4): about 400 000 instructions
-(``predict`` 262 000, of which ``get_linearization`` 169 000; ``update``
-139 000; a 9 x 9 matmul is 8 800), some 0.1 ms on a 2 GHz core; the wrapper
-adds about 50 000, and 25 000 per step of delay.
+:func:`quadrotor.get_linearization`; nothing builds a model object in the loop
+(``prediction_model`` builds one, once per call of a controller).
 """
 from __future__ import annotations
 

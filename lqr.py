@@ -137,7 +137,7 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
         H_{k+1} = H_k + A_k' H_k W^{-1} A_k   -> P
 
     Each doubling step squares the closed-loop contraction, so about
-    ``log2(#fixed-point sweeps)`` steps suffice (11 at hover with Q = I, R = I).
+    ``log2(#fixed-point sweeps)`` steps suffice.
     """
     A = _matrix(A, "A", (None, None))
     n = A.shape[0]
@@ -574,24 +574,11 @@ def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
 
     Notes
     -----
-    Measured on :func:`circle_reference` (one lap, 10 s, from the reference's
-    start) with ``Q = diag(100, 10, 100, 10, 1, 1)``, ``R = 0.1 I``; RMS over
-    the lap, disturbance values the mean over seeds 0-9:
-
-    ============  ===========  =============  ==============
-    theta         disturbance  RMS position   RMS theta error
-    ============  ===========  =============  ==============
-    0             no           0.004 m        0.029 rad
-    0             yes          0.12 m         0.13 rad
-    pi/4          no           0.16 m         0.78 rad
-    pi/4          yes          0.23 m         0.77 rad
-    ============  ===========  =============  ==============
-
     Theta cannot follow a constant reference on a circle: the horizontal
     acceleration is ``-(u1 + u2) sin(theta) / m``, and the circle needs one
     that varies as ``-w^2 cos(w t)``, so theta must vary with it.  At
     ``theta = pi/4`` the controller gives up the angle (the robot flies
-    nearly level, ~0.78 rad from the reference) to keep the position.  With
+    nearly level, about pi/4 from the reference) to keep the position.  With
     weak velocity weights (``Q = diag(100, 1, 100, 1, 1, 1)``) the pi/4
     tracker even diverges under pushes: its gains come from a linearization
     at 45 degrees while the robot flies level.

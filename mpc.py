@@ -1,24 +1,33 @@
 """Receding-horizon (MPC) control of the planar quadrotor, inside its limits and in real time.
 
-:func:`mpc_controller` builds the controller ``controller(z, i) -> u`` for
+:func:`mpc_controller` builds the controller ``controller(y, i) -> u`` for
 :func:`quadrotor.simulate`: **real-time iteration** (Diehl, Bock & Schloeder
-2005) on a fixed window of ``H`` steps.  Each call shifts the previous window
-solution by the elapsed steps, puts the measured state in front and takes a
-few (default 3) Newton steps of the window problem
+2005) on a fixed window of ``H`` steps.  Each call
 
-    minimize   sum_{n=i}^{i+H-1} l_n(z_n, u_n) + V_{i+H}(z_{i+H})
+1. filters the measurement ``y`` of step ``i`` with an extended Kalman filter
+   (:class:`estimator.ExtendedKalmanFilter`) whose disturbance states estimate
+   the model error (offset-free MPC: for the quadrotor the plant's mass,
+   inertia and rotor 2's share of thrust), predicting with the thrust that
+   actually acted;
+2. predicts the estimate over the actuation delay through the controls already
+   sent, to the step ``j = i + delay_steps`` the new control acts at;
+3. shifts the previous window solution by the elapsed steps, puts that state in
+   front and takes a few (default 3, more after a push) Newton steps of the window
+   problem
+
+    minimize   sum_{n=j}^{j+H-1} l_n(z_n, u_n) + V_{j+H}(z_{j+H})
                - mu sum log(u - u_min) - mu sum log(u_max - u)        (hard thrust limits)
                + w sum B(z - z_min) + w sum B(z_max - z)               (soft state bounds)
-    subject to z_{n+1} = F(z_n, u_n + d),   z_i measured,
+               + w_c sum_checks B(check box)                          (soft task checks)
+    subject to z_{n+1} = F_d(z_n, u_n),   z_j the predicted state,
 
 where ``l_n`` is the task's running cost, ``V`` the offline plan's cost-to-go
 (one Riccati pass; the task's own terminal cost once the window reaches N),
 ``mu`` the controls' barrier weight, ``w`` the states' (soft) barrier weight,
 ``B`` the relaxed log barrier (finite everywhere, so a bound crossed by a push
-never makes the problem infeasible), ``F`` the model with the plant's mass and
-inertia as estimated in flight (recursive least squares on the measured
-accelerations) and ``d`` the remaining control error (offset-free MPC).  The
-step is one Riccati solve of the Gauss-Newton KKT system
+never makes the problem infeasible), ``w_c`` the weight of the success checks'
+boxes (:class:`CheckBarrier`) and ``F_d`` the model with the estimated
+disturbance.  The step is one Riccati solve of the Gauss-Newton KKT system
 (:meth:`ocp.Problem.stage_qp` of the window, :class:`kkt.RiccatiKKT`),
 shortened only by the fraction-to-boundary rule, so every call costs about
 the same.  The offline part, :func:`reference_plan`, solves the task with the
@@ -240,12 +249,12 @@ class WindowStep:
 
 
 def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
-                   barrier=1e-2, soft_weight=0.3, relaxation=0.01, polish=40, reserve=0.3):
+                   barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, polish=40, reserve=0.3):
     """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
 
     1. :func:`sqp.solve` with the bounds as hard constraints, from the hover guess;
     2. the fixed-barrier problem the controller solves on line (the controls'
-       log barrier of weight ``barrier``, the states' relaxed barrier of weight
+       log barrier of weight ``barrier_weight``, the states' relaxed barrier of weight
        ``soft_weight`` and relaxation ``relaxation``), from that plan moved
        inside its control bounds, by up to ``polish`` full-horizon Newton steps
        of the same kind the controller takes;
@@ -265,7 +274,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     check_model(model)
     N, n, m = cost.horizon_length, cost.n, cost.m
     z0 = np.zeros(n) if z0 is None else quadrotor.as_array(z0, "z0", (n,))
-    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
     if constraints.u_min is not None:
         # the plan keeps `reserve` of the thrust range on either side of the reference control
         # (hover) for the pushes; the controller itself may use the whole range
@@ -300,13 +309,13 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     return Reference(z, u, sol.P, sol.p, sol.K, plan, time.perf_counter() - started)
 
 
-def _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation):
+def _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation):
     N, n, m = cost.horizon_length, cost.n, cost.m
     lo, hi = box(u_min, u_max, m, N)
     z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
     if z_lo is not None:
         z_lo[:, 0], z_hi[:, 0] = -np.inf, np.inf  # the measured state is given
-    return Constraints(lo, hi, z_lo, z_hi, quadrotor.as_positive(barrier, "barrier"),
+    return Constraints(lo, hi, z_lo, z_hi, quadrotor.as_positive(barrier_weight, "barrier_weight"),
                        quadrotor.as_positive(soft_weight, "soft_weight"), quadrotor.as_positive(relaxation, "relaxation"))
 
 
@@ -480,7 +489,8 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
 
 
 def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
-                   iterations=3, barrier=1e-2, soft_weight=0.3, relaxation=0.01, reference=None, measurement_std=None,
+                   iterations=3, barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, reference=None,
+                   measurement_std=None,
                    delay_steps=0, adapt=True, checks=None, check_weight=10.0, check_margin=0.9, check_relaxation=0.05,
                    push_iterations=10, push_calls=10, **unknown):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
@@ -513,7 +523,7 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     model : the controller's model (``quadrotor.model(...)``); the plant may differ.
     z0 : (n,), the state the offline plan starts from (default the origin).
     iterations : int >= 1, Newton steps per call.
-    barrier : float > 0, the controls' barrier weight.
+    barrier_weight : float > 0, the weight of the controls' log barrier.
     soft_weight : float > 0, the states' barrier weight.  The state barrier ``-w log(y)``
         rewards height at every step, so a heavy one keeps the flip high until late and
         lands it hard.
@@ -562,6 +572,8 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
             hint = " (arguments of the re-planning controller: use replanning.replanning_controller)"
         elif "estimator" in unknown:
             hint = " (the control-error estimate is now the filter's disturbance states: adapt=True)"
+        elif "barrier" in unknown:
+            hint = " (the controls' barrier weight is barrier_weight)"
         raise TypeError(f"mpc_controller() got unexpected argument(s) {names}{hint}")
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
@@ -569,7 +581,7 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     horizon = quadrotor.as_count(horizon, "horizon", 1)
     iterations = quadrotor.as_count(iterations, "iterations", 1)
     delay_steps = quadrotor.as_count(delay_steps, "delay_steps", 0)
-    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
                                             disturbance="auto" if adapt else None)
     push_iterations = quadrotor.as_count(push_iterations, "push_iterations", 1)
@@ -584,7 +596,8 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
                 raise ValueError(f"checks: a check's step must lie in 1..{cost.horizon_length}, got {check.step!r}")
             barriers.append(CheckBarrier(check, weight, margin, delta, cost.n))
     if reference is None:
-        reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier, soft_weight, relaxation)
+        reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier_weight, soft_weight,
+                                   relaxation)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
     return RealTimeController(cost, model, constraints, reference, horizon, iterations, filter, delay_steps,

@@ -43,7 +43,7 @@ and the step is a descent direction (the switching condition), when ``phi``
 satisfies Armijo's condition (IPOPT's rules and constants).  The objective
 measure is the barrier *Lagrangian* ``phi_mu + lam'c`` rather than IPOPT's
 ``phi_mu``: the multiplier term lets the steps trade cost against defects
-along the multipliers' direction (on the free flip it halves the iterations).
+along the multipliers' direction (fewer iterations on the spec problems).
 A rejected first trial that raised the violation gets up to four second-order
 corrections (the same factorization, the trial's defects added to the
 linearization).  A blocked line search raises ``delta`` (a shorter, more

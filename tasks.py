@@ -92,18 +92,6 @@ def cost_from_spec(name, spec=None, model=None):
     return QuadraticCost(z_ref, Q, u_ref, np.diag(pb["R"]))
 
 
-# Closed-loop behaviour of ``solve(...).policy`` (fixed time-varying gains around
-# the optimal trajectory) under ``simulate(..., disturbance=True)``, seeds 0-19:
-#   vertical: waypoint (t = 5 s) position error median 0.001 m, worst 0.034 m;
-#             final position error median 0.043 m, worst 0.15 m.
-#   flip:     waypoint error median 0.004 m, worst 0.009 m; final error median
-#             0.034 m, worst 0.16 m; largest deviation from the plan 1.9 m in x.
-# The policy absorbs pushes but does not re-plan: a push late in the horizon
-# leaves an error the fixed gains only partly correct, and the plan asks for
-# negative thrust (min(u) = -3.05 N vertical, -3.36 N flip), which real rotors
-# cannot give (see ``u_min``/``u_max``).
-
-
 def vertical_pose_cost(model=None):
     """Vertical pose: (x, y, theta) = (3, 3, pi/2) at t = 5 s, at rest at the origin at t = 10 s.
 

@@ -147,7 +147,7 @@ def test_reference_time_and_pickling(coarse_flip):
 
 @pytest.mark.parametrize("kwargs, name", [
     ({"horizon": 0}, "horizon"), ({"horizon": 2.5}, "horizon"), ({"iterations": 0}, "iterations"),
-    ({"barrier": -1.0}, "barrier"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
+    ({"barrier_weight": -1.0}, "barrier_weight"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
     ({"u_min": 5.0, "u_max": 1.0}, "u_min"), ({"z_min": np.zeros(5)}, "z_min"),
     ({"reference": "plan"}, "reference"), ({"measurement_std": -1.0}, "measurement_std"),
     ({"delay_steps": -1}, "delay_steps"), ({"check_weight": 0.0, "checks": []}, "check_weight"),
