@@ -466,7 +466,8 @@ class RealTimeController:
         iterations = self.iterations
         if self._boost:
             self._boost -= 1
-            iterations = max(iterations, self.push_iterations)
+            if any(j < check.step <= stop for check in self.window_step.checks):  # a stiff box in this window
+                iterations = max(iterations, self.push_iterations)
         try:
             with np.errstate(all="raise"):
                 for _ in range(iterations):
@@ -546,11 +547,11 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
         keeping ``check_margin`` of each tolerance, turning quadratic at ``check_relaxation``
         of the scaled slack.
     push_iterations, push_calls : int
-        After a push the filter detects, the next ``push_calls`` calls take ``push_iterations``
-        Newton steps instead of ``iterations`` (``push_calls=0``: never): a fixed bound per call
-        still.  A barrier on a check's box is stiff: three steps per call leave a landing short
-        of the box that a converged window meets, ten steps in the ten calls after a push close
-        that gap.
+        After a push the filter detects, those of the next ``push_calls`` calls whose window
+        holds a check's step take ``push_iterations`` Newton steps instead of ``iterations``
+        (``push_calls=0``: never): a fixed bound per call still.  A barrier on a check's box is
+        stiff: three steps per call leave a landing short of the box that a converged window
+        meets, ten steps in the ten calls after a push close that gap.
 
     Returns
     -------
