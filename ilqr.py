@@ -61,13 +61,12 @@ import time
 
 import numpy as np
 
-import lqr
 import quadrotor
 import sqp
 from mpc import mpc_controller, reference_plan  # noqa: F401  (re-exported)
 from ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, Bounds, ILQRResult, IterationRecord, Model,  # noqa: F401
-                 Problem, QuadraticApproximation, QuadraticCost, Regularization, check_model, cost_gradient,
-                 hover_guess, linear_model, plot_history, state_guess)
+                 Problem, QuadraticApproximation, QuadraticCost, Regularization, backward_pass, check_model,
+                 cost_gradient, hover_guess, linear_model, plot_history, state_guess)
 from study import RobustnessResult, SuccessCheck, policy_factory, robustness_study, task_checks  # noqa: F401
 from tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
 
@@ -109,7 +108,7 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
         # 2. the backward pass: K_n, k_n and the predicted change alpha d1 + alpha^2 d2
         k_lower = None if u_min is None else (u_min - u).T  # the feedforward keeps u inside its bounds
         k_upper = None if u_max is None else (u_max - u).T
-        lq = _backward_pass(qp, reg, k_lower, k_upper)
+        lq = backward_pass(qp, reg, k_lower, k_upper)  # lqr.finite_horizon_lqr, mu raised until Q_uu + mu I > 0
         if lq is None:
             reason = "regularization above 1e10"
             break
@@ -155,18 +154,6 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
 
     return ILQRResult(z, u, gains, J, costs, iteration, converged, reason, problem.bounds,
                       time.perf_counter() - started, history, "ilqr")
-
-
-def _backward_pass(qp, reg, k_lower, k_upper):
-    """:func:`lqr.finite_horizon_lqr` of the LQ model ``qp`` with the damping ``reg.value``, raised
-    until ``Q_uu + mu I`` is positive definite at every step; None once it passes 1e10."""
-    while True:
-        try:
-            return lqr.finite_horizon_lqr(qp.A, qp.B, qp.Q, qp.R, q=qp.q, r=qp.r, regularization=reg.value,
-                                          k_lower=k_lower, k_upper=k_upper, check=False)
-        except lqr.NotPositiveDefiniteError:
-            if not reg.increase():
-                return None
 
 
 def _row(verbose, text):

@@ -588,14 +588,7 @@ class Problem:
             qp = qp._replace(H=H, g=qp.g + G)
         elif self.bounds.on_controls:
             k_lower, k_upper = (self.bounds.u_min - u).T, (self.bounds.u_max - u).T
-        reg = Regularization()
-        while True:
-            try:
-                return lqr.finite_horizon_lqr(qp.A, qp.B, qp.Q, qp.R, q=qp.q, r=qp.r, regularization=reg.value,
-                                              k_lower=k_lower, k_upper=k_upper, check=False)
-            except lqr.NotPositiveDefiniteError:
-                if not reg.increase():
-                    return None
+        return backward_pass(qp, Regularization(), k_lower, k_upper)
 
     def cost_gradient(self, u):
         """Gradient of the rollout cost ``u -> J(rollout(u), u)`` by the adjoint recursion.
@@ -649,6 +642,21 @@ def rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u_max=N
     if not np.isfinite(Zn).all():
         return None, None
     return Zn.T.copy(), Un.T.copy()
+
+
+def backward_pass(qp, reg, k_lower=None, k_upper=None):
+    """:func:`lqr.finite_horizon_lqr` of the LQ model ``qp`` (a :class:`StageQP`) with the damping
+    ``reg.value`` (a :class:`Regularization`) added to ``Q_uu``, raised by ``reg``'s schedule until
+    ``Q_uu + mu I`` is positive definite at every step: an :class:`lqr.LQRSolution`, or None once the
+    damping passes ``REGULARIZATION_MAX``.  ``k_lower, k_upper (N, m)``: control-limited DDP's box
+    on the feedforward."""
+    while True:
+        try:
+            return lqr.finite_horizon_lqr(qp.A, qp.B, qp.Q, qp.R, q=qp.q, r=qp.r, regularization=reg.value,
+                                          k_lower=k_lower, k_upper=k_upper, check=False)
+        except lqr.NotPositiveDefiniteError:
+            if not reg.increase():
+                return None
 
 
 def cost_gradient(z0, u, cost, model=QUADROTOR):
