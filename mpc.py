@@ -12,7 +12,7 @@
 2. predicts the estimate over the actuation delay through the controls already
    sent, to the step ``j = i + delay_steps`` the new control acts at;
 3. shifts the previous window solution by the elapsed steps, puts that state in
-   front and takes a few (default 3; optionally more after a push) Newton steps of the window
+   front and takes a few (default 3, more after a push) Newton steps of the window
    problem
 
     minimize   sum_{n=j}^{j+H-1} l_n(z_n, u_n) + V_{j+H}(z_{j+H})
@@ -493,7 +493,7 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
                    iterations=3, barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, reference=None,
                    measurement_std=None,
                    delay_steps=0, adapt=True, checks=None, check_weight=10.0, check_margin=0.9, check_relaxation=0.05,
-                   push_iterations=10, push_calls=0, **unknown):
+                   push_iterations=10, push_calls=10, **unknown):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -549,11 +549,11 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     push_iterations, push_calls : int
         After a push the filter detects, those of the next ``push_calls`` calls whose window
         holds a check's step take ``push_iterations`` Newton steps instead of ``iterations``
-        (default ``push_calls=0``: never).  A barrier on a check's box is stiff: three steps per
-        call can leave a landing short of the box that a converged window meets, and more steps
-        after a push close some of that gap; but each such call costs ``push_iterations /
-        iterations`` times a normal one, so a boost spends the control period's margin that
-        real time needs on a slow machine (``benchmarks/robustness.py`` measures both).
+        (``push_calls=0``: never).  A barrier on a check's box is stiff: three steps per call can
+        leave a landing short of the box that a converged window meets, and more steps after a
+        push close much of that gap (and keep a heavier, noisily measured robot off the ground);
+        each such call costs about ``push_iterations / iterations`` times a normal one, which is
+        what the per-call p99 of ``benchmarks/robustness.py`` shows.
 
     Returns
     -------
