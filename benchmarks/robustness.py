@@ -5,6 +5,13 @@ Run from the repository root (about an hour on 2 cores)::
     python benchmarks/robustness.py [--seeds 100] [--workers 2] [--output docs/robustness.json]
                                     [--rows NAME ...] [--no-bounds]
 
+or in parts on two processes (the rows' timings then share the machine), and
+one report from them::
+
+    python benchmarks/robustness.py --rows NAME ... --output a.json &
+    python benchmarks/robustness.py --rows NAME ... --output b.json
+    python benchmarks/robustness.py --merge a.json b.json
+
 For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
 seed=s, plant=..., measurement_std=..., delay_steps=..., fault=...)`` (pushes
 uniform(-1, 1) on vx, vy, omega once a second: after every step i % 100 == 0
@@ -289,6 +296,35 @@ def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, mo
     }
 
 
+def merge(paths):
+    """One report from parts run on separate processes (``--rows`` each, same commit and seeds):
+    their real-time rows in the order of :func:`realtime_rows`, their bounds, the oracle of the part
+    that flew the nominal row, and the pooled rows of a part that has them."""
+    parts = [json.loads(Path(p).read_text(encoding="utf-8")) for p in paths]
+    first = parts[0]
+    for key in ("commit", "seeds", "measurement_std", "delay_steps", "limits_N", "floor_m"):
+        differ = [str(p) for p, part in zip(paths, parts) if part[key] != first[key]]
+        if differ:
+            raise SystemExit(f"the parts differ in {key!r}: {differ} against {paths[0]}")
+    report = dict(first)
+    rows = [name for part in parts for name in part["controllers"]]
+    if len(rows) != len(set(rows)):
+        raise SystemExit(f"a row is in two parts: {sorted({r for r in rows if rows.count(r) > 1})}")
+    order = ["real-time MPC", "real-time MPC, heavier plant", "real-time MPC, noise and delay",
+             "real-time MPC, heavier plant, noise and delay", "real-time MPC, rotor 2 at 80 % from t = 3 s",
+             "real-time MPC, no constraints", "real-time MPC, 2025 robot"]
+    controllers = {name: row for part in parts for name, row in part["controllers"].items()}
+    report["controllers"] = {name: controllers[name] for name in sorted(controllers, key=lambda r: (
+        order.index(r) if r in order else len(order), r))}
+    report["push_bound"] = {k: v for part in parts for k, v in (part.get("push_bound") or {}).items()}
+    report["oracle"] = next((part["oracle"] for part in parts if "real-time MPC" in part["controllers"]),
+                            first["oracle"])
+    report["process_pool"] = next((part["process_pool"] for part in parts if part.get("process_pool")), None)
+    report["date"] = max(part["date"] for part in parts)
+    report["parts"] = [{"rows": list(part["controllers"]), "date": part["date"]} for part in parts]
+    return report
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=100, help="seeds 0..S-1 (default 100)")
@@ -296,7 +332,15 @@ def main(argv=None):
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
     parser.add_argument("--rows", nargs="*", help="only these real-time rows (default all); no pooled rows then")
     parser.add_argument("--no-bounds", action="store_true", help="skip the bounds (push_bound) and the oracle")
+    parser.add_argument("--merge", nargs="+", type=Path, metavar="PART",
+                        help="write one report from the JSON of runs with --rows (say on two processes) and exit")
     args = parser.parse_args(argv)
+    if args.merge:
+        report = merge(args.merge)
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {args.output} from {len(args.merge)} parts: {list(report['controllers'])}")
+        return
     commit = git_commit()  # the code this run uses, read before anyone can commit during it
     seeds = list(range(args.seeds))
     cost = ilqr.flip_cost()

@@ -6,6 +6,8 @@ pushes whose verdict is not close: none at all, and 5 m/s sideways (CasADi +
 IPOPT: the smallest final check error reachable within 0..10 N is 16 times
 its tolerance).
 """
+import json
+
 import numpy as np
 import pytest
 
@@ -52,3 +54,27 @@ def test_push_bound_counts_the_uncorrectable_seeds(robustness, final_check):
     assert out["bound"] == 0.5 and out["best_height_m"] == 0.0 and out["push_after_step"] == 900
     scaled = out["ipopt_worst_scaled_error"]
     assert scaled is None or scaled[5] > 1.0  # CasADi is optional
+
+
+def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_path):
+    base = {"commit": "abc", "seeds": [0, 99], "measurement_std": [0.1] * 6, "delay_steps": 1, "limits_N": [0, 10],
+            "floor_m": -0.05, "date": "2026-01-01 00:00:00", "process_pool": None,
+            "oracle": {"failed": 0, "unreachable": 0, "per_seed": {}}}
+    a = dict(base, controllers={"real-time MPC, 2025 robot": {"n": 2}, "real-time MPC": {"n": 0}},
+             push_bound={"model": 0.92}, oracle={"failed": 8, "unreachable": 6, "per_seed": {}})
+    b = dict(base, date="2026-01-01 01:00:00", controllers={"real-time MPC, heavier plant": {"n": 1}},
+             push_bound={"heavier plant": 0.85})
+    paths = []
+    for name, part in (("a", a), ("b", b)):
+        paths.append(tmp_path / f"{name}.json")
+        paths[-1].write_text(json.dumps(part))
+    report = robustness.merge(paths)
+    assert list(report["controllers"]) == ["real-time MPC", "real-time MPC, heavier plant", "real-time MPC, 2025 robot"]
+    assert report["push_bound"] == {"model": 0.92, "heavier plant": 0.85}
+    assert report["oracle"]["failed"] == 8 and report["date"] == "2026-01-01 01:00:00"
+    paths[1].write_text(json.dumps(dict(b, commit="def")))
+    with pytest.raises(SystemExit, match="commit"):
+        robustness.merge(paths)
+    paths[1].write_text(json.dumps(dict(b, controllers={"real-time MPC": {}})))
+    with pytest.raises(SystemExit, match="two parts"):
+        robustness.merge(paths)
