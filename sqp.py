@@ -421,7 +421,10 @@ class InteriorPoint:
             # proximity to x, and the bounds' curvature keeps the step inside
             weight = 1.0 + self.bound_curvature(point.zl, s_l, point.zu, s_u)
             self.system.set_problem(zero, AB, self._stages(weight))
-            self.system.factorize(0.0)
+            try:
+                self.system.factorize(0.0)
+            except np.linalg.LinAlgError:  # the bounds' curvature (up to 1e20) beside 1 cancels in the recursion
+                return None
             W, _ = self.system.step(np.zeros((self.N + 1, self.stride)), c)
             dx = self._flat(W)
             alpha = min(_largest_step(s_l, dx[self.il], 0.99), _largest_step(s_u, -dx[self.iu], 0.99))

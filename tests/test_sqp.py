@@ -6,6 +6,7 @@ import ilqr
 import kkt
 import lqr
 import quadrotor
+import sqp
 
 N_BENCH = 1000
 Z0 = np.zeros(6)
@@ -281,3 +282,19 @@ def test_method_selection_and_errors(capsys):
     out = capsys.readouterr().out
     header = out.splitlines()[0].split()
     assert {"inf_pr", "inf_du", "lg(mu)", "alpha"} <= set(header) and res.reason in out
+
+
+def test_a_restoration_whose_factorization_fails_reports_failure(monkeypatch):
+    # the restoration's Hessian is 1 + the bounds' curvature (up to 1e20): a recursion that loses
+    # positive definiteness to rounding ends the restoration (None: "infeasible"), never raises
+    cost = ilqr.vertical_pose_cost()
+    problem = ilqr.Problem(ilqr.QUADROTOR, cost, np.zeros(6),
+                           ilqr.Bounds.of(cost.horizon_length, 6, 2, 0.0, 10.0, None, None))
+    solver = sqp.InteriorPoint(problem)
+    point = solver.start(ilqr.state_guess(cost, np.zeros(6), cost.horizon_length), ilqr.hover_guess(cost.horizon_length))
+
+    def singular(regularization):
+        raise np.linalg.LinAlgError("the reduced Hessian is not positive definite (stage 23)")
+
+    monkeypatch.setattr(solver.system, "factorize", singular)
+    assert solver.restore(point) is None
