@@ -297,12 +297,13 @@ def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, mo
 
 
 def merge(paths):
-    """One report from parts run on separate processes (``--rows`` each, same commit and seeds):
+    """One report from parts run on separate processes (``--rows`` each, the same seeds and settings):
     their real-time rows in the order of :func:`realtime_rows`, their bounds, the oracle of the part
-    that flew the nominal row, and the pooled rows of a part that has them."""
+    that flew the nominal row, and the pooled rows of a part that has them; ``commit`` lists each
+    part's commit (``parts`` says which rows each flew)."""
     parts = [json.loads(Path(p).read_text(encoding="utf-8")) for p in paths]
     first = parts[0]
-    for key in ("commit", "seeds", "measurement_std", "delay_steps", "limits_N", "floor_m"):
+    for key in ("seeds", "measurement_std", "delay_steps", "limits_N", "floor_m"):
         differ = [str(p) for p, part in zip(paths, parts) if part[key] != first[key]]
         if differ:
             raise SystemExit(f"the parts differ in {key!r}: {differ} against {paths[0]}")
@@ -321,7 +322,9 @@ def merge(paths):
                             first["oracle"])
     report["process_pool"] = next((part["process_pool"] for part in parts if part.get("process_pool")), None)
     report["date"] = max(part["date"] for part in parts)
-    report["parts"] = [{"rows": list(part["controllers"]), "date": part["date"]} for part in parts]
+    report["commit"] = ", ".join(dict.fromkeys(part["commit"] for part in parts))
+    report["parts"] = [{"rows": list(part["controllers"]), "date": part["date"], "commit": part["commit"]}
+                       for part in parts]
     return report
 
 

@@ -103,9 +103,10 @@ def command(report):
     """How the report was made: one run of the script, or parts on separate processes and ``--merge``."""
     if not report.get("parts"):
         return "`python benchmarks/robustness.py`"
-    parts = "; ".join(f"`--rows` {', '.join(repr(r) for r in part['rows'])}" for part in report["parts"])
-    return (f"`python benchmarks/robustness.py` in {len(report['parts'])} parts run at the same time, one process "
-            f"each ({parts}; the rows' per-call times share the machine's two cores), then `--merge`")
+    parts = "; ".join(f"`--rows` {', '.join(repr(r) for r in part['rows'])} at {part.get('commit', '?')}"
+                      for part in report["parts"])
+    return (f"`python benchmarks/robustness.py` in {len(report['parts'])} parts, two at a time on the machine's "
+            f"two cores ({parts}), then `--merge`")
 
 
 def robustness(report):

@@ -73,7 +73,9 @@ def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_p
     assert report["push_bound"] == {"model": 0.92, "heavier plant": 0.85}
     assert report["oracle"]["failed"] == 8 and report["date"] == "2026-01-01 01:00:00"
     paths[1].write_text(json.dumps(dict(b, commit="def")))
-    with pytest.raises(SystemExit, match="commit"):
+    assert robustness.merge(paths)["commit"] == "abc, def"
+    paths[1].write_text(json.dumps(dict(b, seeds=[0, 9])))
+    with pytest.raises(SystemExit, match="seeds"):
         robustness.merge(paths)
     paths[1].write_text(json.dumps(dict(b, controllers={"real-time MPC": {}})))
     with pytest.raises(SystemExit, match="two parts"):
