@@ -577,7 +577,7 @@ def stored_study_summary(report):
     m, oracle, ref = report["machine"], report["oracle"], report["reference"]
     lines = [f"docs/robustness.json: {report['date']}, commit {report['commit']}, {m['cpus']} CPUs, "
              f"Python {m['python']}, numpy {m['numpy']}"
-             + (f"; flown in {len(report["parts"])} parts, two at a time" if report.get("parts") else ""),
+             + (f"; flown in {len(report['parts'])} parts, two at a time" if report.get("parts") else ""),
              f"real-time reference plan: J = {ref['J']:.3f} ({ref['iterations']} iterations), thrust "
              f"{ref['thrust_range_N'][0]:.2f}..{ref['thrust_range_N'][1]:.2f} N"]
     for name, bound in (report.get("push_bound") or {}).items():
