@@ -240,15 +240,16 @@ def ipopt_cross_check(check, start, plant, starts):
         return None
     L = check.step - start
     m, inertia, r, g, dt = plant.mass, plant.inertia, plant.length, plant.gravity, plant.dt
+    e1, e2 = plant.efficiency  # the share of its command each rotor delivers (a weakened rotor)
     out = {}
     for seed, z0 in starts.items():
         opti = ca.Opti()
         Z, U, s = opti.variable(6, L + 1), opti.variable(2, L), opti.variable()
         opti.subject_to(Z[:, 0] == z0)
-        thrust = U[0, :] + U[1, :]
+        T1, T2 = e1 * U[0, :], e2 * U[1, :]  # the delivered thrusts
         th = Z[4, :L]
-        f = ca.vertcat(Z[1, :L], -thrust * ca.sin(th) / m, Z[3, :L], thrust * ca.cos(th) / m - g, Z[5, :L],
-                       r * (U[0, :] - U[1, :]) / inertia)
+        f = ca.vertcat(Z[1, :L], -(T1 + T2) * ca.sin(th) / m, Z[3, :L], (T1 + T2) * ca.cos(th) / m - g, Z[5, :L],
+                       r * (T1 - T2) / inertia)
         opti.subject_to(Z[:, 1:] == Z[:, :L] + dt * f)
         opti.subject_to(opti.bounded(LIMITS["u_min"], U, LIMITS["u_max"]))
         opti.subject_to(Z[2, 1:] >= FLOOR)
