@@ -149,7 +149,8 @@ def robustness(report):
             ipopt = b.get("ipopt_worst_scaled_error")
             lines.append(f"- {key}: **{b['bound']:.0%}** correctable from rest before the push after step "
                          f"{b['push_after_step']}; not seeds {best['uncorrectable_seeds']}"
-                         + (f" (IPOPT: {', '.join(f'{v:.2f}' for v in ipopt.values() if v is not None)})" if ipopt else ""))
+                         + (f" (IPOPT: {', '.join(f'{v:.2f}' for v in ipopt.values() if v is not None)})" if ipopt else "")
+                         + (f"; recomputed {b['recomputed']}" if b.get("recomputed") else ""))
     oracle = report.get("oracle") or {}
     if oracle.get("failed"):
         reached = [int(s) for s, v in oracle["per_seed"].items() if v["reachable"]]
