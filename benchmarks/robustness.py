@@ -275,7 +275,8 @@ def ipopt_cross_check(check, start, plant, starts):
 def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025):
     """The real-time rows: ``name -> (factory, simulate options, bound key, constrained)``."""
     constrained = dict(LIMITS, z_min=GROUND)
-    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, checks=study.task_checks(cost),
+    checks, checks_2025 = study.task_checks(cost), study.task_checks(cost_2025)
+    realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, checks=checks,
                                  **CONTROLLER, **constrained)
     sensed = functools.partial(realtime, measurement_std=NOISE, delay_steps=1)
     heavy = quadrotor.model(**HEAVY)
@@ -287,21 +288,21 @@ def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, mo
             sensed, {"plant": heavy, "measurement_std": NOISE, "delay_steps": 1}, "heavier plant", True),
         "real-time MPC, rotor 2 at 80 % from t = 3 s": (realtime, {"fault": WEAK_ROTOR}, "rotor 2 at 80 %", True),
         "real-time MPC, no constraints": (functools.partial(mpc.mpc_controller, cost, reference=free_reference,
-                                                            checks=study.task_checks(cost), **CONTROLLER), {},
+                                                            checks=checks, **CONTROLLER), {},
                                           None, False),
         "real-time MPC, 2025 robot": (
             functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
-                              checks=study.task_checks(cost_2025), **CONTROLLER, **constrained),
-            {"plant": model_2025, "horizon_length": cost_2025.horizon_length, "checks": study.task_checks(cost_2025)},
+                              checks=checks_2025, **CONTROLLER, **constrained),
+            {"plant": model_2025, "horizon_length": cost_2025.horizon_length, "checks": checks_2025},
             "2025 robot", True),
     }
 
 
 def merge(paths):
     """One report from parts run on separate processes (``--rows`` each, the same seeds and settings):
-    their real-time rows in the order of :func:`realtime_rows`, their bounds, the oracle of the part
-    that flew the nominal row, and the pooled rows of a part that has them; ``commit`` lists each
-    part's commit (``parts`` says which rows each flew)."""
+    their real-time rows in the order of :func:`realtime_rows` (the parts' ``row_order``), their
+    bounds, the oracle of the part that flew the nominal row, and the pooled rows of a part that has
+    them; ``commit`` lists each part's commit (``parts`` says which rows each flew)."""
     parts = [json.loads(Path(p).read_text(encoding="utf-8")) for p in paths]
     first = parts[0]
     for key in ("seeds", "measurement_std", "delay_steps", "limits_N", "floor_m"):
@@ -312,12 +313,10 @@ def merge(paths):
     rows = [name for part in parts for name in part["controllers"]]
     if len(rows) != len(set(rows)):
         raise SystemExit(f"a row is in two parts: {sorted({r for r in rows if rows.count(r) > 1})}")
-    order = ["real-time MPC", "real-time MPC, heavier plant", "real-time MPC, noise and delay",
-             "real-time MPC, heavier plant, noise and delay", "real-time MPC, rotor 2 at 80 % from t = 3 s",
-             "real-time MPC, no constraints", "real-time MPC, 2025 robot"]
+    order = first.get("row_order") or rows  # the script's rows as realtime_rows lists them (older parts: as given)
     controllers = {name: row for part in parts for name, row in part["controllers"].items()}
     report["controllers"] = {name: controllers[name] for name in sorted(controllers, key=lambda r: (
-        order.index(r) if r in order else len(order), r))}
+        order.index(r) if r in order else len(order), rows.index(r)))}
     report["push_bound"] = {k: v for part in parts for k, v in (part.get("push_bound") or {}).items()}
     report["oracle"] = next((part["oracle"] for part in parts if "real-time MPC" in part["controllers"]),
                             first["oracle"])
@@ -374,6 +373,7 @@ def main(argv=None):
           f"thrust {reference.u.min():.2f}..{reference.u.max():.2f} N", flush=True)
 
     rows = realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025)
+    row_order = list(rows)
     if args.rows:
         unknown = set(args.rows) - set(rows)
         if unknown:
@@ -457,6 +457,7 @@ def main(argv=None):
         "oracle": {"failed": len(verdicts), "unreachable": unreachable, "per_seed": verdicts},
         "push_bound": bounds,
         "controllers": results,
+        "row_order": row_order,
         "notes": "success of a constrained controller = the checks pass, every thrust in 0..10 N and the lowest "
                  "altitude >= -0.05 m; checks_rate = the checks alone; per_seed lists follow the seeds; "
                  "ms_per_call / cpu_ms_per_call = p50/p99/max of the wall / thread CPU time over every call of every "

@@ -59,7 +59,8 @@ def test_push_bound_counts_the_uncorrectable_seeds(robustness, final_check):
 def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_path):
     base = {"commit": "abc", "seeds": [0, 99], "measurement_std": [0.1] * 6, "delay_steps": 1, "limits_N": [0, 10],
             "floor_m": -0.05, "date": "2026-01-01 00:00:00", "process_pool": None,
-            "oracle": {"failed": 0, "unreachable": 0, "per_seed": {}}}
+            "oracle": {"failed": 0, "unreachable": 0, "per_seed": {}},
+            "row_order": ["real-time MPC", "real-time MPC, heavier plant", "real-time MPC, 2025 robot"]}
     a = dict(base, controllers={"real-time MPC, 2025 robot": {"n": 2}, "real-time MPC": {"n": 0}},
              push_bound={"model": 0.92}, oracle={"failed": 8, "unreachable": 6, "per_seed": {}})
     b = dict(base, date="2026-01-01 01:00:00", controllers={"real-time MPC, heavier plant": {"n": 1}},
