@@ -491,9 +491,8 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
 
 def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
                    iterations=3, barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, reference=None,
-                   measurement_std=None,
-                   delay_steps=0, adapt=True, checks=None, check_weight=10.0, check_margin=0.9, check_relaxation=0.05,
-                   push_iterations=10, push_calls=10, **unknown):
+                   measurement_std=None, delay_steps=0, adapt=True, checks=None, check_weight=10.0,
+                   check_margin=0.9, check_relaxation=0.05, push_iterations=10, push_calls=10, **unknown):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
