@@ -248,9 +248,6 @@ def test_stored_study_summary_quotes_the_bounds_the_oracle_and_the_pool():
 
 
 def test_estimation_figures_and_the_plan_table():
-    import ilqr
-    import mpc
-
     sim = quadrotor.simulate(np.zeros(6), lambda z, i: quadrotor.U_HOVER, 20, measurement_std=0.01, seed=0)
     est = SimpleNamespace(estimates=sim.z[:, :-1] + 0.001, estimate_std=np.full((6, 20), 0.001))
     fig = analysis.plot_estimation(sim, est)
@@ -263,7 +260,6 @@ def test_estimation_figures_and_the_plan_table():
                                                                              [0] * 3, [0] * 3]))
     row = analysis.plan_table({"loop": res}).rows[0]
     assert row["thrust"] == pytest.approx(0.5) and row["ground"] == pytest.approx(0.2)
-    assert mpc and ilqr  # the helpers take what these return (Simulation, RealTimeController)
 
 
 def test_plot_paths_and_thrusts_draw_every_plan_with_the_ground_and_the_limits():
