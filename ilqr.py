@@ -61,14 +61,25 @@ import time
 
 import numpy as np
 
-import quadrotor
-import sqp
-from mpc import mpc_controller, reference_plan  # noqa: F401  (re-exported)
-from ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, Bounds, ILQRResult, IterationRecord, Model,  # noqa: F401
-                 Problem, QuadraticApproximation, QuadraticCost, Regularization, backward_pass, check_model,
-                 cost_gradient, hover_guess, linear_model, plot_history, state_guess)
-from study import RobustnessResult, SuccessCheck, policy_factory, robustness_study, task_checks  # noqa: F401
-from tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
+from planar_quadrotor import sqp
+from planar_quadrotor.checks import as_array, as_count
+from planar_quadrotor.ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, Bounds, ILQRResult, IterationRecord, Model,  # noqa: F401
+                                  Problem, QuadraticApproximation, QuadraticCost, Regularization, backward_pass,
+                                  check_model, cost_gradient, hover_guess, linear_model, plot_history, state_guess)
+from planar_quadrotor.tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
+
+#: Names the course's notebooks take from this module that live above the solvers (the real-time
+#: controller and the robustness study): imported on first use, so ``import ilqr`` loads no MPC.
+LATER = {"mpc_controller": "mpc", "reference_plan": "mpc", "RobustnessResult": "study", "SuccessCheck": "study",
+         "policy_factory": "study", "robustness_study": "study", "task_checks": "study"}
+
+
+def __getattr__(name):
+    if name in LATER:
+        import importlib
+
+        return getattr(importlib.import_module(f"planar_quadrotor.{LATER[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=False):
@@ -221,17 +232,17 @@ def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, toler
         raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
     check_model(model)
     n, m = cost.n, cost.m
-    z0 = quadrotor.as_array(z0, "z0", (n,))
+    z0 = as_array(z0, "z0", (n,))
     if u_init is None:
         if cost.horizon_length is None:
             raise ValueError("u_init (m, N) is needed for a cost without a horizon (all arguments constant)")
         u_init = hover_guess(cost.horizon_length, model)
-    u = quadrotor.as_array(u_init, "u_init", (m, None))
+    u = as_array(u_init, "u_init", (m, "N"))
     N = u.shape[1]
     if N < 1:
         raise ValueError("u_init must have at least one step")
     cost.expanded(N)
-    max_iterations = quadrotor.as_count(max_iterations, "max_iterations", 0)
+    max_iterations = as_count(max_iterations, "max_iterations", 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
     bounds = Bounds.of(N, n, m, u_min, u_max, z_min, z_max)
@@ -247,7 +258,7 @@ def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, toler
         raise ValueError("state bounds (z_min, z_max) need method 'sqp' (or 'auto' with a model that has "
                          "second_order)")
     if method == "sqp":
-        z_init = None if z_init is None else quadrotor.as_array(z_init, "z_init", (n, N + 1))
+        z_init = None if z_init is None else as_array(z_init, "z_init", (n, N + 1))
         return sqp.solve(problem, u.copy(), z_init, max_iterations, tolerance, verbose)
     result = iterative_lqr(problem, u.copy(), max_iterations, tolerance, verbose)
     if verbose:

@@ -51,7 +51,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dgesv as _gesv, dpotrf as _potrf, dpotrs as _potrs
 
-import quadrotor
+from planar_quadrotor import quadrotor
+from planar_quadrotor.checks import as_array, as_count, check_symmetric, check_weight
 
 
 class NotPositiveDefiniteError(np.linalg.LinAlgError):
@@ -60,39 +61,6 @@ class NotPositiveDefiniteError(np.linalg.LinAlgError):
     def __init__(self, step):
         super().__init__(f"Quu is not positive definite at step {step}")
         self.step = step
-
-
-# ---------------------------------------------------------------------------
-# argument checks
-# ---------------------------------------------------------------------------
-def _matrix(value, name, shape):
-    return quadrotor.as_array(value, name, shape)
-
-
-def _check_symmetric(M, name):
-    if np.abs(M - np.swapaxes(M, -1, -2)).max(initial=0.0) > 1e-10 * max(1.0, np.abs(M).max(initial=0.0)):
-        raise ValueError(f"{name} must be symmetric")
-
-
-def check_weight(M, name, definite=False):
-    """Raise ``ValueError`` naming ``name`` unless the weight ``M`` ((k, k) or a stack (..., k, k))
-    is symmetric positive semidefinite (``definite``: positive definite).  The cost's and the
-    regulators' weights are checked with it."""
-    _check_symmetric(M, name)
-    if M.ndim == 2:
-        if _potrf(M, lower=1, clean=0)[1] == 0:  # Cholesky succeeds: positive definite
-            return
-    else:
-        try:
-            np.linalg.cholesky(M)
-            return
-        except np.linalg.LinAlgError:
-            pass
-    eig = np.linalg.eigvalsh(M)
-    floor = -1e-12 * max(1.0, np.abs(eig).max())
-    if definite or not np.all(eig >= floor):
-        kind = "definite" if definite else "semidefinite"
-        raise ValueError(f"{name} must be symmetric positive {kind} (smallest eigenvalue {eig.min():.3g})")
 
 
 def _check_stabilizable(A, B):
@@ -139,14 +107,14 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     Each doubling step squares the closed-loop contraction, so about
     ``log2(#fixed-point sweeps)`` steps suffice.
     """
-    A = _matrix(A, "A", (None, None))
+    A = as_array(A, "A", ("n", "n"))
     n = A.shape[0]
     if A.shape != (n, n):
         raise ValueError(f"A must be square, got {A.shape}")
-    B = _matrix(B, "B", (n, None))
+    B = as_array(B, "B", (n, "m"))
     m = B.shape[1]
-    Q = _matrix(Q, "Q", (n, n))
-    R = _matrix(R, "R", (m, m))
+    Q = as_array(Q, "Q", (n, n))
+    R = as_array(R, "R", (m, m))
     check_weight(Q, "Q")
     check_weight(R, "R", definite=True)
     P, converged, stable = _doubling(A, B, Q, R, tol, max_iterations)
@@ -417,32 +385,30 @@ def _clamped_gains(Q_uu, Q_uz, Q_u, K, lower, upper):
 
 def _lq_arguments(A, B, Q, R, q, r, M, c, Q_N):
     """The arguments of :func:`finite_horizon_lqr` checked: shapes, finiteness and symmetry (named)."""
-    A = _matrix(A, "A", (None, None, None))
+    A = as_array(A, "A", ("N", "n", "n"))
     N, n = A.shape[0], A.shape[1]
-    if A.shape[2] != n:
-        raise ValueError(f"A must have shape (N, n, n), got {A.shape}")
-    B = _matrix(B, "B", (N, n, None))
+    B = as_array(B, "B", (N, n, "m"))
     m = B.shape[2]
     Q = _weight(Q, "Q", n, N + 1)
     R = _weight(R, "R", m, N)
-    q = None if q is None else _matrix(q, "q", (N + 1, n))
-    r = None if r is None else _matrix(r, "r", (N, m))
-    M = None if M is None else _matrix(M, "M", (N, m, n))
-    c = None if c is None else _matrix(c, "c", (N, n))
+    q = None if q is None else as_array(q, "q", (N + 1, n))
+    r = None if r is None else as_array(r, "r", (N, m))
+    M = None if M is None else as_array(M, "M", (N, m, n))
+    c = None if c is None else as_array(c, "c", (N, n))
     if Q_N is not None:
-        Q_N = _matrix(Q_N, "Q_N", (n, n))
-        _check_symmetric(Q_N, "Q_N")
-    _check_symmetric(Q, "Q")
-    _check_symmetric(R, "R")
+        Q_N = as_array(Q_N, "Q_N", (n, n))
+        check_symmetric(Q_N, "Q_N")
+    check_symmetric(Q, "Q")
+    check_symmetric(R, "R")
     return A, B, Q, R, q, r, M, c, Q_N
 
 
 def _weight(value, name, size, steps):
     """A weight ``(size, size)`` (constant) or ``(steps, size, size)`` (per step), checked."""
     if np.ndim(value) == 3:
-        return _matrix(value, name, (steps, size, size))
+        return as_array(value, name, (steps, size, size))
     if np.ndim(value) == 2:
-        return _matrix(value, name, (size, size))
+        return as_array(value, name, (size, size))
     raise ValueError(f"{name} must have shape ({size}, {size}) or ({steps}, {size}, {size}), got {np.shape(value)}")
 
 
@@ -476,7 +442,7 @@ def hover_controller(x0=0.0, y0=0.0, Q=None, R=None):
         if np.ndim(value) != 0:
             raise ValueError(f"{name} must be a number (the target's position in m), got an array of shape "
                              f"{np.shape(value)}; weights go by name: hover_controller(x0, y0, Q=..., R=...)")
-    z_star = quadrotor.as_array([x0, 0.0, y0, 0.0, 0.0, 0.0], "target (x0, y0)", (6,))
+    z_star = as_array([x0, 0.0, y0, 0.0, 0.0, 0.0], "target (x0, y0)", (6,))
     A, B = quadrotor.get_linearization(z_star, quadrotor.U_HOVER)
     K, _ = infinite_horizon_lqr(A, B, np.eye(6) if Q is None else Q, np.eye(2) if R is None else R)
     u_star = quadrotor.U_HOVER.copy()
@@ -510,8 +476,8 @@ def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIO
     -------
     z_ref : (6, N+1);  u_ref : (2, N)
     """
-    theta = float(quadrotor.as_array(theta, "theta", ()))
-    horizon_length = quadrotor.as_count(horizon_length, "horizon_length", 1)
+    theta = float(as_array(theta, "theta", ()))
+    horizon_length = as_count(horizon_length, "horizon_length", 1)
     w = 2.0 * np.pi / period
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)
@@ -535,7 +501,7 @@ def flat_circle_reference(horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD)
     satisfies the continuous dynamics exactly and the Euler step up to
     ``O(DELTA_T^2)`` per step.  Same layout as :func:`circle_reference`.
     """
-    horizon_length = quadrotor.as_count(horizon_length, "horizon_length", 1)
+    horizon_length = as_count(horizon_length, "horizon_length", 1)
     w = 2.0 * np.pi / period
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)
@@ -583,12 +549,12 @@ def tracking_controller(z_ref, u_ref, Q, R, Q_N=None):
     tracker even diverges under pushes: its gains come from a linearization
     at 45 degrees while the robot flies level.
     """
-    z_ref = quadrotor.as_array(z_ref, "z_ref", (6, None))
+    z_ref = as_array(z_ref, "z_ref", (6, "N+1"))
     N = z_ref.shape[1] - 1
-    u_ref = quadrotor.as_array(u_ref, "u_ref", (2, N))
-    Q = _matrix(Q, "Q", (6, 6))
-    R = _matrix(R, "R", (2, 2))
-    Q_N = Q if Q_N is None else _matrix(Q_N, "Q_N", (6, 6))
+    u_ref = as_array(u_ref, "u_ref", (2, N))
+    Q = as_array(Q, "Q", (6, 6))
+    R = as_array(R, "R", (2, 2))
+    Q_N = Q if Q_N is None else as_array(Q_N, "Q_N", (6, 6))
     check_weight(Q, "Q")
     check_weight(Q_N, "Q_N")
     check_weight(R, "R", definite=True)

@@ -60,16 +60,22 @@ STATE_UNITS = ("m", "m/s", "m", "m/s", "rad", "rad/s")
 def as_array(value, name, shape):
     """Return ``value`` as a finite float array of the given shape.
 
-    ``shape`` may contain ``None`` for a free dimension.  Raises ``ValueError``
-    naming ``name``, the expected and the found shape.
+    ``shape`` holds one entry per axis: an ``int`` (that size), ``None`` (any size) or a
+    label such as ``"N"`` (any size, written so in the message; a label used twice
+    must name equal sizes, e.g. ``("n", "n")`` for a square matrix).  Raises
+    ``ValueError`` naming ``name``, the expected and the found shape.
     """
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be an array of numbers: {exc}") from None
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
-        expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-        raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
+    sizes = {}
+    fits = arr.ndim == len(shape)
+    for s, a in zip(shape, arr.shape) if fits else ():
+        fits = fits and (s is None or (sizes.setdefault(s, a) == a if isinstance(s, str) else s == a))
+    if not fits:
+        text = ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "")
+        raise ValueError(f"{name} must have shape ({text}), got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf")
     return arr
@@ -170,8 +176,11 @@ def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=G
     if z.ndim == 1:
         values = as_array(z, "z", _STATE_SHAPE).tolist() + as_array(u, "u", _CONTROL_SHAPE).tolist()
         return _jacobian_point(values[4], values[6] + values[7], mass, inertia, length, dt)
-    z = as_array(z, "z", (NUMBER_STATES, None))
-    u = as_array(u, "u", (NUMBER_CONTROLS, z.shape[1]))
+    z = as_array(z, "z", (NUMBER_STATES, "N"))
+    u = as_array(u, "u", (NUMBER_CONTROLS, "N"))
+    if z.shape[1] != u.shape[1]:
+        hint = " (a trajectory's states are (6, N+1): pass z[:, :-1])" if z.shape[1] == u.shape[1] + 1 else ""
+        raise ValueError(f"z {z.shape} and u {u.shape} must have the same number of steps{hint}")
     return _jacobians(z, u, mass, inertia, length, gravity, dt)
 
 
@@ -378,7 +387,7 @@ _COURSE = QuadrotorModel()  # the default plant of simulate: steps exactly like 
 def rollout(z0, u):
     """States ``(6, N+1)`` the course robot reaches from ``z0`` under the open-loop controls ``u (2, N)``
     (:func:`simulate` with the controls replayed)."""
-    u = as_array(u, "u", (NUMBER_CONTROLS, None))
+    u = as_array(u, "u", (NUMBER_CONTROLS, "N"))
     return simulate(z0, _Replay(u), u.shape[1])[1]
 
 
@@ -607,7 +616,7 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", wa
     -------
     matplotlib.figure.Figure
     """
-    t = as_array(t, "t", (None,))
+    t = as_array(t, "t", ("N+1",))
     z = as_array(z, "z", (NUMBER_STATES, t.size))
     u = as_array(u, "u", (NUMBER_CONTROLS, t.size - 1))
     if fig is None:
@@ -618,7 +627,7 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", wa
     ref = None
     if z_ref is not None:
         z_ref = np.asarray(z_ref, dtype=float)
-        ref = as_array(z_ref[:, None] if z_ref.ndim == 1 else z_ref, "z_ref", (NUMBER_STATES, None))
+        ref = as_array(z_ref[:, None] if z_ref.ndim == 1 else z_ref, "z_ref", (NUMBER_STATES, "N+1"))
         if ref.shape[1] not in (1, z.shape[1]):
             raise ValueError(f"z_ref must have shape (6,) or (6, {z.shape[1]}), got {z_ref.shape}")
         ref = np.broadcast_to(ref, z.shape)
@@ -739,7 +748,7 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60, length=LEN
     """
     from matplotlib.animation import FuncAnimation
 
-    x = as_array(x, "x", (NUMBER_STATES, None))
+    x = as_array(x, "x", (NUMBER_STATES, "N+1"))
     u = as_array(u, "u", (NUMBER_CONTROLS, x.shape[1] - 1))
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt}")

@@ -24,7 +24,7 @@ The state ``z = [x, vx, y, vy, theta, omega]`` and the controls ``u = [u1, u2]``
 """
 from __future__ import annotations
 
-import quadrotor
+from planar_quadrotor import quadrotor
 
 MASS = 0.45
 INERTIA = 0.09

@@ -44,7 +44,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
-import tasks  # noqa: E402
+from planar_quadrotor import tasks  # noqa: E402
 
 INF = np.inf
 GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])

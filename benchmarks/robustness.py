@@ -76,10 +76,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
-import mpc  # noqa: E402
+from planar_quadrotor import mpc  # noqa: E402
 import quadrotor  # noqa: E402
-import replanning  # noqa: E402
-import study  # noqa: E402
+from planar_quadrotor import replanning  # noqa: E402
+from planar_quadrotor import study  # noqa: E402
 
 INF = np.inf
 GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])

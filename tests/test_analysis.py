@@ -13,11 +13,11 @@ from matplotlib.figure import Figure
 matplotlib.use("Agg")  # before pyplot: the figures are drawn off screen
 import matplotlib.pyplot as plt  # noqa: E402
 
-import analysis  # noqa: E402
+from planar_quadrotor import analysis  # noqa: E402
 import ilqr  # noqa: E402
 import lqr  # noqa: E402
 import quadrotor  # noqa: E402
-import study  # noqa: E402
+from planar_quadrotor import study  # noqa: E402
 
 
 def test_rms_and_distances():

@@ -238,7 +238,7 @@ def test_a_state_the_dynamics_pin_to_its_bound_keeps_an_interior(relax, monkeypa
     # The cost pulls the robot down, the optimum rests on the ground.  With the bounds relaxed by
     # 1e-8 (IPOPT's bound_relax_factor) the interior point converges; without, the slack of y_1
     # shrinks 100-fold an iteration (its curvature reaches 1e20) and the solve fails.
-    import sqp
+    from planar_quadrotor import sqp
 
     if not relax:
         monkeypatch.setattr(sqp, "BOUND_RELAX", 0.0)

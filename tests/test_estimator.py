@@ -19,8 +19,8 @@ import pytest
 import scipy.linalg as sl
 from scipy.stats import chi2
 
-import estimator
-import ocp
+from planar_quadrotor import estimator
+from planar_quadrotor import ocp
 import quadrotor
 
 #: 2 mm, 5 cm/s, 2 mm, 5 cm/s, 0.005 rad, 0.05 rad/s.

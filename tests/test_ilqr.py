@@ -28,7 +28,7 @@ import quadrotor
 N_BENCH = 1000
 N_WP = 500
 Z0 = np.zeros(6)
-SPEC_FILE = Path(__file__).resolve().parents[1] / "ocp_spec.json"
+SPEC_FILE = Path(__file__).resolve().parents[1] / "planar_quadrotor" / "ocp_spec.json"
 
 # These tests are about the course's algorithm (Riccati backward pass, line search
 # on the rollout, monotone cost); tests/test_sqp.py covers the default method.

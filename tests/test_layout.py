@@ -1,56 +1,123 @@
-"""The modules' seams: no module uses another one's private names, and the imports form no circle.
+"""The package's layers and seams, read from the source with ``ast``.
 
-Read from the source with ``ast``: every ``from module import _name``, every
-``module._name`` of one of the project's modules, and every import (at the top
-or inside a function: a run-time circle is still a circle).
+* The course's files (``quadrotor.py``, ``lqr.py``, ``ilqr.py``, the editions) sit at the top of the
+  repository and import the package, never a sibling by its top-level name (a handout's file of
+  that name in the student's folder would be taken); ``quadrotor.py`` imports nothing of ours.
+* The package's modules import each other package-relatively, each only from its own layer or the
+  layers below it (``LAYERS``, the table of the README and of ``planar_quadrotor/__init__.py``).
+* No module uses another one's private names, and the imports form no circle (an import inside a
+  function counts: a run-time circle is still a circle).
 """
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-MODULES = {p.stem: p for p in sorted(ROOT.glob("*.py"))}
+PACKAGE = "planar_quadrotor"
+COURSE = {p.stem: p for p in sorted(ROOT.glob("*.py"))}
+INSIDE = {p.stem: p for p in sorted((ROOT / PACKAGE).glob("*.py"))
+          if p.stem != "__init__" and not p.is_symlink()}
+MODULES = {**INSIDE, **COURSE}
+
+#: Lowest first; a module may import from its own layer and the layers before it.
+LAYERS = {
+    "model": {"quadrotor", "checks", "kkt", "course_files"},
+    "riccati": {"lqr"},
+    "problem": {"ocp", "tasks"},
+    "solvers": {"sqp", "ilqr"},
+    "control": {"estimator", "mpc", "replanning"},
+    "study": {"study"},
+    "presentation": {"analysis", "html_report"},
+    "editions": {"quadrotor_2024", "quadrotor_2025"},
+}
+LEVEL = {name: level for level, names in enumerate(LAYERS.values()) for name in names}
 
 
-def tree(name):
-    return ast.parse(MODULES[name].read_text(encoding="utf-8"), filename=str(MODULES[name]))
+def tree(path):
+    return ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
 
 
-def imports(name):
-    """``{module: [names...]}``: the project's modules ``name`` imports, and what it takes from them."""
-    found = {}
-    for node in ast.walk(tree(name)):
+def imports(path, known):
+    """``[(how, module, names)]``: the project's modules the file imports, with ``how`` one of
+    ``"relative"``, ``"package"`` (``planar_quadrotor.x``) or ``"top"`` (``import x``), and the names
+    taken (``(name, alias)`` pairs; for a module import, the alias it is bound to)."""
+    found = []
+    for node in ast.walk(tree(path)):
         if isinstance(node, ast.Import):
             for alias in node.names:
-                if alias.name in MODULES:
-                    found.setdefault(alias.name, [])
-        elif isinstance(node, ast.ImportFrom) and node.module in MODULES and node.level == 0:
-            found.setdefault(node.module, []).extend(alias.name for alias in node.names)
+                head, _, rest = alias.name.partition(".")
+                if head == PACKAGE and rest in known:
+                    found.append(("package", rest, [(rest, alias.asname or alias.name)]))
+                elif alias.name in known:
+                    found.append(("top", alias.name, [(alias.name, alias.asname or alias.name)]))
+        elif isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            how = "relative" if node.level else "package" if module.split(".")[0] == PACKAGE else "top"
+            inner = module.partition(".")[2] if how == "package" else module
+            if how != "top" and not inner:  # from . import x, from planar_quadrotor import x
+                for alias in node.names:
+                    if alias.name in known:
+                        found.append((how, alias.name, [(alias.name, alias.asname or alias.name)]))
+            elif inner in known and (how != "top" or node.level == 0):
+                found.append((how, inner, [(a.name, a.asname or a.name) for a in node.names]))
     return found
 
 
-def private_uses(name):
-    """Private names of other project modules that ``name`` uses: imported or as attributes."""
-    used = [f"from {module} import {n}" for module, names in imports(name).items() for n in names
-            if n.startswith("_") and module != name]
-    imported = set(imports(name))
-    for node in ast.walk(tree(name)):
-        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in imported
+def private_uses(path, known):
+    """Private names of other project modules that the file uses: imported or as attributes (also
+    through a module imported under another name)."""
+    used, bound = [], {}
+    for _, module, names in imports(path, known):
+        for name, alias in names:
+            if name == module:
+                bound[alias] = module
+            elif name.startswith("_") and module != path.stem:
+                used.append(f"from {module} import {name}")
+    for node in ast.walk(tree(path)):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound
                 and node.attr.startswith("_") and not node.attr.startswith("__")):
-            used.append(f"{node.value.id}.{node.attr}")
+            used.append(f"{bound[node.value.id]}.{node.attr}")
     return used
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_no_module_uses_another_ones_private_names(name):
-    assert private_uses(name) == []
+    assert private_uses(MODULES[name], set(MODULES)) == []
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_every_module_has_its_layer_and_imports_only_from_below(name):
+    assert name in LEVEL, f"{name} is in no layer of LAYERS"
+    upward = [module for _, module, _ in imports(MODULES[name], set(MODULES)) if LEVEL[module] > LEVEL[name]]
+    assert upward == [], f"{name} ({LEVEL[name]}) imports from a layer above: {upward}"
+
+
+@pytest.mark.parametrize("name", sorted(INSIDE))
+def test_the_package_imports_itself_relatively(name):
+    assert [m for how, m, _ in imports(INSIDE[name], set(MODULES)) if how != "relative"] == []
+
+
+@pytest.mark.parametrize("name", sorted(COURSE))
+def test_the_course_files_import_the_package_not_a_sibling(name):
+    found = imports(COURSE[name], set(MODULES))
+    assert [m for how, m, _ in found if how != "package"] == []
+    if name == "quadrotor":
+        assert found == [], "quadrotor.py must work alone (NumPy and Matplotlib only)"
+
+
+def test_the_course_files_are_in_the_package_as_links():
+    for name in ("quadrotor", "lqr", "ilqr"):
+        link = ROOT / PACKAGE / f"{name}.py"
+        assert link.is_symlink() and link.resolve() == COURSE[name].resolve(), link
 
 
 def test_the_imports_form_no_circle():
-    graph = {name: set(imports(name)) - {name} for name in MODULES}
+    graph = {name: {m for _, m, _ in imports(path, set(MODULES))} - {name} for name, path in MODULES.items()}
     state = {}
 
     def visit(node, path):
@@ -67,13 +134,20 @@ def test_the_imports_form_no_circle():
             visit(name, [])
 
 
-def test_the_check_finds_what_it_looks_for(tmp_path, monkeypatch):
-    # the oracle of the two tests above, on a made-up pair of modules
+def test_import_ilqr_loads_no_controller():
+    code = ("import sys, ilqr\n"
+            "print(sorted(m.split('.')[-1] for m in sys.modules if m.startswith('planar_quadrotor.')))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    loaded = set(eval(out.stdout))
+    assert loaded <= LAYERS["model"] | LAYERS["riccati"] | LAYERS["problem"] | LAYERS["solvers"], loaded
+
+
+def test_the_checks_find_what_they_look_for(tmp_path):
+    # the oracle of the tests above, on made-up modules
     a = tmp_path / "alpha.py"
-    b = tmp_path / "beta.py"
-    a.write_text("import beta\nfrom beta import _hidden\nx = beta._other\n", encoding="utf-8")
-    b.write_text("def f():\n    import alpha\n", encoding="utf-8")
-    monkeypatch.setattr(__import__(__name__), "MODULES", {"alpha": a, "beta": b})
-    assert sorted(private_uses("alpha")) == ["beta._other", "from beta import _hidden"]
-    with pytest.raises(AssertionError, match="import circle"):
-        test_the_imports_form_no_circle()
+    a.write_text("import beta as b\nfrom beta import _hidden\nfrom . import gamma\nx = b._other\n"
+                 "def f():\n    import planar_quadrotor.gamma as g\n    return g._inner\n", encoding="utf-8")
+    known = {"alpha", "beta", "gamma"}
+    assert sorted(private_uses(a, known)) == ["beta._other", "from beta import _hidden", "gamma._inner"]
+    assert sorted((how, m) for how, m, _ in imports(a, known)) == [
+        ("package", "gamma"), ("relative", "gamma"), ("top", "beta"), ("top", "beta")]

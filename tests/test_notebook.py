@@ -154,7 +154,7 @@ def test_the_number_check_finds_a_stale_number():
 
 def check_html_report(nb, folder):
     """The offline HTML of the executed notebook: nothing fetched, math rendered, alt text, size."""
-    html_report = pytest.importorskip("html_report")
+    html_report = pytest.importorskip("planar_quadrotor.html_report")
     bs4 = pytest.importorskip("bs4")
 
     page = html_report.export_html(nb, {"metadata": {"name": NOTEBOOK.stem}})

@@ -1,7 +1,8 @@
-"""pyproject.toml: every module of the repository root is installed, with the data it reads.
+"""pyproject.toml: the wheel installs the package and the course's files, and nothing else.
 
-.ci/run checks the real thing (``pip install .`` into a fresh environment, imports
-and a solve from another folder); this catches a module added without listing it.
+.ci/run checks the real thing (``pip install .`` into a fresh environment, the names it puts at the
+top of site-packages, imports and a solve from another folder); this catches a file added without
+listing it.
 """
 from __future__ import annotations
 
@@ -23,12 +24,11 @@ def requirement_names(lines):
             for line in lines if line.strip() and not line.lstrip().startswith("#")}
 
 
-def test_every_root_module_and_the_spec_are_in_the_wheel():
+def test_the_wheel_holds_the_package_and_the_course_files_only():
     listed = set(pyproject()["tool"]["hatch"]["build"]["targets"]["wheel"]["only-include"])
-    modules = {p.name for p in REPO_ROOT.glob("*.py")}
-    assert modules <= listed, f"not installed: {sorted(modules - listed)}"
-    assert "ocp_spec.json" in listed
-    assert {p for p in listed if not (REPO_ROOT / p).exists()} == set()
+    course = {p.name for p in REPO_ROOT.glob("*.py")}
+    assert listed == {"planar_quadrotor"} | course
+    assert (REPO_ROOT / "planar_quadrotor" / "ocp_spec.json").is_file()
 
 
 def test_dependencies_match_requirements_txt():

@@ -16,9 +16,9 @@ import pytest
 
 import ilqr
 import lqr
-import ocp
+from planar_quadrotor import ocp
 import quadrotor
-import tasks
+from planar_quadrotor import tasks
 
 COURSE = dict(mass=0.6, inertia=0.15, length=0.2, gravity=9.81, dt=0.01)
 EDITION_2025 = dict(mass=0.45, inertia=0.09, length=0.14, dt=0.04)

@@ -13,7 +13,7 @@ import pytest
 
 import ilqr
 import quadrotor
-import study
+from planar_quadrotor import study
 
 
 @pytest.fixture(scope="module")

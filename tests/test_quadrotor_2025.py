@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import ilqr
-import mpc
+from planar_quadrotor import mpc
 import quadrotor
 import quadrotor_2025
-import study
+from planar_quadrotor import study
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import ilqr
-import mpc
+from planar_quadrotor import mpc
 import quadrotor
-import study
+from planar_quadrotor import study
 
 INF = np.inf
 GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import ilqr
-import mpc
+from planar_quadrotor import mpc
 import quadrotor
-import replanning
+from planar_quadrotor import replanning
 
 HOVER = quadrotor.U_HOVER
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
-html_report = pytest.importorskip("html_report")
+html_report = pytest.importorskip("planar_quadrotor.html_report")
 
 SYMPY_MATRIX = r"$\displaystyle z_{n+1} = \left[\begin{matrix}\Delta{t} v_{x} + x\\\frac{u_{1}}{m}\end{matrix}\right]$"
 JSHTML = ('<link rel="stylesheet"\nhref="https://maxcdn.bootstrapcdn.com/font-awesome/4.4.0/css/font-awesome.min.css">\n'

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 import ilqr
-import kkt
+from planar_quadrotor import kkt
 import lqr
 import quadrotor
-import sqp
+from planar_quadrotor import sqp
 
 N_BENCH = 1000
 Z0 = np.zeros(6)

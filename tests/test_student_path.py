@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import ilqr
-import kkt
+from planar_quadrotor import kkt
 import lqr
-import ocp
+from planar_quadrotor import ocp
 import quadrotor
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,9 +16,9 @@ import pytest
 import ilqr
 import lqr
 import quadrotor
-import replanning
-import study
-import tasks
+from planar_quadrotor import replanning
+from planar_quadrotor import study
+from planar_quadrotor import tasks
 
 HOVER = quadrotor.U_HOVER
 HEAVY = quadrotor.model(mass=0.8, inertia=0.2, length=0.2)

@@ -16,9 +16,10 @@ import time
 
 import numpy as np
 
-import quadrotor
-from ilqr import solve
-from ocp import QUADROTOR, QuadraticCost, box, check_model, hover_guess, rollout
+from . import quadrotor
+from .checks import as_array, as_count
+from .ilqr import solve
+from .ocp import QUADROTOR, QuadraticCost, box, check_model, hover_guess, rollout
 
 #: The options a re-plan passes on to ``ilqr.solve``.
 SOLVE_OPTIONS = ("model", "tolerance", "verbose", "u_min", "u_max", "method")
@@ -32,11 +33,11 @@ def shift_controls(u, steps, length, fill=None):
     neutral guess: the robot's own equilibrium thrust, the same guess the
     offline solve starts from, and no random values enter the loop.
     """
-    u = quadrotor.as_array(u, "u", (None, None))
-    steps = quadrotor.as_count(steps, "steps", 0)
-    length = quadrotor.as_count(length, "length", 1)
+    u = as_array(u, "u", ("m", "N"))
+    steps = as_count(steps, "steps", 0)
+    length = as_count(length, "length", 1)
     fill = quadrotor.U_HOVER if fill is None else fill
-    fill = quadrotor.as_array(fill, "fill", (u.shape[0],))
+    fill = as_array(fill, "fill", (u.shape[0],))
     out = np.empty((u.shape[0], length))
     kept = u[:, steps:steps + length]
     out[:, :kept.shape[1]] = kept
@@ -127,7 +128,7 @@ class ReplanningController:
         N = self.cost.horizon_length
         if i < 0 or (N is not None and i >= N):
             raise ValueError(f"i = {i} is outside the cost's horizon 0..{'inf' if N is None else N - 1}")
-        z = quadrotor.as_array(z, "z", (self.cost.n,))
+        z = as_array(z, "z", (self.cost.n,))
         if self.plan is not None and i < self.plan_start:
             raise ValueError(f"i = {i} is before the current plan's start {self.plan_start}: a controller "
                              "follows one run forward in time; call reset() or build a new one")
@@ -229,15 +230,15 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
         if cost.horizon_length is None:
             raise ValueError("horizon must be given for a cost without a horizon (all arguments constant)")
     else:
-        horizon = quadrotor.as_count(horizon, "horizon", 1)
-    replan_every = quadrotor.as_count(replan_every, "replan_every", 1)
+        horizon = as_count(horizon, "horizon", 1)
+    replan_every = as_count(replan_every, "replan_every", 1)
     if horizon is not None and replan_every > horizon:
         raise ValueError(f"replan_every ({replan_every}) must not exceed horizon ({horizon}): "
                          "the plan would run out between re-plans")
-    max_iterations = quadrotor.as_count(max_iterations, "max_iterations", 0)
-    first_iterations = quadrotor.as_count(first_iterations, "first_iterations", 0)
+    max_iterations = as_count(max_iterations, "max_iterations", 0)
+    first_iterations = as_count(first_iterations, "first_iterations", 0)
     if u_init is not None:
-        u_init = quadrotor.as_array(u_init, "u_init", (cost.m, None))
+        u_init = as_array(u_init, "u_init", (cost.m, "N"))
     if "model" in solve_options:
         check_model(solve_options["model"])
     box(solve_options.get("u_min"), solve_options.get("u_max"), cost.m, 1)  # fail early

@@ -22,8 +22,8 @@ are kept: a browser fetches nothing for them until they are clicked.
 
 The main job, from the repository root::
 
-    python -m html_report project1.ipynb            # executes, writes project1.html
-    python -m html_report executed.ipynb --no-execute --output report.html
+    python -m planar_quadrotor.html_report project1.ipynb            # executes, writes project1.html
+    python -m planar_quadrotor.html_report executed.ipynb --no-execute --output report.html
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ from pathlib import Path
 
 try:
     import nbformat
-    from jinja2 import DictLoader
+    from jinja2 import DictLoader, pass_context
     from latex2mathml.converter import convert as _latex2mathml
     from nbconvert.exporters import HTMLExporter
     from nbconvert.filters.markdown_mistune import IPythonRenderer, MarkdownWithMath
@@ -46,12 +46,7 @@ except ImportError as missing:  # a plain `pip install .` has the runtime depend
     raise ImportError(f"html_report needs the 'notebook' extra: pip install \".[notebook]\" (or -r requirements.txt); "
                       f"missing: {missing.name}") from missing
 
-try:
-    from jinja2 import pass_context
-except ImportError:  # pragma: no cover - jinja2 < 3
-    from jinja2 import contextfilter as pass_context
-
-import quadrotor  # noqa: E402  (the animation player's offline style)
+from . import quadrotor  # noqa: E402  (the animation player's offline style)
 
 ANIMATION_ALT = ("Animation of the planar quadrotor along this cell's trajectory "
                  "(JavaScript player: one frame per image; use the buttons below to play or step)")
@@ -278,7 +273,7 @@ def execute(nb, path, timeout=300):
 
 def main(argv=None):
     """Command line: execute a notebook and write its offline HTML report."""
-    parser = argparse.ArgumentParser(prog="python -m html_report", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m planar_quadrotor.html_report", description=__doc__.splitlines()[0])
     parser.add_argument("notebook", type=Path)
     parser.add_argument("--output", type=Path, help="default: the notebook's name with .html")
     parser.add_argument("--no-execute", action="store_true", help="export the stored outputs as they are")

@@ -36,8 +36,8 @@ from typing import Callable, NamedTuple, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
-import lqr
-import quadrotor
+from . import lqr, quadrotor
+from .checks import as_array, as_count, as_positive, check_weight
 
 
 # ---------------------------------------------------------------------------
@@ -111,7 +111,7 @@ class Model:
         if self.step_batch is None:
             object.__setattr__(self, "step_batch", functools.partial(_step_each, self.step))
         if self.dt is not None:
-            object.__setattr__(self, "dt", quadrotor.as_positive(self.dt, "dt"))
+            object.__setattr__(self, "dt", as_positive(self.dt, "dt"))
 
 
 #: The course robot (``quadrotor.model()``): the module's step, Jacobians, batch step and
@@ -199,13 +199,13 @@ class QuadraticCost:
             raise ValueError(f"time-varying arguments disagree on the horizon N: {horizons}")
         self.horizon_length = next(iter(horizons.values()), None)
         self.n, self.m = n, m
-        lqr.check_weight(self.Q, "Q")
-        lqr.check_weight(self.R, "R", definite=True)
+        check_weight(self.Q, "Q")
+        check_weight(self.R, "R", definite=True)
         if Q_N is None:
             self.Q_N = self.Q if self.Q.ndim == 2 else self.Q[-1]
         else:
-            self.Q_N = quadrotor.as_array(Q_N, "Q_N", (n, n))
-            lqr.check_weight(self.Q_N, "Q_N")
+            self.Q_N = as_array(Q_N, "Q_N", (n, n))
+            check_weight(self.Q_N, "Q_N")
             if self.Q.ndim == 3:  # Q[N] is the terminal weight in use
                 self.Q = self.Q.copy()
                 self.Q[-1] = self.Q_N
@@ -216,7 +216,7 @@ class QuadraticCost:
         arr = _numbers(value, name)
         for shape in shapes:
             if arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape)):
-                arr = quadrotor.as_array(arr, name, shape)
+                arr = as_array(arr, name, shape)
                 if None in shape:
                     horizons[name] = arr.shape[axis] - extra
                 return arr
@@ -245,8 +245,8 @@ class QuadraticCost:
         return self._cache[N]
 
     def _deviations(self, z, u):
-        z = quadrotor.as_array(z, "z", (self.n, None))
-        u = quadrotor.as_array(u, "u", (self.m, z.shape[1] - 1))
+        z = as_array(z, "z", (self.n, "N+1"))
+        u = as_array(u, "u", (self.m, z.shape[1] - 1))
         zr, Q, ur, R = self.expanded(u.shape[1])
         return z.T - zr, Q, u.T - ur, R
 
@@ -488,14 +488,14 @@ class Problem:
     def __init__(self, model, cost, z0, bounds=None, horizon_length=None):
         if not isinstance(cost, QuadraticCost):
             raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
-        N = cost.horizon_length if horizon_length is None else quadrotor.as_count(horizon_length, "horizon_length", 1)
+        N = cost.horizon_length if horizon_length is None else as_count(horizon_length, "horizon_length", 1)
         if N is None:
             raise ValueError("horizon_length is needed for a cost without a horizon (all arguments constant)")
         if N < 1:
             raise ValueError(f"the horizon must have at least one step, got {N}")
         self.model = check_model(model)
         self.n, self.m, self.N = cost.n, cost.m, N
-        self.z0 = quadrotor.as_array(z0, "z0", (self.n,))
+        self.z0 = as_array(z0, "z0", (self.n,))
         self.bounds = Bounds() if bounds is None else bounds
         if not isinstance(self.bounds, Bounds):
             raise ValueError(f"bounds must be an ocp.Bounds (Bounds.of(N, n, m, u_min=...)), got {bounds!r}")
@@ -661,7 +661,7 @@ def backward_pass(qp, reg, k_lower=None, k_upper=None):
 
 def cost_gradient(z0, u, cost, model=QUADROTOR):
     """:meth:`Problem.cost_gradient` of ``u (m, N)`` from ``z0`` (checked): ``(du (m, N), dz0 (n,))``."""
-    u = quadrotor.as_array(u, "u", (cost.m, None))
+    u = as_array(u, "u", (cost.m, "N"))
     return Problem(model, cost, z0, horizon_length=u.shape[1]).cost_gradient(u)
 
 
@@ -674,14 +674,14 @@ def hover_guess(horizon_length, model=None):
     ``model``: None (the course robot, ``quadrotor.U_HOVER``) or a model that
     declares ``u_hover (m,)`` such as ``quadrotor.model(...)``.
     """
-    N = quadrotor.as_count(horizon_length, "horizon_length", 0)
+    N = as_count(horizon_length, "horizon_length", 0)
     if model is None:
         u_hover = quadrotor.U_HOVER
     else:
         check_model(model)
         if model.u_hover is None:
             raise ValueError(f"model declares no u_hover (give an initial guess u_init), got {type(model).__name__}")
-        u_hover = quadrotor.as_array(model.u_hover, "model.u_hover", (None,))
+        u_hover = as_array(model.u_hover, "model.u_hover", ("m",))
     return np.tile(u_hover[:, None], (1, N))
 
 
@@ -706,7 +706,7 @@ def state_guess(cost, z0, horizon_length, dt=None, model=None):
     model_dt = None if model is None else check_model(model).dt
     if dt is None:
         dt = quadrotor.DELTA_T if model_dt is None else model_dt
-    dt = quadrotor.as_positive(dt, "dt")
+    dt = as_positive(dt, "dt")
     if model_dt is not None and dt != model_dt:
         raise ValueError(f"dt ({dt}) disagrees with model.dt ({model_dt})")
     zr, Q, _, _ = cost.expanded(N)

@@ -47,11 +47,9 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-import estimator
-import kkt
-import quadrotor
-import sqp
-from ocp import QUADROTOR, Bounds, Problem, QuadraticCost, box, check_model, hover_guess
+from . import estimator, kkt, sqp
+from .checks import as_array, as_count, as_positive
+from .ocp import QUADROTOR, Bounds, Problem, QuadraticCost, box, check_model, hover_guess
 
 
 class Reference(NamedTuple):
@@ -273,7 +271,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
     check_model(model)
     N, n, m = cost.horizon_length, cost.n, cost.m
-    z0 = np.zeros(n) if z0 is None else quadrotor.as_array(z0, "z0", (n,))
+    z0 = np.zeros(n) if z0 is None else as_array(z0, "z0", (n,))
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
     if constraints.u_min is not None:
         # the plan keeps `reserve` of the thrust range on either side of the reference control
@@ -289,7 +287,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     newton = WindowStep(problem, constraints)
     Z, U = plan.z.T.copy(), constraints.inside(plan.u).T
     terminal = newton.task_terminal()
-    for _ in range(quadrotor.as_count(polish, "polish", 0)):
+    for _ in range(as_count(polish, "polish", 0)):
         Zn, Un = newton.step(0, Z, U, terminal)
         change = np.abs(Un - U).max()
         Z, U = Zn, Un
@@ -315,8 +313,8 @@ def _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, 
     z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
     if z_lo is not None:
         z_lo[:, 0], z_hi[:, 0] = -np.inf, np.inf  # the measured state is given
-    return Constraints(lo, hi, z_lo, z_hi, quadrotor.as_positive(barrier_weight, "barrier_weight"),
-                       quadrotor.as_positive(soft_weight, "soft_weight"), quadrotor.as_positive(relaxation, "relaxation"))
+    return Constraints(lo, hi, z_lo, z_hi, as_positive(barrier_weight, "barrier_weight"),
+                       as_positive(soft_weight, "soft_weight"), as_positive(relaxation, "relaxation"))
 
 
 class RealTimeController:
@@ -426,7 +424,7 @@ class RealTimeController:
     def _measurement(self, y):
         """``y`` checked: finite and (6,) with exact measurements, NaN allowed (missing) with noisy ones."""
         if self.filter.exact:
-            return quadrotor.as_array(y, "z", (self.cost.n,))
+            return as_array(y, "z", (self.cost.n,))
         y = np.asarray(y, dtype=float)
         if y.shape != (self.cost.n,) or np.isinf(y).any():
             raise ValueError(f"z must be a measurement of shape ({self.cost.n},) (NaN: missing), got {y!r}")
@@ -580,19 +578,19 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
     check_model(model)
-    horizon = quadrotor.as_count(horizon, "horizon", 1)
-    iterations = quadrotor.as_count(iterations, "iterations", 1)
-    delay_steps = quadrotor.as_count(delay_steps, "delay_steps", 0)
+    horizon = as_count(horizon, "horizon", 1)
+    iterations = as_count(iterations, "iterations", 1)
+    delay_steps = as_count(delay_steps, "delay_steps", 0)
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
                                             disturbance="auto" if adapt else None)
-    push_iterations = quadrotor.as_count(push_iterations, "push_iterations", 1)
-    push_calls = quadrotor.as_count(push_calls, "push_calls", 0)
+    push_iterations = as_count(push_iterations, "push_iterations", 1)
+    push_calls = as_count(push_calls, "push_calls", 0)
     barriers = []
     if checks is not None:
-        weight = quadrotor.as_positive(check_weight, "check_weight")
-        margin = quadrotor.as_positive(check_margin, "check_margin")
-        delta = quadrotor.as_positive(check_relaxation, "check_relaxation")
+        weight = as_positive(check_weight, "check_weight")
+        margin = as_positive(check_margin, "check_margin")
+        delta = as_positive(check_relaxation, "check_relaxation")
         for check in checks:
             if not 0 < int(check.step) <= cost.horizon_length:
                 raise ValueError(f"checks: a check's step must lie in 1..{cost.horizon_length}, got {check.step!r}")

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-import quadrotor
-from ocp import QuadraticCost
+from .checks import as_positive
+from .ocp import QuadraticCost
 
 SPEC_PATH = Path(__file__).with_name("ocp_spec.json")
 
@@ -38,7 +38,7 @@ def task_grid(model=None, spec=None):
     N, n_wp = spec["N"], spec["n_waypoint"]
     if model is None:
         return N, n_wp, 1.0
-    dt = quadrotor.as_positive(getattr(model, "dt", None), "model.dt (the time step, e.g. quadrotor.model(dt=0.04))")
+    dt = as_positive(getattr(model, "dt", None), "model.dt (the time step, e.g. quadrotor.model(dt=0.04))")
     scale = dt / spec["model"]["dt"]
     steps = []
     for count in (N, n_wp):

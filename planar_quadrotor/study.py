@@ -21,9 +21,10 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-import quadrotor
-from ocp import QuadraticCost
-from tasks import load_spec
+from . import quadrotor
+from .checks import as_array, as_count, as_positive
+from .ocp import QuadraticCost
+from .tasks import load_spec
 
 
 class SuccessCheck(NamedTuple):
@@ -77,9 +78,9 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     else:
         waypoints = list(waypoints)
     for n in waypoints:
-        if quadrotor.as_count(n, "waypoints", 0) >= N:
+        if as_count(n, "waypoints", 0) >= N:
             raise ValueError(f"waypoints must lie in 0..{N - 1}, got {n}")
-    position_tol, angle_tol, velocity_tol = (quadrotor.as_positive(tol, name) for name, tol in (
+    position_tol, angle_tol, velocity_tol = (as_positive(tol, name) for name, tol in (
         ("position_tol", position_tol), ("angle_tol", angle_tol), ("velocity_tol", velocity_tol)))
     checks = [SuccessCheck("waypoint" if len(waypoints) == 1 else f"waypoint {n}", int(n),
                            cost.z_ref[:, n].copy(), float(position_tol), float(angle_tol), None)
@@ -294,16 +295,16 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     checks = list(checks)
     if not checks or not all(isinstance(c, SuccessCheck) for c in checks):
         raise ValueError("checks must be a non-empty list of SuccessCheck")
-    z0 = np.zeros(quadrotor.NUMBER_STATES) if z0 is None else quadrotor.as_array(z0, "z0", (quadrotor.NUMBER_STATES,))
+    z0 = np.zeros(quadrotor.NUMBER_STATES) if z0 is None else as_array(z0, "z0", (quadrotor.NUMBER_STATES,))
     for c in checks:
-        quadrotor.as_count(c.step, f"step of check {c.name!r}", 0)
-    N = quadrotor.as_count(max(c.step for c in checks) if horizon_length is None else horizon_length,
+        as_count(c.step, f"step of check {c.name!r}", 0)
+    N = as_count(max(c.step for c in checks) if horizon_length is None else horizon_length,
                            "horizon_length", 1)
     if any(not 0 <= c.step <= N for c in checks):
         raise ValueError(f"every check step must lie in 0..horizon_length ({N})")
     if len({c.name for c in checks}) != len(checks):
         raise ValueError("check names must be distinct")
-    checks = [c._replace(target=quadrotor.as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
+    checks = [c._replace(target=as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
               for c in checks]
     if plant is not None and not callable(getattr(plant, "step", None)):
         raise ValueError(f"plant must be a model with step(z, u) (e.g. quadrotor.model(...)), got {plant!r}")

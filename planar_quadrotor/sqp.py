@@ -83,10 +83,8 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-import kkt
-import ocp
-import quadrotor
-from ocp import IterationRecord, Regularization
+from . import kkt, ocp
+from .ocp import IterationRecord, Regularization
 
 CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anyway
 FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate

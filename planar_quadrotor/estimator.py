@@ -119,8 +119,8 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs
 from scipy.special import chdtri
 
-import ocp
-import quadrotor
+from . import ocp, quadrotor
+from .checks import as_array, as_count
 
 N_STATES = quadrotor.NUMBER_STATES
 N_CONTROLS = quadrotor.NUMBER_CONTROLS
@@ -450,7 +450,7 @@ class ExtendedKalmanFilter:
             z = np.zeros(N_STATES)
             std = np.full(N_STATES, DIFFUSE_STD) if self._initial_std is None else self._initial_std
         else:
-            z = quadrotor.as_array(z0, "z0", (N_STATES,))
+            z = as_array(z0, "z0", (N_STATES,))
             std = np.sqrt(self._r) if self._initial_std is None else self._initial_std
         dm = self.disturbance_model
         self._a = np.concatenate([z, dm.nominal])
@@ -503,7 +503,7 @@ class ExtendedKalmanFilter:
 
     def forecast(self, u):
         """State ``(6,)`` reached from the estimate under the controls ``u (2, k)`` (``d`` held, ``P`` unchanged)."""
-        return self.forecast_through(quadrotor.as_array(u, "u", (N_CONTROLS, None)).T)
+        return self.forecast_through(as_array(u, "u", (N_CONTROLS, "N")).T)
 
     def forecast_through(self, controls):
         """:meth:`forecast` through an iterable of ``(2,)`` controls (e.g. a queue of commands sent), no checks."""
@@ -725,11 +725,11 @@ def observed(controller, filter, delay_steps=0, u_hover=None):
         raise ValueError("controller must be callable as controller(z, i)")
     if not isinstance(filter, ExtendedKalmanFilter):
         raise ValueError(f"filter must be an ExtendedKalmanFilter, got {type(filter).__name__}")
-    delay_steps = quadrotor.as_count(delay_steps, "delay_steps", 0)
+    delay_steps = as_count(delay_steps, "delay_steps", 0)
     if u_hover is None and delay_steps:
         if filter.model.u_hover is None:
             raise ValueError("u_hover must be given for a delay with a model that declares no u_hover")
         u_hover = filter.model.u_hover
     if u_hover is not None:
-        u_hover = quadrotor.as_array(u_hover, "u_hover", (N_CONTROLS,))
+        u_hover = as_array(u_hover, "u_hover", (N_CONTROLS,))
     return ObservedController(controller, filter, delay_steps, u_hover)

@@ -24,8 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-import quadrotor
-import study
+from . import quadrotor, study
 
 
 # --------------------------------------------------------------------------- metrics
@@ -182,7 +181,7 @@ def compare_hover_weights(choices, target=(1.0, 1.0), horizon_length=1000, seed=
         Per weight: 5 cm settle time of the step [s], its thrust range [N], and the
         largest distance from the target in the disturbed run [m].
     """
-    import lqr
+    from . import lqr
 
     table = Table([Column("label", "weights", 34), Column("settle", "settle [s]", 10, ".2f"),
                    Column("u_max", "max u [N]", 9, ".2f"), Column("u_min", "min u [N]", 9, ".2f"),
@@ -211,7 +210,7 @@ def circle_linearization(thetas, horizon_length=1000):
         Per angle: the largest change of ``A_n``, ``B_n`` along the circle, the entries of
         ``A`` and ``B`` that the tilt sets, and the range of ``c_n`` on vx and vy [m/s].
     """
-    import lqr
+    from . import lqr
 
     table = Table([Column("theta", "theta_ref", 9, ".4f"), Column("dA", "max|A_n - A_0|", 14),
                    Column("dB", "max|B_n - B_0|", 14), Column("A_vx", "A[vx, th]", 9, ".4f"),
@@ -282,7 +281,7 @@ def seed_study(z_ref, u_ref, weights, R, seeds=range(10)):
         Per weight: median and largest RMS position error [m] over the seeds, the number
         of runs that turn over (``|theta| > pi`` at some step) and the RMS error per seed.
     """
-    import lqr
+    from . import lqr
 
     seeds = list(seeds)
     table = Table([Column("label", "weights", 27), Column("median", "median RMS pos [m]", 18, ".3f"),

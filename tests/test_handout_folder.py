@@ -1,0 +1,62 @@
+"""A student's folder that holds a handout's own ``quadrotor.py``: nothing of ours is shadowed.
+
+The 2025 handout's module (its names and values, written here) is saved as ``quadrotor.py`` in a
+fresh folder, which Python puts first on ``sys.path``; the script there imports the handout's file,
+then ``quadrotor_2025 as quadrotor`` and ``ilqr`` from this checkout, solves the looping with the
+2025 model and flies the real-time controller.  ``.ci/run`` runs the same script against the
+installed wheel.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+HANDOUT = textwrap.dedent('''\
+    """The 2025 handout's quadrotor module (its names and values; not ours)."""
+    import numpy as np
+    MASS, INERTIA, LENGTH, DT, GRAVITY_CONSTANT = 0.45, 0.09, 0.14, 0.04, 9.81
+    DIM_STATE, DIM_CONTROL = 6, 2
+    HANDOUT = True
+
+    def next_state(z, u):
+        x, vx, y, vy, theta, omega = z
+        dz = np.array([vx, -(u[0] + u[1]) * np.sin(theta) / MASS, vy,
+                       (u[0] + u[1]) * np.cos(theta) / MASS - GRAVITY_CONSTANT, omega,
+                       LENGTH * (u[0] - u[1]) / INERTIA])
+        return z + DT * dz
+    ''')
+
+SCRIPT = textwrap.dedent('''\
+    import numpy as np
+    import quadrotor as handout
+    assert handout.HANDOUT and not hasattr(handout, "NUMBER_STATES"), handout.__file__
+    import quadrotor_2025 as quadrotor
+    import ilqr
+    from planar_quadrotor import mpc
+    import planar_quadrotor.quadrotor as ours
+    assert ours is not handout and "planar_quadrotor" in ours.__file__, ours.__file__
+    cost = ilqr.flip_cost(quadrotor.MODEL)
+    plan = ilqr.solve(np.zeros(6), cost=cost, model=quadrotor.MODEL, u_min=0, u_max=10)
+    assert plan.converged, plan.reason
+    controller = mpc.mpc_controller(cost, model=quadrotor.MODEL, u_min=0, u_max=10)
+    t, z, u = quadrotor.simulate(np.zeros(6), controller, cost.horizon_length)
+    assert abs(z[4, -1] - 2 * np.pi) < 0.1 and u.min() >= 0 and u.max() <= 10, z[:, -1]
+    z_next = handout.next_state(np.zeros(6), np.full(2, 2.0))
+    assert np.allclose(z_next, quadrotor.next_state(np.zeros(6), np.full(2, 2.0)))
+    print("handout folder OK", round(plan.cost, 3), plan.iterations)
+    ''')
+
+
+def test_a_handout_quadrotor_py_in_the_folder_shadows_nothing_of_ours(tmp_path):
+    (tmp_path / "quadrotor.py").write_text(HANDOUT, encoding="utf-8")
+    (tmp_path / "student.py").write_text(SCRIPT, encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "student.py"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "handout folder OK" in out.stdout
