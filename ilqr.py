@@ -65,7 +65,8 @@ from planar_quadrotor import sqp
 from planar_quadrotor.checks import as_array, as_count
 from planar_quadrotor.ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, Bounds, ILQRResult, IterationRecord, Model,  # noqa: F401
                                   Problem, QuadraticApproximation, QuadraticCost, Regularization, backward_pass,
-                                  check_model, cost_gradient, hover_guess, linear_model, plot_history, state_guess)
+                                  check_model, cost_gradient, hover_guess, linear_model, model_for, plot_history,
+                                  state_guess)
 from planar_quadrotor.tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
 
 #: Names the course's notebooks take from this module that live above the solvers (the real-time
@@ -172,7 +173,7 @@ def _row(verbose, text):
         print(text)
 
 
-def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, tolerance=1e-10, verbose=False,
+def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=1e-10, verbose=False,
           u_min=None, u_max=None, method="auto", z_init=None, z_min=None, z_max=None):
     """Minimize ``cost`` over the controls (see the module docstring).
 
@@ -184,8 +185,9 @@ def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, toler
     u_init : (m, N), optional initial guess of the controls; default :func:`hover_guess`
         (the model's ``u_hover`` at every step, over the cost's horizon).
     cost : QuadraticCost (required).
-    model : a model (:class:`ocp.DiscreteModel`), default the quadrotor's Euler step and its
-        exact derivatives (``quadrotor.model(...)`` for another robot).
+    model : a model (:class:`ocp.DiscreteModel`), default the one the cost was made for
+        (``flip_cost(model)``, ``QuadraticCost(..., model=)``), else the quadrotor's Euler step
+        and its exact derivatives (``quadrotor.model(...)`` for another robot).
     max_iterations : int, iterations (backward passes or Newton steps) at most.
     tolerance : float > 0.  ``"ilqr"``: the relative cost change (and predicted reduction) to
         stop at; ``"sqp"`` without bounds: the square of the relative cost change of a full
@@ -217,7 +219,7 @@ def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, toler
     Raises
     ------
     ValueError
-        Bad ``z0``, ``u_init``, ``cost``, ``model``, ``z_init``, ``max_iterations``,
+        Bad ``z0``, ``u_init``, ``cost``, ``model`` (or one that is not the cost's), ``z_init``, ``max_iterations``,
         ``tolerance``, ``method``; bounds of the wrong shape, NaN, ``u_min >= u_max`` or
         ``z_min >= z_max`` anywhere, ``z0`` outside the state bounds, state bounds with
         ``method="ilqr"``; no ``u_init`` for a cost without horizon or a model without
@@ -230,7 +232,7 @@ def solve(z0, u_init=None, cost=None, model=QUADROTOR, max_iterations=500, toler
         raise ValueError("cost is required: solve(z0, cost=cost) or solve(z0, u_init, cost)")
     if not isinstance(cost, QuadraticCost):
         raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
-    check_model(model)
+    model = model_for(cost, model)
     n, m = cost.n, cost.m
     z0 = as_array(z0, "z0", (n,))
     if u_init is None:

@@ -458,7 +458,8 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
     controller : callable ``controller(z, i) -> u``
         Gets a copy of the state (mutating it does not change the log; with
         ``measurement_std`` the measured state) and the step index; returns two
-        thrusts (a list or any array of two numbers).
+        thrusts (a list or any array of two numbers), or one number that both rotors
+        get (as in the course's module).
     horizon_length : int
         Number of steps N.
     disturbance : bool
@@ -466,8 +467,14 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
         independent uniform(-1, 1) pushes are added to vx, vy and omega of the
         next state.
     seed : None, int or numpy.random.Generator
-        Source of the pushes (``None``: fresh entropy); the measurement noise has a stream
-        of its own derived from it, so the pushes are the same draws with or without noise.
+        Source of the pushes.  ``None`` (the default): NumPy's global generator, drawn
+        exactly as the course's module draws it (``np.random.uniform(-1., 1, (3,))`` after
+        each push step, nothing else), so after ``np.random.seed(k)`` a run equals the
+        handout's bit for bit and leaves the global generator where the handout's does.
+        An int or a Generator: a generator of its own, independent of the global one and
+        reproducible (what the robustness study and the tests use).  The measurement noise
+        has a stream of its own derived from ``seed`` (fresh entropy for ``None``), so the
+        pushes are the same draws with or without noise.
     plant : None or QuadrotorModel
         The robot that flies (default the course robot, :func:`step`), e.g.
         ``model(mass=0.7)`` to fly a controller designed for another model.
@@ -525,7 +532,7 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
             raise ValueError(f"fault must be a quadrotor.RotorFault, got {fault!r}")
         faulty_step = fault.apply(plant).step
         fault_step = math.ceil(as_positive(fault.time, "fault.time", allow_zero=True) / dt - 1e-9)
-    rng = np.random.default_rng(seed) if disturbance else None
+    draw = _push_source(seed) if disturbance else None
     noise = None if std is None else np.random.default_rng(_noise_seed(seed))
     t = np.linspace(0.0, N * dt, N + 1)
     z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
@@ -540,21 +547,33 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
             pending.append(commanded[i].copy())
             u[i] = pending.popleft()
         z[i + 1] = (plant_step if i < fault_step else faulty_step)(z[i], u[i])
-        if rng is not None and i % every == 0:
-            z[i + 1, 1::2] += rng.uniform(-1.0, 1.0, 3)
+        if draw is not None and i % every == 0:
+            z[i + 1, 1::2] += draw(-1.0, 1, (3,))
     return Simulation(t, z.T.copy(), u.T.copy(), y.T.copy(), commanded.T.copy())
 
 
+def _push_source(seed):
+    """``draw(low, high, size)``: the pushes' uniform draws, from NumPy's global generator for
+    ``seed=None`` (as the course's module), else from ``numpy.random.default_rng(seed)``."""
+    if seed is None:
+        return np.random.uniform
+    return np.random.default_rng(seed).uniform
+
+
 def _control(value, i):
-    """A controller's output as two finite thrusts ``(2,)``; ``ValueError`` naming the step otherwise."""
+    """A controller's output as two finite thrusts ``(2,)`` (one number: both rotors get it, as the
+    course's module broadcasts it); ``ValueError`` naming the step otherwise."""
     if value is None:
         raise ValueError(f"controller returned None at step {i}: it must return the two thrusts [u1, u2]")
     try:
         ui = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"controller returned {value!r} at step {i}, not two numbers: {exc}") from None
+    if ui.size == 1:
+        ui = np.full(NUMBER_CONTROLS, ui.item())
     if ui.size != NUMBER_CONTROLS:
-        raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS}")
+        raise ValueError(f"controller returned {ui.size} numbers at step {i}, expected {NUMBER_CONTROLS} "
+                         "(or one for both rotors)")
     ui = ui.reshape(NUMBER_CONTROLS)
     if not (math.isfinite(ui[0]) and math.isfinite(ui[1])):
         raise ValueError(f"controller returned a non-finite control {ui} at step {i}")
@@ -723,22 +742,25 @@ THRUST_SCALE = 0.06  # m of drawn thrust line per newton
 
 
 def _frame_plan(n_steps, dt, max_frames):
-    """Frame indices (at most ``max_frames``, evenly spaced) and the real-time interval in ms."""
-    count = min(as_count(max_frames, "max_frames", 1), n_steps + 1)
+    """Frame indices (at most ``max_frames``, evenly spaced; None: every step) and the real-time
+    interval in ms."""
+    count = n_steps + 1 if max_frames is None else min(as_count(max_frames, "max_frames", 1), n_steps + 1)
     frames = np.unique(np.linspace(0, n_steps, count).round().astype(int))
     interval = 1000.0 * dt * n_steps / max(len(frames) - 1, 1)
     return frames, max(interval, 1.0)
 
 
-def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60, length=LENGTH):
+def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
     """Build (do not show) a matplotlib animation of a state trajectory.
 
     Parameters
     ----------
     x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
     max_frames : upper bound on the number of frames (evenly spaced in time,
-        played back in real time).
+        played back in real time); None: one frame per step.
     length : the rotors' distance from the centre in m, as drawn (default the course robot's).
+    limits : None (the axes fit the path) or ``(low, high)`` in m for both axes, e.g.
+        ``(-4, 4)`` as the handouts draw.
 
     Returns
     -------
@@ -756,15 +778,22 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, size=4.0, dpi=60, length=LEN
     frames, interval = _frame_plan(n_steps, dt, max_frames)
     u_full = np.concatenate([u, u[:, -1:]], axis=1) if n_steps else np.zeros((2, 1))
 
-    fig = new_figure((size, size), layout=None, dpi=dpi)
+    fig = new_figure((4.0, 4.0), layout=None, dpi=60)
     ax = fig.add_subplot()
     fig.subplots_adjust(left=0.16, right=0.97, bottom=0.12, top=0.92)
-    margin = 0.6
-    lo = min(x[0].min(), x[2].min()) - margin
-    hi = max(x[0].max(), x[2].max()) + margin
-    cx, cy = (x[0].min() + x[0].max()) / 2, (x[2].min() + x[2].max()) / 2
-    half = max(hi - lo, 2.0) / 2
-    ax.set(xlim=(cx - half, cx + half), ylim=(cy - half, cy + half), xlabel="x [m]", ylabel="y [m]")
+    if limits is None:
+        margin = 0.6
+        lo = min(x[0].min(), x[2].min()) - margin
+        hi = max(x[0].max(), x[2].max()) + margin
+        cx, cy = (x[0].min() + x[0].max()) / 2, (x[2].min() + x[2].max()) / 2
+        half = max(hi - lo, 2.0) / 2
+        xlim, ylim = (cx - half, cx + half), (cy - half, cy + half)
+    else:
+        lo, hi = (float(v) for v in limits)
+        if not lo < hi:
+            raise ValueError(f"limits must be (low, high) with low < high, got {limits!r}")
+        xlim = ylim = (lo, hi)
+    ax.set(xlim=xlim, ylim=ylim, xlabel="x [m]", ylabel="y [m]")
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     (path,) = ax.plot([], [], color="0.6", lw=1)
@@ -827,7 +856,7 @@ def player_html(anim, fps=None):
 ANIMATION_FORMATS = (".gif", ".html", ".mp4")
 
 
-def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH):
+def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH, limits=None):
     """Animate a trajectory: in Jupyter it is shown once, inline, as JavaScript (no ffmpeg needed).
 
     Parameters
@@ -836,8 +865,9 @@ def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH)
     filename : optional path, written as its suffix says: ``*.gif`` with Pillow, ``*.html``
         as a stand-alone page (the JavaScript player, offline), ``*.mp4`` with ffmpeg (if
         installed).  Other suffixes raise ``ValueError``.
-    max_frames : upper bound on the number of frames.
+    max_frames : upper bound on the number of frames (None: one per step).
     length : the rotors' distance from the centre in m, as drawn (default the course robot's).
+    limits : None (the axes fit the path) or ``(low, high)`` in m for both axes.
 
     Returns
     -------
@@ -855,7 +885,7 @@ def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH)
         if not writers.is_available("ffmpeg"):
             raise ValueError(f"writing {str(filename)!r} needs ffmpeg, which is not installed: "
                              "write a .gif or an .html instead")
-    anim = make_animation(x, u, dt, max_frames=max_frames, length=length)
+    anim = make_animation(x, u, dt, max_frames=max_frames, length=length, limits=limits)
     if filename is not None:
         fps = max(1, round(1000.0 / _frame_plan(np.shape(x)[1] - 1, dt, max_frames)[1]))
         if suffix == ".gif":

@@ -15,7 +15,7 @@ one report from them::
 For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
 seed=s, plant=..., measurement_std=..., delay_steps=..., fault=...)`` (pushes
 uniform(-1, 1) on vx, vy, omega once a second: after every step i % 100 == 0
-at the course's dt, i % 25 == 0 on the 2025 robot) and the flip's checks
+at the course's dt, i % 25 == 0 on the 2024 and 2025 robots) and the flip's checks
 (``study.task_checks``: within 10 cm and 0.1 rad of the waypoint at t = 5 s
 and of the final state at t = 10 s, every final velocity within 0.1).  A run
 of a constrained controller *succeeds* when those checks pass, every thrust
@@ -32,8 +32,10 @@ offline reference built once (timed) and shared, flown
   0.05 rad/s) and each control acting one step late, on both plants (the
   controller told the noise and the delay);
 * on a plant whose rotor 2 gives 80 % of its command from t = 3 s (not told);
-* without constraints, and on the 2025 course's robot (0.45 kg, 0.09 kg m^2,
-  0.14 m, dt = 0.04 s, pushed every 25 steps);
+* without constraints, and on the 2024 and the 2025 course's robots
+  (``quadrotor_2024.MODEL``: 0.5 kg, 0.1 kg m^2, 0.15 m; ``quadrotor_2025.MODEL``:
+  0.45 kg, 0.09 kg m^2, 0.14 m; both dt = 0.04 s, pushed every 25 steps), each on
+  its edition's looping task (``looping_cost()``, a cost that carries the model);
 
 and, for comparison, the previous controllers on a process pool: the
 fixed-gain policy of the offline plan and the re-planning iLQR MPC
@@ -78,6 +80,8 @@ sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
 from planar_quadrotor import mpc  # noqa: E402
 import quadrotor  # noqa: E402
+import quadrotor_2024  # noqa: E402
+import quadrotor_2025  # noqa: E402
 from planar_quadrotor import replanning  # noqa: E402
 from planar_quadrotor import study  # noqa: E402
 
@@ -86,7 +90,8 @@ GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
 LIMITS = {"u_min": 0.0, "u_max": 10.0}
 FLOOR = -0.05  # m: lowest altitude a run may reach
 HEAVY = {"mass": 1.1 * quadrotor.MASS, "inertia": 1.2 * quadrotor.INERTIA}
-COURSE_2025 = {"mass": 0.45, "inertia": 0.09, "length": 0.14, "dt": 0.04}
+#: The editions' robots flown on their own looping task: row label -> the edition's module.
+EDITIONS = {"2024 robot": quadrotor_2024, "2025 robot": quadrotor_2025}
 NOISE = (0.002, 0.05, 0.002, 0.05, 0.005, 0.05)  # std of x, vx, y, vy, theta, omega: m, m/s, rad, rad/s
 WEAK_ROTOR = quadrotor.RotorFault(rotor=2, efficiency=0.8, time=3.0)
 #: The real-time controller's options beyond its defaults (none: the defaults are what is measured).
@@ -272,15 +277,16 @@ def ipopt_cross_check(check, start, plant, starts):
     return out
 
 
-def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025):
-    """The real-time rows: ``name -> (factory, simulate options, bound key, constrained)``."""
+def realtime_rows(cost, reference, free_reference, editions):
+    """The real-time rows: ``name -> (factory, simulate options, bound key, constrained)``;
+    ``editions``: ``label -> (cost, reference)`` of each edition's robot (:data:`EDITIONS`)."""
     constrained = dict(LIMITS, z_min=GROUND)
-    checks, checks_2025 = study.task_checks(cost), study.task_checks(cost_2025)
+    checks = study.task_checks(cost)
     realtime = functools.partial(mpc.mpc_controller, cost, reference=reference, checks=checks,
                                  **CONTROLLER, **constrained)
     sensed = functools.partial(realtime, measurement_std=NOISE, delay_steps=1)
     heavy = quadrotor.model(**HEAVY)
-    return {
+    rows = {
         "real-time MPC": (realtime, {}, "model", True),
         "real-time MPC, heavier plant": (realtime, {"plant": heavy}, "heavier plant", True),
         "real-time MPC, noise and delay": (sensed, {"measurement_std": NOISE, "delay_steps": 1}, "model", True),
@@ -290,12 +296,14 @@ def realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, mo
         "real-time MPC, no constraints": (functools.partial(mpc.mpc_controller, cost, reference=free_reference,
                                                             checks=checks, **CONTROLLER), {},
                                           None, False),
-        "real-time MPC, 2025 robot": (
-            functools.partial(mpc.mpc_controller, cost_2025, reference=reference_2025, model=model_2025,
-                              checks=checks_2025, **CONTROLLER, **constrained),
-            {"plant": model_2025, "horizon_length": cost_2025.horizon_length, "checks": checks_2025},
-            "2025 robot", True),
     }
+    for label, (edition_cost, edition_reference) in editions.items():
+        edition_checks = study.task_checks(edition_cost)  # knows the edition's model: the plant flown
+        rows[f"real-time MPC, {label}"] = (
+            functools.partial(mpc.mpc_controller, edition_cost, reference=edition_reference, checks=edition_checks,
+                              **CONTROLLER, **constrained),
+            {"horizon_length": edition_cost.horizon_length, "checks": edition_checks}, label, True)
+    return rows
 
 
 def merge(paths):
@@ -363,16 +371,17 @@ def main(argv=None):
     reference = timed("real-time reference (mpc.reference_plan, limits + ground)",
                       lambda: mpc.reference_plan(cost, **constrained))
     free_reference = timed("real-time reference, no constraints", lambda: mpc.reference_plan(cost))
-    model_2025 = quadrotor.model(**COURSE_2025)
-    cost_2025 = ilqr.flip_cost(model_2025)
-    reference_2025 = timed("real-time reference, 2025 robot",
-                           lambda: mpc.reference_plan(cost_2025, model=model_2025, **constrained))
+    editions = {}
+    for label, module in EDITIONS.items():
+        edition_cost = module.looping_cost()
+        editions[label] = (edition_cost, timed(f"real-time reference, {label}",
+                                               lambda: mpc.reference_plan(edition_cost, **constrained)))
     for label, seconds in offline.items():
         print(f"offline: {label}: {seconds:.2f} s", flush=True)
     print(f"reference plan: J = {reference.plan.cost:.3f} ({reference.plan.iterations} iterations), "
           f"thrust {reference.u.min():.2f}..{reference.u.max():.2f} N", flush=True)
 
-    rows = realtime_rows(cost, reference, free_reference, cost_2025, reference_2025, model_2025)
+    rows = realtime_rows(cost, reference, free_reference, editions)
     row_order = list(rows)
     if args.rows:
         unknown = set(args.rows) - set(rows)
@@ -425,7 +434,7 @@ def main(argv=None):
                   flush=True)
         plants = {"model": (cost, quadrotor.model()), "heavier plant": (cost, quadrotor.model(**HEAVY)),
                   "rotor 2 at 80 %": (cost, WEAK_ROTOR.apply(quadrotor.model())),
-                  "2025 robot": (cost_2025, model_2025)}
+                  **{label: (edition_cost, edition_cost.model) for label, (edition_cost, _) in editions.items()}}
         for key in sorted({b for b in bound_of.values() if b is not None}, key=list(plants).index):
             task, plant = plants[key]
             bounds[key] = bound = push_bound(task, study.task_checks(task)[-1], seeds, plant)
@@ -448,7 +457,9 @@ def main(argv=None):
         "checks": [{"name": c.name, "step": c.step, "target": c.target.tolist(), "position_tol_m": c.position_tol,
                     "angle_tol_rad": c.angle_tol, "velocity_tol": c.velocity_tol} for c in checks],
         "limits_N": [LIMITS["u_min"], LIMITS["u_max"]], "floor_m": FLOOR,
-        "heavier_plant": HEAVY, "course_2025": COURSE_2025, "measurement_std": list(NOISE), "delay_steps": 1,
+        "heavier_plant": HEAVY,
+        "editions": {label: dict(zip(("mass", "inertia", "length", "gravity", "dt"), module.MODEL.parameters))
+                     for label, module in EDITIONS.items()}, "measurement_std": list(NOISE), "delay_steps": 1,
         "weak_rotor": WEAK_ROTOR._asdict(),
         "offline_s": offline,
         "reference": {"J": reference.plan.cost, "iterations": reference.plan.iterations,

@@ -18,6 +18,7 @@ solvers         ``sqp`` (interior point), ``ilqr`` (the course's file)
 control         ``estimator``, ``mpc``, ``replanning``
 study           ``study``
 presentation    ``analysis``, ``html_report``
+editions        ``editions`` (and the top-level ``quadrotor_2024``, ``quadrotor_2025``)
 ==============  ===========================================================
 """
 from . import course_files

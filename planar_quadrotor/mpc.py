@@ -49,7 +49,7 @@ import numpy as np
 
 from . import estimator, kkt, sqp
 from .checks import as_array, as_count, as_positive
-from .ocp import QUADROTOR, Bounds, Problem, QuadraticCost, box, check_model, hover_guess
+from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 
 
 class Reference(NamedTuple):
@@ -246,7 +246,7 @@ class WindowStep:
         return 2 * cost.Q_N, z_ref, np.zeros(self.n)
 
 
-def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min=None, z_max=None,
+def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None, z_max=None,
                    barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, polish=40, reserve=0.3):
     """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
 
@@ -269,7 +269,7 @@ def reference_plan(cost, z0=None, model=QUADROTOR, u_min=None, u_max=None, z_min
     started = time.perf_counter()
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
-    check_model(model)
+    model = model_for(cost, model)
     N, n, m = cost.horizon_length, cost.n, cost.m
     z0 = np.zeros(n) if z0 is None else as_array(z0, "z0", (n,))
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
@@ -487,7 +487,7 @@ _REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iteration
                     "method", "z_init")
 
 
-def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=QUADROTOR, z0=None,
+def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=None, z0=None,
                    iterations=3, barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, reference=None,
                    measurement_std=None, delay_steps=0, adapt=True, checks=None, check_weight=10.0,
                    check_margin=0.9, check_relaxation=0.05, push_iterations=10, push_calls=10, **unknown):
@@ -518,7 +518,8 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     cost : QuadraticCost with a horizon (the task).
     horizon : int >= 1, steps per window.
     u_min, u_max, z_min, z_max : bounds (see above).
-    model : the controller's model (``quadrotor.model(...)``); the plant may differ.
+    model : the controller's model (``quadrotor.model(...)``), default the cost's (:func:`ocp.model_for`);
+        the plant may differ.
     z0 : (n,), the state the offline plan starts from (default the origin).
     iterations : int >= 1, Newton steps per call.
     barrier_weight : float > 0, the weight of the controls' log barrier.
@@ -577,7 +578,7 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
         raise TypeError(f"mpc_controller() got unexpected argument(s) {names}{hint}")
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
-    check_model(model)
+    model = model_for(cost, model)
     horizon = as_count(horizon, "horizon", 1)
     iterations = as_count(iterations, "iterations", 1)
     delay_steps = as_count(delay_steps, "delay_steps", 0)

@@ -83,6 +83,23 @@ def check_model(model, name="model"):
     return model
 
 
+def model_for(cost, model=None):
+    """The model to solve ``cost`` with: ``model`` if given, else the one the cost was made for
+    (``cost.model``), else the course robot :data:`QUADROTOR`.
+
+    Raises ``ValueError`` naming both when ``model`` and ``cost.model`` are given and differ
+    (a cost made for one robot is not silently solved on another).
+    """
+    made_for = getattr(cost, "model", None)
+    if model is None:
+        return QUADROTOR if made_for is None else made_for
+    check_model(model)
+    if made_for is not None and model != made_for:
+        raise ValueError(f"model={model!r} is not the model the cost was made for, {made_for!r}: "
+                         "give neither (the cost's is used) or build the cost for this model")
+    return model
+
+
 def _step_each(step, z, u):
     """``step_batch`` from ``step``: one call per column."""
     return np.column_stack([step(z[:, j], u[:, j]) for j in range(z.shape[1])]) if z.shape[1] else z.copy()
@@ -176,6 +193,9 @@ class QuadraticCost:
     u_ref : (m,) or (m, N)
     R : (m, m) or (N, m, m), symmetric PD.
     Q_N : (n, n), optional, symmetric PSD: the terminal weight (it replaces ``Q[N]``).
+    model : None or the model the cost is made for (a :class:`DiscreteModel`, e.g.
+        ``quadrotor_2025.MODEL``).  The solvers and controllers then default to it, and a
+        different ``model=`` given to them raises ``ValueError`` (:func:`model_for`).
 
     ``n`` and ``m`` are read from ``Q`` and ``R``.  A constant argument applies
     at every step.  ``horizon_length`` is the ``N`` of the time-varying
@@ -183,7 +203,8 @@ class QuadraticCost:
     use.
     """
 
-    def __init__(self, z_ref, Q, u_ref, R, Q_N=None):
+    def __init__(self, z_ref, Q, u_ref, R, Q_N=None, model=None):
+        self.model = None if model is None else check_model(model)
         Q, R = _numbers(Q, "Q"), _numbers(R, "R")
         if Q.ndim not in (2, 3) or Q.shape[-1] != Q.shape[-2]:
             raise ValueError(f"Q must have shape (n, n) or (N+1, n, n), got {Q.shape}")
@@ -291,7 +312,7 @@ class QuadraticCost:
             Q_N = self.Q_N
         elif self.Q.ndim == 2:
             Q_N = self.Q  # a window ending before N ends with the running weight
-        return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N)
+        return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N, model=self.model)
 
     def quadratic_approximation(self, z, u):
         """Exact second-order expansion of J along ``z (n, N+1)``, ``u (m, N)``.

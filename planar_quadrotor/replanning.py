@@ -19,7 +19,7 @@ import numpy as np
 from . import quadrotor
 from .checks import as_array, as_count
 from .ilqr import solve
-from .ocp import QUADROTOR, QuadraticCost, box, check_model, hover_guess, rollout
+from .ocp import QuadraticCost, box, hover_guess, model_for, rollout
 
 #: The options a re-plan passes on to ``ilqr.solve``.
 SOLVE_OPTIONS = ("model", "tolerance", "verbose", "u_min", "u_max", "method")
@@ -101,7 +101,7 @@ class ReplanningController:
         # solve (an unbounded warm start first, with bounds) builds the first plan.
         self.first_method = self.solve_options.pop("method", "ilqr" if u_init is not None else None)
         self.replan_method = "ilqr" if self.first_method is None else self.first_method
-        self._model = self.solve_options.get("model", QUADROTOR)
+        self._model = self.solve_options["model"]
         lo, hi = box(self.solve_options.get("u_min"), self.solve_options.get("u_max"), cost.m, 1)
         self._lo, self._hi = (None, None) if lo is None else (lo[:, 0], hi[:, 0])
         self.reset()
@@ -239,7 +239,6 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
     first_iterations = as_count(first_iterations, "first_iterations", 0)
     if u_init is not None:
         u_init = as_array(u_init, "u_init", (cost.m, "N"))
-    if "model" in solve_options:
-        check_model(solve_options["model"])
+    solve_options["model"] = model_for(cost, solve_options.get("model"))
     box(solve_options.get("u_min"), solve_options.get("u_max"), cost.m, 1)  # fail early
     return ReplanningController(cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options)

@@ -6,7 +6,7 @@ The runs are independent, so :func:`robustness_study` can hand them to any
 ``Client(...).get_executor()`` (dask is optional and never imported here).
 The controller factory then travels to the workers by pickle: use a
 module-level function, a ``functools.partial`` of one (e.g.
-``functools.partial(mpc.mpc_controller, cost, replan_every=10, u_init=plan.u)``)
+``functools.partial(mpc.mpc_controller, cost, reference=plan)``)
 or :func:`policy_factory`, not a lambda or a nested function.
 """
 from __future__ import annotations
@@ -58,6 +58,16 @@ class SuccessCheck(NamedTuple):
         return errors, bool(passed)
 
 
+class TaskChecks(list):
+    """The success checks of a task (a list of :class:`SuccessCheck`), with ``model``, the robot its
+    cost was made for (``cost.model``; None: the course robot), the plant
+    :func:`robustness_study` flies by default."""
+
+    def __init__(self, checks, model=None):
+        super().__init__(checks)
+        self.model = model
+
+
 def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_tol=0.1):
     """Success checks of a benchmark task, read from its cost.
 
@@ -68,6 +78,7 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
     position and angle only (the tasks put no weight on the velocities
     there), and ``"final"`` at ``N`` against ``z_ref[:, N]``, on position,
     angle and velocities.  Tolerances default to 10 cm, 0.1 rad, 0.1 m/s and rad/s.
+    Returns a :class:`TaskChecks` (a list) that knows the cost's ``model``.
     """
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None or cost.z_ref.ndim != 2:
         raise ValueError("cost must be a QuadraticCost with a time-varying z_ref (a task with a horizon)")
@@ -87,7 +98,7 @@ def task_checks(cost, waypoints=None, position_tol=0.1, angle_tol=0.1, velocity_
               for n in waypoints]
     checks.append(SuccessCheck("final", N, cost.z_ref[:, N].copy(), float(position_tol), float(angle_tol),
                                float(velocity_tol)))
-    return checks
+    return TaskChecks(checks, cost.model)
 
 
 def call_time_statistics(seconds):
@@ -272,8 +283,9 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         Python-bound) and their timings include waiting for the GIL (with a
         ``ThreadPoolExecutor`` nothing is pickled, so any factory works).
     plant : None or a model (``quadrotor.model(...)``), the robot that flies
-        (``simulate``'s ``plant``; default the course robot).  The controller
-        keeps whatever model it was built with.
+        (``simulate``'s ``plant``; default the robot the checks' task was made for,
+        ``task_checks(cost).model``, else the course robot).  The controller keeps
+        whatever model it was built with.
     measurement_std, delay_steps, fault : ``simulate``'s: noisy measurements, a late
         actuator, a rotor that weakens in flight (default: none of them).
 
@@ -306,6 +318,8 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         raise ValueError("check names must be distinct")
     checks = [c._replace(target=as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
               for c in checks]
+    if plant is None:
+        plant = getattr(checks, "model", None)  # the robot the task was made for (task_checks)
     if plant is not None and not callable(getattr(plant, "step", None)):
         raise ValueError(f"plant must be a model with step(z, u) (e.g. quadrotor.model(...)), got {plant!r}")
     if executor is not None and not callable(getattr(executor, "submit", None)):

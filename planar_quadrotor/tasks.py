@@ -69,7 +69,8 @@ def cost_from_spec(name, spec=None, model=None):
 
     Returns
     -------
-    QuadraticCost with ``z_ref (6, N+1)``, ``Q (N+1, 6, 6)``, ``u_ref (2,)``, ``R (2, 2)``.
+    QuadraticCost with ``z_ref (6, N+1)``, ``Q (N+1, 6, 6)``, ``u_ref (2,)``, ``R (2, 2)``;
+    its ``model`` is ``model`` (so the solvers default to it).
     """
     spec = load_spec() if spec is None else spec
     if name not in spec["problems"]:
@@ -89,7 +90,7 @@ def cost_from_spec(name, spec=None, model=None):
     Q = np.tile(np.diag(pb["Q_run"]), (N + 1, 1, 1))
     Q[n_wp] = np.diag(pb["Q_wp"])
     Q[N] = np.diag(pb["Q_N"])
-    return QuadraticCost(z_ref, Q, u_ref, np.diag(pb["R"]))
+    return QuadraticCost(z_ref, Q, u_ref, np.diag(pb["R"]), model=model)
 
 
 def vertical_pose_cost(model=None):

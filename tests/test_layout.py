@@ -33,7 +33,7 @@ LAYERS = {
     "control": {"estimator", "mpc", "replanning"},
     "study": {"study"},
     "presentation": {"analysis", "html_report"},
-    "editions": {"quadrotor_2024", "quadrotor_2025"},
+    "editions": {"editions", "quadrotor_2024", "quadrotor_2025"},
 }
 LEVEL = {name: level for level, names in enumerate(LAYERS.values()) for name in names}
 

@@ -397,8 +397,8 @@ def faulty_at(step, value):
 
 @pytest.mark.parametrize(
     "value",
-    [[1.0, 2.0, 3.0], [1.0], [np.nan, 1.0], [1.0, np.inf], [-np.inf, 0.0]],
-    ids=["three", "one", "nan", "inf", "-inf"],
+    [[1.0, 2.0, 3.0], [np.nan], [np.nan, 1.0], [1.0, np.inf], [-np.inf, 0.0]],
+    ids=["three", "one nan", "nan", "inf", "-inf"],
 )
 @pytest.mark.parametrize("step", [0, 5])
 def test_bad_controller_output_raises_naming_the_step(value, step):
@@ -619,7 +619,7 @@ def test_max_frames_one_is_respected():
     anim = qr.make_animation(x, u, max_frames=1)
     frames = frames_of(anim)
     draw_frame(anim, frames[0])
-    assert len(frames) <= 1
+    assert list(frames) == [0]
 
 
 def test_animation_plays_back_in_real_time():
