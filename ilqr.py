@@ -63,10 +63,10 @@ import numpy as np
 
 from planar_quadrotor import sqp
 from planar_quadrotor.checks import as_array, as_count
-from planar_quadrotor.ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, Bounds, ILQRResult, IterationRecord, Model,  # noqa: F401
-                                  Problem, QuadraticApproximation, QuadraticCost, Regularization, backward_pass,
-                                  check_model, cost_gradient, hover_guess, linear_model, model_for, plot_history,
-                                  state_guess)
+from planar_quadrotor.ocp import (ACCEPT, ALPHA_MIN, QUADROTOR, STOPPED, Bounds, ILQRResult,  # noqa: F401
+                                  IterationRecord, IterationTable, Model, Problem, Progress, QuadraticApproximation,
+                                  QuadraticCost, Regularization, backward_pass, check_model, cost_gradient,
+                                  hover_guess, linear_model, model_for, plot_history, state_guess)
 from planar_quadrotor.tasks import SPEC_PATH, cost_from_spec, flip_cost, load_spec, vertical_pose_cost  # noqa: F401
 
 #: Names the course's notebooks take from this module that live above the solvers (the real-time
@@ -83,12 +83,14 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=False):
+def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, progress=None):
     """The course's iLQR on ``problem`` (an :class:`ocp.Problem`) from the controls ``u_init (m, N)``.
 
     The module docstring describes each step and the stopping rules.  Control
     bounds of the problem are kept (control-limited DDP); state bounds are not
-    (``method="sqp"`` handles them).
+    (``method="sqp"`` handles them).  ``progress``: an :class:`ocp.Progress` (the callback and
+    the printed table of :func:`solve`) called with each iteration's record; when it asks to
+    stop, the run ends with ``reason == ocp.STOPPED``.
 
     Returns
     -------
@@ -106,10 +108,9 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
     if not np.isfinite(J):
         raise ValueError("the cost of the rollout of u_init is not finite: give a better initial guess")
     costs, history = [J], []
+    progress = Progress() if progress is None else progress
     reg = Regularization()  # the damping mu of Q_uu, Tassa's schedule
     reason, converged = "maximum iterations reached", False
-    _row(verbose, f"{'iter':>4} {'cost':>14} {'actual':>11} {'expected':>11} {'alpha':>8} {'reg':>8}")
-    _row(verbose, f"{0:>4} {J:14.6f}")
     qp = lq = None  # the LQ model at the current trajectory and its backward pass
     iteration = 0
     while iteration < max_iterations:
@@ -127,7 +128,6 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
         d1, d2 = lq.expected
         if -(d1 + d2) < tolerance * max(J, 1.0) and reg.value == 0.0:
             reason, converged = "expected reduction below tolerance", True
-            _row(verbose, f"{iteration:>4} {J:14.6f} {'-':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.value:8.1e}")
             break
         # 3. the line search on the nonlinear rollout with feedback, alpha = 1, 1/2, ... >= 0.01
         alpha, accepted = 1.0, False
@@ -142,7 +142,9 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
             alpha /= 2
         if not accepted:  # no step lowers J: damp the step (a shorter, more gradient-like one)
             history.append(IterationRecord(iteration, J, 0.0, -(d1 + d2), 0.0, reg.value))
-            _row(verbose, f"{iteration:>4} {J:14.6f} {'rejected':>11} {-(d1 + d2):11.3e} {'-':>8} {reg.value:8.1e}")
+            if progress(history[-1]):
+                reason = STOPPED
+                break
             if not reg.increase():
                 reason = "regularization above 1e10"
                 break
@@ -151,10 +153,13 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
         z, u, J, qp = z_new, u_new, J_new, None
         costs.append(J)
         history.append(IterationRecord(iteration, J, actual, expected, alpha, reg.value))
-        _row(verbose, f"{iteration:>4} {J:14.6f} {actual:11.3e} {expected:11.3e} {alpha:8.4f} {reg.value:8.1e}")
         reg.decrease()
+        stop = progress(history[-1])  # the callback sees every iteration, the last one too
         if actual < tolerance * max(J, 1.0):
             reason, converged = "cost change below tolerance", True
+            break
+        if stop:
+            reason = STOPPED
             break
     last = lq if qp is not None else None  # the backward pass at the returned trajectory, if taken
 
@@ -168,13 +173,8 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, verbose=
                       time.perf_counter() - started, history, "ilqr")
 
 
-def _row(verbose, text):
-    if verbose:
-        print(text)
-
-
 def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=1e-10, verbose=False,
-          u_min=None, u_max=None, method="auto", z_init=None, z_min=None, z_max=None):
+          u_min=None, u_max=None, method="auto", z_init=None, z_min=None, z_max=None, callback=None):
     """Minimize ``cost`` over the controls (see the module docstring).
 
     Call as ``solve(z0, cost=cost)`` (from the hover guess) or ``solve(z0, u_init, cost)``.
@@ -193,7 +193,12 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
         stop at; ``"sqp"`` without bounds: the square of the relative cost change of a full
         Newton step to stop at (with bounds the interior point stops on its scaled KKT error,
         ``sqp.TOLERANCE_KKT``).
-    verbose : bool, print one table row per iteration.
+    verbose : bool, print one table row per iteration (:class:`ocp.IterationTable`, a callback).
+    callback : None or ``callback(record)``, called once per iteration (rejected steps too) with its
+        :class:`ocp.IterationRecord` (iteration, cost, reductions, step size, damping, violation,
+        stationarity, barrier parameter); returning True or raising ``StopIteration`` stops the run
+        there (``reason == "stopped by the callback"``, ``converged`` False), like scipy's
+        ``minimize(callback=)``.
     u_min, u_max : None, scalar, (m,) or (m, N): control bounds at steps 0..N-1.
     z_min, z_max : None, scalar, (n,) or (n, N+1): state bounds, enforced at steps 1..N
         (``z0`` is given and must lie within them).  ``-inf``/``inf`` mean unbounded; the
@@ -247,6 +252,7 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
     max_iterations = as_count(max_iterations, "max_iterations", 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance must be a positive number, got {tolerance}")
+    progress = Progress(callback, verbose)
     bounds = Bounds.of(N, n, m, u_min, u_max, z_min, z_max)
     problem = Problem(model, cost, z0, bounds, horizon_length=N)
     has_curvature = model.second_order is not None
@@ -261,9 +267,10 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
                          "second_order)")
     if method == "sqp":
         z_init = None if z_init is None else as_array(z_init, "z_init", (n, N + 1))
-        return sqp.solve(problem, u.copy(), z_init, max_iterations, tolerance, verbose)
-    result = iterative_lqr(problem, u.copy(), max_iterations, tolerance, verbose)
+        result = sqp.solve(problem, u.copy(), z_init, max_iterations, tolerance, progress)
+    else:
+        result = iterative_lqr(problem, u.copy(), max_iterations, tolerance, progress)
     if verbose:
         print(f"stopped after {result.iterations} iterations ({result.solve_time:.3f} s): {result.reason}; "
-              f"J = {result.cost:.6f}")
+              f"J = {result.cost:.6f} (from {result.costs[0]:.6f})")
     return result

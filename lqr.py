@@ -76,7 +76,13 @@ def _check_stabilizable(A, B):
 # ---------------------------------------------------------------------------
 # infinite horizon
 # ---------------------------------------------------------------------------
-def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
+#: The doubling iteration of :func:`infinite_horizon_lqr`: its relative tolerance and its steps at most
+#: (each step squares the closed-loop contraction: a hundred are far more than any stabilizable pair needs).
+DARE_TOLERANCE = 1e-14
+DARE_STEPS = 100
+
+
+def infinite_horizon_lqr(A, B, Q, R):
     """Stationary LQR gain of ``z+ = A z + B u`` with cost ``sum z'Q z + u'R u``.
 
     Parameters
@@ -109,14 +115,13 @@ def infinite_horizon_lqr(A, B, Q, R, tol=1e-14, max_iterations=100):
     """
     A = as_array(A, "A", ("n", "n"))
     n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A must be square, got {A.shape}")
     B = as_array(B, "B", (n, "m"))
     m = B.shape[1]
     Q = as_array(Q, "Q", (n, n))
     R = as_array(R, "R", (m, m))
     check_weight(Q, "Q")
     check_weight(R, "R", definite=True)
+    tol, max_iterations = DARE_TOLERANCE, DARE_STEPS
     P, converged, stable = _doubling(A, B, Q, R, tol, max_iterations)
     K = _gain(A, B, R, P) if converged else None
     if converged and not stable:
@@ -430,11 +435,12 @@ def _feedforward_box(k_lower, k_upper, N, m):
 # ---------------------------------------------------------------------------
 # part 2: hover
 # ---------------------------------------------------------------------------
-def hover_controller(x0=0.0, y0=0.0, Q=None, R=None):
+def hover_controller(x0, y0, Q=None, R=None):
     """LQR controller ``u = U_HOVER + K (z - z*)`` holding ``z* = [x0, 0, y0, 0, 0, 0]`` at rest.
 
-    ``x0``, ``y0``: the target position in m (numbers); ``Q`` (6, 6) and ``R`` (2, 2) default to
-    identities (give them by name: ``hover_controller(Q=..., R=...)``).  Returns
+    ``x0``, ``y0``: the target position in m (numbers, required: a controller holds the target
+    it is given); ``Q`` (6, 6) and ``R`` (2, 2) default to identities
+    (``hover_controller(1.0, 1.0, Q=..., R=...)``).  Returns
     ``controller(z, i)`` for :func:`quadrotor.simulate`; the gain is
     ``controller.K`` and the target ``controller.z_target``.
     """
@@ -461,8 +467,9 @@ def hover_controller(x0=0.0, y0=0.0, Q=None, R=None):
 CIRCLE_PERIOD = 10.0  # s per lap
 
 
-def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD):
-    """Circle around the origin, counter-clockwise from ``(radius, 0)``, theta held constant.
+def circle_reference(theta, horizon_length=1000):
+    """The course's circle: radius 1 m around the origin, one lap in ``CIRCLE_PERIOD`` s,
+    counter-clockwise from ``(1, 0)``, theta held constant.
 
     The reference controls are the hover thrusts ``U_HOVER`` (the operating
     point of the course).  The reference is *not* dynamically feasible:
@@ -478,7 +485,7 @@ def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIO
     """
     theta = float(as_array(theta, "theta", ()))
     horizon_length = as_count(horizon_length, "horizon_length", 1)
-    w = 2.0 * np.pi / period
+    radius, w = 1.0, 2.0 * np.pi / CIRCLE_PERIOD
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)
     z_ref = np.vstack([radius * cos, -radius * w * sin, radius * sin, radius * w * cos,
@@ -487,8 +494,9 @@ def circle_reference(theta, horizon_length=1000, radius=1.0, period=CIRCLE_PERIO
     return z_ref, u_ref
 
 
-def flat_circle_reference(horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD):
-    """Dynamically feasible circle from the planar quadrotor's differential flatness.
+def flat_circle_reference(horizon_length=1000):
+    """The course's circle (as :func:`circle_reference`), dynamically feasible, from the planar
+    quadrotor's differential flatness.
 
     ``(x, y)`` are flat outputs: the thrust vector must supply the required
     acceleration, ``(u1 + u2) (-sin theta, cos theta) = m (x'', y'' + g)``, so
@@ -502,7 +510,7 @@ def flat_circle_reference(horizon_length=1000, radius=1.0, period=CIRCLE_PERIOD)
     ``O(DELTA_T^2)`` per step.  Same layout as :func:`circle_reference`.
     """
     horizon_length = as_count(horizon_length, "horizon_length", 1)
-    w = 2.0 * np.pi / period
+    radius, w = 1.0, 2.0 * np.pi / CIRCLE_PERIOD
     t = np.arange(horizon_length + 1) * quadrotor.DELTA_T
     cos, sin = np.cos(w * t), np.sin(w * t)
     # numerator and denominator of tan(theta) and their first two time derivatives

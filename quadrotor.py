@@ -116,7 +116,7 @@ def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY
 
 def _plain_point(z, u):
     """``z`` and ``u`` as one list of 8 finite floats if they are float arrays ``(6,)`` and ``(2,)``
-    (the common case, checked in about a microsecond), else None (then the full checks run)."""
+    (the common case, checked without building arrays), else None (then the full checks run)."""
     if (type(z) is np.ndarray and type(u) is np.ndarray and z.shape == _STATE_SHAPE and u.shape == _CONTROL_SHAPE
             and z.dtype == _FLOAT and u.dtype == _FLOAT):
         values = z.tolist() + u.tolist()
@@ -635,9 +635,9 @@ def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", wa
     -------
     matplotlib.figure.Figure
     """
-    t = as_array(t, "t", ("N+1",))
-    z = as_array(z, "z", (NUMBER_STATES, t.size))
-    u = as_array(u, "u", (NUMBER_CONTROLS, t.size - 1))
+    z = as_array(z, "z", (NUMBER_STATES, "N+1"))
+    t = as_array(t, f"t (one time per state of z {z.shape})", (z.shape[1],))
+    u = as_array(u, f"u (one control per step of z {z.shape})", (NUMBER_CONTROLS, z.shape[1] - 1))
     if fig is None:
         fig = new_figure((11, 6.5))
     else:
@@ -705,7 +705,9 @@ def plot_tracking_errors(runs, fig=None):
 
 
 def plot_costs(costs, iterations=None, title="cost against iteration", fig=None):
-    """Semilog plot of ``J - J_final`` against iteration (the last point, zero, is left out).
+    """Plot of ``J - J_final`` against iteration, every point: a symmetric log axis (logarithmic
+    away from zero, linear near it), so the last point (zero) and the points of a solver that
+    passed below its final cost on the way (a filter line search may) are drawn too.
 
     ``plot_costs(result)`` with what ``ilqr.solve`` returns, or ``plot_costs(costs, iterations)``:
     ``costs``, J after the initial guess and after every accepted step (``result.costs``);
@@ -729,8 +731,11 @@ def plot_costs(costs, iterations=None, title="cost against iteration", fig=None)
     fig = new_figure((6, 3.4)) if fig is None else fig
     fig.clear()
     ax = fig.add_subplot()
-    ax.semilogy(its[:-1], costs[:-1] - costs[-1], ".-")
-    ax.set(xlabel="iteration", ylabel="J - J_final (cost units)", title=title)
+    gap = costs - costs[-1]
+    nonzero = np.abs(gap[gap != 0])
+    ax.plot(its, gap, ".-")
+    ax.set_yscale("symlog", linthresh=nonzero.min() if nonzero.size else 1.0)
+    ax.set(xlabel="iteration", ylabel="J - J_final (cost units, symmetric log)", title=title)
     ax.grid(True, which="both", alpha=0.3)
     return fig
 

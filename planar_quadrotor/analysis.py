@@ -93,8 +93,8 @@ def quadratic_model_error(cost, z, u, seed=0):
     """``J(z + dz, u + du)`` minus the cost's quadratic model around ``(z, u)``, for a random ``(dz, du)``.
 
     ``dz, du`` are standard normal (``numpy.random.default_rng(seed)``), drawn in that order.
-    The model is ``J + q.dz + r.du + dz'Q dz / 2 + du'R du / 2`` from
-    ``cost.quadratic_approximation``; for a quadratic cost the difference is rounding only.
+    The model is ``J + 2 q.dz + 2 r.du + dz'Q dz + du'R du`` from ``cost.quadratic_approximation``
+    (the project's one convention, no factor 1/2); for a quadratic cost the difference is rounding only.
 
     Parameters
     ----------
@@ -110,8 +110,8 @@ def quadratic_model_error(cost, z, u, seed=0):
     qa = cost.quadratic_approximation(z, u)
     rng = np.random.default_rng(seed)
     dz, du = rng.normal(size=z.shape), rng.normal(size=u.shape)
-    model = (cost.total(z, u) + np.sum(qa.q.T * dz) + np.sum(qa.r.T * du)
-             + 0.5 * np.einsum("in,nij,jn->", dz, qa.Q, dz) + 0.5 * np.einsum("in,nij,jn->", du, qa.R, du))
+    model = (cost.total(z, u) + 2 * np.sum(qa.q.T * dz) + 2 * np.sum(qa.r.T * du)
+             + np.einsum("in,nij,jn->", dz, qa.Q, dz) + np.einsum("in,nij,jn->", du, qa.R, du))
     return cost.total(z + dz, u + du) - model
 
 

@@ -501,12 +501,9 @@ class ExtendedKalmanFilter:
         self._P = P
         a[:N_STATES] = z_next
 
-    def forecast(self, u):
-        """State ``(6,)`` reached from the estimate under the controls ``u (2, k)`` (``d`` held, ``P`` unchanged)."""
-        return self.forecast_through(as_array(u, "u", (N_CONTROLS, "N")).T)
-
     def forecast_through(self, controls):
-        """:meth:`forecast` through an iterable of ``(2,)`` controls (e.g. a queue of commands sent), no checks."""
+        """State ``(6,)`` reached from the estimate through an iterable of ``(2,)`` controls (e.g. the queue
+        of commands sent and not yet acted), ``d`` held, ``P`` unchanged; no checks."""
         z, d = self.estimate, self._a[N_STATES:]
         for u in controls:
             z = self.disturbance_model.step(z, u, d)

@@ -42,6 +42,7 @@ Sign convention of the fallback law: ``u = u_n + K_n (z - z_n)`` around the refe
 from __future__ import annotations
 
 import collections
+import dataclasses
 import time
 from typing import NamedTuple, Optional
 
@@ -50,6 +51,79 @@ import numpy as np
 from . import estimator, kkt, sqp
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
+
+#: Full-horizon Newton steps that polish the offline plan into the controller's barrier problem (at most).
+POLISH_STEPS = 40
+
+
+@dataclasses.dataclass(frozen=True)
+class RealTimeSettings:
+    """The real-time controller's tuning, checked when made; the defaults are what
+    ``benchmarks/robustness.py`` measures.  Give one to :func:`mpc_controller` and
+    :func:`reference_plan` (``settings=RealTimeSettings(iterations=5)``, or
+    ``settings.replace(...)`` of another).
+
+    Newton steps:
+
+    * ``iterations`` (int >= 1): per call;
+    * ``push_iterations`` (int >= 1), ``push_calls`` (int >= 0): after a push the filter
+      detects, those of the next ``push_calls`` calls whose window holds a check's step take
+      ``push_iterations`` steps instead (``push_calls=0``: never).  A barrier on a check's box
+      is stiff: three steps per call can leave a landing short of the box that a converged
+      window meets; more steps after a push close much of that gap (and keep a heavier, noisily
+      measured robot off the ground).  Each such call costs about ``push_iterations /
+      iterations`` times a normal one.
+
+    Barriers (:class:`Constraints`, :class:`CheckBarrier`):
+
+    * ``barrier_weight`` (> 0): the controls' log barrier;
+    * ``soft_weight`` (> 0), ``relaxation`` (> 0): the states' relaxed barrier and where it
+      turns quadratic.  It rewards height at every step, so a heavy one keeps the flip high
+      until late and lands it hard;
+    * ``check_weight`` (> 0), ``check_margin`` (0 < margin <= 1), ``check_relaxation`` (> 0):
+      each success check's box, keeping ``check_margin`` of each tolerance, turning quadratic
+      at ``check_relaxation`` of the scaled slack.
+
+    The filter and the plan:
+
+    * ``adapt`` (bool): estimate the model error in flight as the filter's disturbance states
+      (for a ``quadrotor.model``: the plant's mass, inertia and rotor 2's share; for other
+      models an offset on the controls) and predict with it;
+    * ``reserve`` (0 <= reserve < 1): the share of the thrust range between the reference
+      control (hover) and each limit that the offline plan leaves unused, for the pushes (the
+      controller itself may use the whole range).
+    """
+
+    iterations: int = 3
+    push_iterations: int = 10
+    push_calls: int = 10
+    barrier_weight: float = 1e-2
+    soft_weight: float = 0.3
+    relaxation: float = 0.01
+    check_weight: float = 10.0
+    check_margin: float = 0.9
+    check_relaxation: float = 0.05
+    adapt: bool = True
+    reserve: float = 0.3
+
+    def __post_init__(self):
+        for name, minimum in (("iterations", 1), ("push_iterations", 1), ("push_calls", 0)):
+            object.__setattr__(self, name, as_count(getattr(self, name), name, minimum))
+        for name in ("barrier_weight", "soft_weight", "relaxation", "check_weight", "check_relaxation"):
+            object.__setattr__(self, name, as_positive(getattr(self, name), name))
+        if not as_positive(self.check_margin, "check_margin") <= 1.0:
+            raise ValueError(f"check_margin must lie in (0, 1], got {self.check_margin!r}")
+        if not 0.0 <= as_positive(self.reserve, "reserve", allow_zero=True) < 1.0:
+            raise ValueError(f"reserve must lie in [0, 1), got {self.reserve!r}")
+        if not isinstance(self.adapt, (bool, np.bool_)):
+            raise ValueError(f"adapt must be True or False, got {self.adapt!r}")
+
+    def replace(self, **changes):
+        """A copy with ``changes`` (checked; an unknown name raises ``TypeError``)."""
+        return dataclasses.replace(self, **changes)
+
+
+DEFAULT_SETTINGS = RealTimeSettings()
 
 
 class Reference(NamedTuple):
@@ -246,24 +320,18 @@ class WindowStep:
         return 2 * cost.Q_N, z_ref, np.zeros(self.n)
 
 
-def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None, z_max=None,
-                   barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, polish=40, reserve=0.3):
+def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None, z_max=None, settings=None):
     """The offline part of :func:`mpc_controller`: the plan, and the cost-to-go the windows end with.
 
-    1. :func:`sqp.solve` with the bounds as hard constraints, from the hover guess;
-    2. the fixed-barrier problem the controller solves on line (the controls'
-       log barrier of weight ``barrier_weight``, the states' relaxed barrier of weight
-       ``soft_weight`` and relaxation ``relaxation``), from that plan moved
-       inside its control bounds, by up to ``polish`` full-horizon Newton steps
-       of the same kind the controller takes;
+    1. :func:`sqp.solve` with the bounds as hard constraints, from the hover guess, keeping the
+       settings' ``reserve`` of thrust for the pushes;
+    2. the fixed-barrier problem the controller solves on line (the barriers of ``settings``,
+       a :class:`RealTimeSettings`), from that plan moved inside its control bounds, by up to
+       ``POLISH_STEPS`` full-horizon Newton steps of the same kind the controller takes;
     3. one Riccati pass around it with the barriers' curvature: ``P, p, K``.
 
-    ``reserve`` (0..1): the share of the thrust range between the reference
-    control (hover) and each limit that the plan leaves unused, for the pushes
-    (the controller itself may use the whole range); ``polish``: at most this
-    many Newton steps in 2.  The model must declare ``second_order`` and ``u_hover``.
-
-    Returns a :class:`Reference`; it pickles, so one plan can serve many
+    The model (default the cost's, :func:`ocp.model_for`) must declare ``second_order`` and
+    ``u_hover``.  Returns a :class:`Reference`; it pickles, so one plan can serve many
     controllers (``functools.partial(mpc_controller, cost, reference=ref)``).
     """
     started = time.perf_counter()
@@ -272,7 +340,9 @@ def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None
     model = model_for(cost, model)
     N, n, m = cost.horizon_length, cost.n, cost.m
     z0 = np.zeros(n) if z0 is None else as_array(z0, "z0", (n,))
-    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
+    settings = _settings(settings)
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, settings)
+    reserve = settings.reserve
     if constraints.u_min is not None:
         # the plan keeps `reserve` of the thrust range on either side of the reference control
         # (hover) for the pushes; the controller itself may use the whole range
@@ -287,7 +357,7 @@ def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None
     newton = WindowStep(problem, constraints)
     Z, U = plan.z.T.copy(), constraints.inside(plan.u).T
     terminal = newton.task_terminal()
-    for _ in range(as_count(polish, "polish", 0)):
+    for _ in range(POLISH_STEPS):
         Zn, Un = newton.step(0, Z, U, terminal)
         change = np.abs(Un - U).max()
         Z, U = Zn, Un
@@ -307,14 +377,21 @@ def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None
     return Reference(z, u, sol.P, sol.p, sol.K, plan, time.perf_counter() - started)
 
 
-def _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation):
+def _settings(settings):
+    if settings is None:
+        return DEFAULT_SETTINGS
+    if not isinstance(settings, RealTimeSettings):
+        raise ValueError(f"settings must be an mpc.RealTimeSettings, got {settings!r}")
+    return settings
+
+
+def _constraints(cost, u_min, u_max, z_min, z_max, settings):
     N, n, m = cost.horizon_length, cost.n, cost.m
     lo, hi = box(u_min, u_max, m, N)
     z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
     if z_lo is not None:
         z_lo[:, 0], z_hi[:, 0] = -np.inf, np.inf  # the measured state is given
-    return Constraints(lo, hi, z_lo, z_hi, as_positive(barrier_weight, "barrier_weight"),
-                       as_positive(soft_weight, "soft_weight"), as_positive(relaxation, "relaxation"))
+    return Constraints(lo, hi, z_lo, z_hi, settings.barrier_weight, settings.soft_weight, settings.relaxation)
 
 
 class RealTimeController:
@@ -330,8 +407,9 @@ class RealTimeController:
     2. **delay**: it predicts the estimate forward through the ``delay_steps`` controls
        already sent, to the step ``j = i + delay_steps`` the new control will act at;
     3. **plan**: shifts the previous window solution, puts the predicted state in front,
-       takes ``iterations`` Newton steps of the window problem from step ``j`` with the
-       filter's model (:class:`WindowStep`), and returns the window's first control.
+       takes the settings' ``iterations`` Newton steps (``push_iterations`` in the calls after
+       a push) of the window problem from step ``j`` with the filter's model
+       (:class:`WindowStep`), and returns the window's first control.
 
     No call solves to convergence, none waits for a line search or a regularization
     loop, so every call costs about the same.  A window that fails (a non-finite step)
@@ -341,7 +419,9 @@ class RealTimeController:
     ----------
     reference : the offline :class:`Reference`;  window_step : the :class:`WindowStep`;
     filter : the :class:`estimator.ExtendedKalmanFilter`;  delay_steps : int;
+    settings : the :class:`RealTimeSettings`;  horizon_length : steps per window;
     call_times, cpu_times : list of float, wall and thread CPU seconds of every call;
+    newton_steps : list of int, the Newton steps each call took;
     estimates, estimate_std, disturbances : ``(6, calls)``, ``(6, calls)``, ``(p, calls)``,
     the filter's state estimate (of step ``i``), its standard deviation and the
     disturbance estimate after every call;  prediction_model : the model the windows
@@ -349,19 +429,16 @@ class RealTimeController:
     the commands in flight and the records (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, horizon, iterations, filter, delay_steps=0, checks=(),
-                 push_iterations=None, push_calls=0):
+    def __init__(self, cost, model, constraints, reference, filter, *, horizon_length, delay_steps=0, checks=(),
+                 settings=DEFAULT_SETTINGS):
         self.cost, self.model, self.constraints = cost, model, constraints
-        self.reference, self.horizon, self.iterations = reference, horizon, iterations
+        self.reference, self.horizon_length, self.settings = reference, horizon_length, settings
         self.filter, self.delay_steps = filter, delay_steps
-        # after a push the filter detects: `push_iterations` Newton steps in each of the next `push_calls` calls
-        self.push_iterations = iterations if push_iterations is None else push_iterations
-        self.push_calls = push_calls
         N = cost.horizon_length
         self._ref_z, self._ref_u = reference.z.T.copy(), reference.u.T.copy()  # stage-first rows
         self._hover = np.asarray(model.u_hover if model.u_hover is not None else self._ref_u[0], dtype=float)
         self.window_step = WindowStep(Problem(model, cost, np.zeros(cost.n)), constraints,
-                                      range(1, min(horizon, N) + 1), checks)
+                                      range(1, min(horizon_length, N) + 1), checks)
         self.reset()
 
     def reset(self):
@@ -370,10 +447,10 @@ class RealTimeController:
         self._next = None  # the step of the next call, once the first has come
         self._in_flight = collections.deque(self._hover.copy() for _ in range(self.delay_steps))
         self._acting = None  # the control acting at the step of the last call
-        self._boost = 0  # calls left with push_iterations
+        self._boost = 0  # calls left with the settings' push_iterations
         self.filter.reset()
         self.prediction_model = self.model
-        self.call_times, self.cpu_times = [], []
+        self.call_times, self.cpu_times, self.newton_steps = [], [], []
         self._records = []
 
     @property
@@ -443,14 +520,14 @@ class RealTimeController:
         pushes = f.pushes
         f.update(y)
         if f.pushes > pushes:  # a push: the next calls take more Newton steps to re-plan the landing
-            self._boost = self.push_calls
+            self._boost = self.settings.push_calls
         self.prediction_model = f.prediction_model()
         return f.forecast_through(self._in_flight)
 
     def _plan(self, z, j):
         """The first control of the window from step ``j`` with the state ``z`` in front."""
         N = self.cost.horizon_length
-        stop = min(j + self.horizon, N)
+        stop = min(j + self.horizon_length, N)
         ref_z, ref_u = self._ref_z, self._ref_u
         if self._start is None or not self._start <= j < self._start + self._U.shape[0]:
             Z, U = ref_z[j:stop + 1].copy(), ref_u[j:stop].copy()  # (re)start from the reference
@@ -461,11 +538,12 @@ class RealTimeController:
             U = np.concatenate([self._U[k:], ref_u[old_stop:stop]])  # the reference is inside the bounds
         Z[0] = z
         terminal = self.terminal(stop)
-        iterations = self.iterations
+        iterations = self.settings.iterations
         if self._boost:
             self._boost -= 1
             if any(j < check.step <= stop for check in self.window_step.checks):  # a stiff box in this window
-                iterations = max(iterations, self.push_iterations)
+                iterations = max(iterations, self.settings.push_iterations)
+        self.newton_steps.append(iterations)
         try:
             with np.errstate(all="raise"):
                 for _ in range(iterations):
@@ -482,21 +560,14 @@ class RealTimeController:
         return self.constraints.inside(fallback[:, None], j)[:, 0]
 
 
-#: The re-planning controller's own arguments: given to mpc_controller they raise (not silently dropped).
-_REPLANNING_ONLY = ("replan_every", "max_iterations", "u_init", "first_iterations", "tolerance", "verbose",
-                    "method", "z_init")
-
-
-def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=None, model=None, z0=None,
-                   iterations=3, barrier_weight=1e-2, soft_weight=0.3, relaxation=0.01, reference=None,
-                   measurement_std=None, delay_steps=0, adapt=True, checks=None, check_weight=10.0,
-                   check_margin=0.9, check_relaxation=0.05, push_iterations=10, push_calls=10, **unknown):
+def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=None, horizon_length=100,
+                   measurement_std=None, delay_steps=0, checks=None, reference=None, z0=None, settings=None):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
-    ``horizon`` steps: each call filters the measurement, predicts it over the
+    ``horizon_length`` steps: each call filters the measurement, predicts it over the
     actuation delay, shifts the previous window solution, puts the state in
-    front and takes ``iterations`` Newton steps of the window problem
+    front and takes a few Newton steps of the window problem
     (:class:`WindowStep`: multiple shooting, Gauss-Newton Hessian, one Riccati
     solve), then returns the first control (see :class:`RealTimeController`).
     The window ends with the offline plan's cost-to-go, so a short window still
@@ -516,42 +587,25 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
     Parameters
     ----------
     cost : QuadraticCost with a horizon (the task).
-    horizon : int >= 1, steps per window.
     u_min, u_max, z_min, z_max : bounds (see above).
-    model : the controller's model (``quadrotor.model(...)``), default the cost's (:func:`ocp.model_for`);
-        the plant may differ.
-    z0 : (n,), the state the offline plan starts from (default the origin).
-    iterations : int >= 1, Newton steps per call.
-    barrier_weight : float > 0, the weight of the controls' log barrier.
-    soft_weight : float > 0, the states' barrier weight.  The state barrier ``-w log(y)``
-        rewards height at every step, so a heavy one keeps the flip high until late and
-        lands it hard.
-    relaxation : float > 0, where the states' barrier turns quadratic (see :class:`Constraints`).
-    reference : a :class:`Reference` from :func:`reference_plan` for the same
-        cost, model and constraints (then no offline work here).
+    model : the controller's model (``quadrotor.model(...)``), default the cost's
+        (:func:`ocp.model_for`); the plant may differ.
+    horizon_length : int >= 1, steps per window.
     measurement_std : None, float or (6,)
         The standard deviations of the measurement noise (as ``simulate``'s); the filter
         weighs the measurements by them.  None: the measurements are the exact state.
     delay_steps : int >= 0
         Steps between a measurement and the step its control acts at (``simulate``'s
         ``delay_steps``); the controller predicts over them through the controls it sent.
-    adapt : bool
-        Estimate the model error in flight, as the filter's disturbance states (for a
-        ``quadrotor.model``: the plant's mass, inertia and rotor 2's share; for other
-        models an offset on the controls), and predict with it.
     checks : None or a list of ``study.SuccessCheck`` (e.g. ``study.task_checks(cost)``)
         Each adds the relaxed log barrier of its tolerance box (:class:`CheckBarrier`) on the
-        state at its step whenever a window holds that step, of weight ``check_weight``,
-        keeping ``check_margin`` of each tolerance, turning quadratic at ``check_relaxation``
-        of the scaled slack.
-    push_iterations, push_calls : int
-        After a push the filter detects, those of the next ``push_calls`` calls whose window
-        holds a check's step take ``push_iterations`` Newton steps instead of ``iterations``
-        (``push_calls=0``: never).  A barrier on a check's box is stiff: three steps per call can
-        leave a landing short of the box that a converged window meets, and more steps after a
-        push close much of that gap (and keep a heavier, noisily measured robot off the ground);
-        each such call costs about ``push_iterations / iterations`` times a normal one, which is
-        what the per-call p99 of ``benchmarks/robustness.py`` shows.
+        state at its step whenever a window holds that step.
+    reference : a :class:`Reference` from :func:`reference_plan` for the same
+        cost, model, constraints and settings (then no offline work here).
+    z0 : (n,), the state the offline plan starts from (default the origin).
+    settings : None (the defaults) or a :class:`RealTimeSettings`: Newton steps per call and
+        after a push, the barriers' weights, the filter's model-error estimate, the plan's
+        thrust reserve.
 
     Returns
     -------
@@ -559,47 +613,29 @@ def mpc_controller(cost, horizon=100, u_min=None, u_max=None, z_min=None, z_max=
 
     Raises
     ------
-    TypeError
-        An argument this builder does not take (e.g. the re-planning controller's
-        ``replan_every``: that controller is ``replanning.replanning_controller``).
     ValueError
-        Bad ``cost``, ``horizon``, ``iterations``, bounds, weights, ``model``, ``reference``,
-        ``measurement_std`` or ``delay_steps`` (named); when called, ``i`` outside ``0..N-1``.
+        Bad ``cost``, ``horizon_length``, bounds, ``model`` (or one that is not the cost's),
+        ``reference``, ``measurement_std``, ``delay_steps``, ``checks`` or ``settings`` (named);
+        when called, ``i`` outside ``0..N-1``.
     """
-    if unknown:
-        names = ", ".join(sorted(unknown))
-        hint = ""
-        if any(name in _REPLANNING_ONLY for name in unknown):
-            hint = " (arguments of the re-planning controller: use replanning.replanning_controller)"
-        elif "estimator" in unknown:
-            hint = " (the control-error estimate is now the filter's disturbance states: adapt=True)"
-        elif "barrier" in unknown:
-            hint = " (the controls' barrier weight is barrier_weight)"
-        raise TypeError(f"mpc_controller() got unexpected argument(s) {names}{hint}")
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
     model = model_for(cost, model)
-    horizon = as_count(horizon, "horizon", 1)
-    iterations = as_count(iterations, "iterations", 1)
+    settings = _settings(settings)
+    horizon_length = as_count(horizon_length, "horizon_length", 1)
     delay_steps = as_count(delay_steps, "delay_steps", 0)
-    constraints = _constraints(cost, u_min, u_max, z_min, z_max, barrier_weight, soft_weight, relaxation)
+    constraints = _constraints(cost, u_min, u_max, z_min, z_max, settings)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
-                                            disturbance="auto" if adapt else None)
-    push_iterations = as_count(push_iterations, "push_iterations", 1)
-    push_calls = as_count(push_calls, "push_calls", 0)
+                                            disturbance="auto" if settings.adapt else None)
     barriers = []
-    if checks is not None:
-        weight = as_positive(check_weight, "check_weight")
-        margin = as_positive(check_margin, "check_margin")
-        delta = as_positive(check_relaxation, "check_relaxation")
-        for check in checks:
-            if not 0 < int(check.step) <= cost.horizon_length:
-                raise ValueError(f"checks: a check's step must lie in 1..{cost.horizon_length}, got {check.step!r}")
-            barriers.append(CheckBarrier(check, weight, margin, delta, cost.n))
+    for check in checks or ():
+        if not 0 < int(check.step) <= cost.horizon_length:
+            raise ValueError(f"checks: a check's step must lie in 1..{cost.horizon_length}, got {check.step!r}")
+        barriers.append(CheckBarrier(check, settings.check_weight, settings.check_margin, settings.check_relaxation,
+                                     cost.n))
     if reference is None:
-        reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, barrier_weight, soft_weight,
-                                   relaxation)
+        reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, settings)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    return RealTimeController(cost, model, constraints, reference, horizon, iterations, filter, delay_steps,
-                              barriers, push_iterations, push_calls)
+    return RealTimeController(cost, model, constraints, reference, filter, horizon_length=horizon_length,
+                              delay_steps=delay_steps, checks=barriers, settings=settings)

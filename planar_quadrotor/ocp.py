@@ -22,6 +22,15 @@ real-time controller (:mod:`mpc`) have in common:
   schedule (:class:`Regularization`) and the line search's constants;
 * initial guesses (:func:`hover_guess`, :func:`state_guess`).
 
+One convention for a quadratic model, everywhere (the cost's, no factor 1/2): along a
+trajectory ``J(z + dz, u + du) = J + sum_n [2 q_n'dz_n + dz_n'Q_n dz_n + 2 r_n'du_n +
+du_n'R_n du_n + 2 du_n'M_n dz_n]``, so ``Q, R, M`` are the weights (half the Hessians) and
+``q, r`` half the gradients: for the cost ``q_n = Q_n (z_n - zref_n)``, ``r_n = R_n (u_n -
+uref_n)``.  :meth:`QuadraticCost.quadratic_approximation`, :meth:`Problem.stage_qp`'s
+``Q, R, M, q, r`` and :func:`lqr.finite_horizon_lqr` all use it.  Only the solvers' stage
+blocks ``H``, ``g`` of :class:`StageQP` (:mod:`kkt`'s ``1/2 w'H w + g'w``) are the Hessian
+and the gradient themselves, ``H = 2 [Q M'; M R]``, ``g = 2 [q; r]``.
+
 Layouts: every trajectory is state-first, ``z (n, N+1)``, ``u (m, N)``; what
 belongs to a stage is stage-first, like the gains ``K (N, m, n)``: the blocks
 of :class:`StageQP` (``(N+1, n+m, n+m)``, ``(N, n, n+m)``, ``(N+1, n+m)``).
@@ -71,15 +80,15 @@ class DiscreteModel(Protocol):
     def linearize(self, z, u): ...
 
 
-def check_model(model, name="model"):
+def check_model(model):
     """``model`` if it has every member of :class:`DiscreteModel`; ``ValueError`` naming what is missing."""
     missing = [m for m in ("step", "step_batch", "linearize", "second_order", "dt", "u_hover")
                if not hasattr(model, m)]
     if missing:
-        raise ValueError(f"{name} must be a model (quadrotor.model(...) or ocp.Model(step, linearize, ...)); "
+        raise ValueError(f"model must be a model (quadrotor.model(...) or ocp.Model(step, linearize, ...)); "
                          f"{type(model).__name__} has no {', '.join(missing)}")
     if not (callable(model.step) and callable(model.step_batch) and callable(model.linearize)):
-        raise ValueError(f"{name}.step, .step_batch and .linearize must be callable")
+        raise ValueError("model.step, .step_batch and .linearize must be callable")
     return model
 
 
@@ -160,12 +169,14 @@ def linear_model(A, B):
 # cost
 # ---------------------------------------------------------------------------
 class QuadraticApproximation(NamedTuple):
-    """Gradients and Hessians of J along a trajectory (stage-first).
+    """The quadratic model of J along a trajectory (stage-first), in the module's one convention:
+    ``J(z + dz, u + du) = J + sum 2 q_n'dz_n + dz_n'Q_n dz_n + 2 r_n'du_n + du_n'R_n du_n``.
 
-    ``q (N+1, n) = dJ/dz_n``, ``Q (N+1, n, n) = d2J/dz_n2``, ``r (N, m) = dJ/du_n``,
-    ``R (N, m, m) = d2J/du_n2``.  For this cost the Hessians are ``2 Q_n`` and
-    ``2 R_n`` exactly (the cost *is* quadratic; what is approximated in iLQR
-    is the dynamics).
+    ``q (N+1, n) = Q_n (z_n - zref_n)`` and ``r (N, m) = R_n (u_n - uref_n)``: half the
+    gradients ``dJ/dz_n``, ``dJ/du_n``;  ``Q (N+1, n, n)``, ``R (N, m, m)``: the weights, half
+    the Hessians.  The cost *is* quadratic, so the model is exact (what is approximated in
+    iLQR is the dynamics); these are the ``Q_n, q_n, R_n, r_n`` the Riccati pass
+    (:func:`lqr.finite_horizon_lqr`) takes.
     """
 
     q: np.ndarray
@@ -315,13 +326,13 @@ class QuadraticCost:
         return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N, model=self.model)
 
     def quadratic_approximation(self, z, u):
-        """Exact second-order expansion of J along ``z (n, N+1)``, ``u (m, N)``.
-
-        ``J(z + dz, u + du) = J + sum q_n'dz_n + r_n'du_n + 1/2 dz_n'Q_n dz_n + 1/2 du_n'R_n du_n``.
-        """
+        """The exact quadratic model of J along ``z (n, N+1)``, ``u (m, N)``
+        (:class:`QuadraticApproximation`: ``J(z + dz, u + du) = J + sum 2 q_n'dz_n +
+        dz_n'Q_n dz_n + 2 r_n'du_n + du_n'R_n du_n`` with ``q_n = Q_n (z_n - zref_n)``,
+        ``r_n = R_n (u_n - uref_n)``)."""
         dz, Q, du, R = self._deviations(z, u)
         q, r = _gradients(dz, Q, du, R)
-        return QuadraticApproximation(q, 2 * Q, r, 2 * R)
+        return QuadraticApproximation(q / 2, Q, r / 2, R)
 
     # names of the course's graded functions
     def compute_cost(self, z, u, horizon_length):
@@ -346,8 +357,7 @@ def _gradients(dz, Q, du, R):
 
 
 def _weighted(dz, Q, du, R):
-    """``sum dz_n'Q_n dz_n + du_n'R_n du_n`` of stage-first deviations (two contractions: numpy's
-    three-operand einsum takes twice as long)."""
+    """``sum dz_n'Q_n dz_n + du_n'R_n du_n`` of stage-first deviations (as two two-operand contractions)."""
     return float(np.einsum("ni,ni->", dz, np.einsum("nij,nj->ni", Q, dz))
                  + np.einsum("ni,ni->", du, np.einsum("nij,nj->ni", R, du)))
 
@@ -680,10 +690,11 @@ def backward_pass(qp, reg, k_lower=None, k_upper=None):
                 return None
 
 
-def cost_gradient(z0, u, cost, model=QUADROTOR):
-    """:meth:`Problem.cost_gradient` of ``u (m, N)`` from ``z0`` (checked): ``(du (m, N), dz0 (n,))``."""
+def cost_gradient(z0, u, cost, model=None):
+    """:meth:`Problem.cost_gradient` of ``u (m, N)`` from ``z0`` (checked): ``(du (m, N), dz0 (n,))``
+    (the gradient itself); ``model`` defaults to the cost's (:func:`model_for`)."""
     u = as_array(u, "u", (cost.m, "N"))
-    return Problem(model, cost, z0, horizon_length=u.shape[1]).cost_gradient(u)
+    return Problem(model_for(cost, model), cost, z0, horizon_length=u.shape[1]).cost_gradient(u)
 
 
 # ---------------------------------------------------------------------------
@@ -864,7 +875,6 @@ class _Gains(NamedTuple):
 ACCEPT = 1e-4
 #: Line search: the step sizes tried, 1, 1/2, ... while at least 0.01 (1 ... 1/64).
 ALPHA_MIN = 0.01
-ALPHAS = tuple(0.5**j for j in range(7))
 #: The damping's ceiling: above it a solver gives up ("regularization above 1e10").
 REGULARIZATION_MAX = 1e10
 
@@ -897,6 +907,54 @@ class Regularization:
         else:
             self.delta = 1 / self.factor
         self.value = self.value * self.delta if self.value * self.delta > self.floor else 0.0
+
+
+#: The reason of a run a callback stopped (``converged`` is False).
+STOPPED = "stopped by the callback"
+
+
+class IterationTable:
+    """The callback ``verbose=True`` stands for: prints each :class:`IterationRecord` as a row of one
+    table (a header before the first): iteration, cost, the actual and the expected reduction, the
+    step size (``rejected`` for 0), the damping, the constraint violation (``inf_pr``), the scaled
+    KKT residual (``inf_du``) and ``lg(mu)``, the barrier parameter's log10 (``-`` for none)."""
+
+    HEADER = (f"{'iter':>4} {'cost':>14} {'actual':>10} {'expected':>10} {'alpha':>8} {'reg':>8} {'inf_pr':>9} "
+              f"{'inf_du':>9} {'lg(mu)':>6}")
+
+    def __init__(self, write=print):
+        self.write, self.rows = write, 0
+
+    def __call__(self, record):
+        if self.rows == 0:
+            self.write(self.HEADER)
+        self.rows += 1
+        r = record
+        alpha = "rejected" if r.alpha == 0.0 else f"{r.alpha:8.4f}"
+        lg = "-" if r.barrier <= 0.0 else f"{np.log10(r.barrier):.1f}"
+        self.write(f"{r.iteration:>4} {r.cost:14.6f} {r.actual:10.3e} {r.expected:10.3e} {alpha:>8} "
+                   f"{r.regularization:8.1e} {r.violation:9.2e} {r.stationarity:9.2e} {lg:>6}")
+
+
+class Progress:
+    """What a solver calls once per iteration with its :class:`IterationRecord`: the user's
+    ``callback(record)`` and, with ``verbose``, an :class:`IterationTable`.  Calling it returns
+    True when the run is to stop: the callback returned True or raised ``StopIteration``."""
+
+    def __init__(self, callback=None, verbose=False):
+        if callback is not None and not callable(callback):
+            raise ValueError(f"callback must be callable as callback(record), got {callback!r}")
+        self.hooks = [hook for hook in (IterationTable() if verbose else None, callback) if hook is not None]
+        self.verbose = bool(verbose)
+
+    def __call__(self, record):
+        stop = False
+        for hook in self.hooks:
+            try:
+                stop = bool(hook(record)) or stop
+            except StopIteration:
+                stop = True
+        return stop
 
 
 def plot_history(result, fig=None):

@@ -4,8 +4,8 @@
 :func:`quadrotor.simulate` that re-solves the task from the measured state
 every few steps by iLQR (``ilqr.solve``), warm-started by the previous plan,
 and flies the plan's feedback law in between.  It is **not real-time**: a
-re-plan costs tens of milliseconds, which ``replan_every > 1`` only spreads on
-average, and it knows no state bounds.  The real-time controller is
+re-plan is a solve, whose cost ``replan_every > 1`` only spreads on average, and
+it knows no state bounds.  The real-time controller is
 ``mpc.mpc_controller``.
 
 Sign convention of the plan's law: ``u = u_n + K_n (z - z_n)``.
@@ -89,9 +89,9 @@ class ReplanningController:
     ``reset()`` forgets the plan and the timings (to start another run).
     """
 
-    def __init__(self, cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options):
+    def __init__(self, cost, horizon_length, replan_every, max_iterations, u_init, first_iterations, solve_options):
         self.cost = cost
-        self.horizon = horizon
+        self.horizon_length = horizon_length
         self.replan_every = replan_every
         self.max_iterations = max_iterations
         self.first_iterations = first_iterations
@@ -116,9 +116,9 @@ class ReplanningController:
 
     def _stop(self, i):
         N = self.cost.horizon_length
-        if self.horizon is None:
+        if self.horizon_length is None:
             return N
-        return i + self.horizon if N is None else min(i + self.horizon, N)
+        return i + self.horizon_length if N is None else min(i + self.horizon_length, N)
 
     def __call__(self, z, i):
         started = time.perf_counter()
@@ -159,7 +159,7 @@ class ReplanningController:
         self.iterations.append(self.plan.iterations)
 
 
-def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,
+def replanning_controller(cost, horizon_length=None, replan_every=1, max_iterations=1, u_init=None, first_iterations=500,
                           **solve_options):
     """The re-planning iLQR controller ``controller(z, i)`` (not real-time; see the module docstring).
 
@@ -178,7 +178,7 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
     3. at every step applies the current plan's feedback law
        ``u_n + K_n (z - z_n)`` (clamped to ``u_min``/``u_max`` if given).
 
-    ``stop = min(i + horizon, N)``; ``horizon=None`` means to the end of the
+    ``stop = min(i + horizon_length, N)``; ``horizon_length=None`` means to the end of the
     cost (a shrinking horizon).  The flip needs the latter, or a horizon that
     reaches the waypoint and the final state: a window's terminal weight is
     the cost's running weight at ``stop``, which for the flip does not look
@@ -196,9 +196,9 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
 
     Parameters
     ----------
-    cost : QuadraticCost.  With only constant arguments (no horizon) ``horizon`` is required.
-    horizon : None or int >= 1, steps per window (None: to the end of the cost).
-    replan_every : int >= 1, control steps between re-plans (at most ``horizon``).
+    cost : QuadraticCost.  With only constant arguments (no horizon) ``horizon_length`` is required.
+    horizon_length : None or int >= 1, steps per window (None: to the end of the cost).
+    replan_every : int >= 1, control steps between re-plans (at most ``horizon_length``).
     max_iterations : int >= 0, iLQR iterations per re-plan (0: re-linearize only,
         i.e. new gains around the feedback rollout of the old plan).
     u_init : None or (m, L), controls indexed like the cost (e.g. an offline
@@ -216,7 +216,7 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
     TypeError
         An option this builder does not take (named).
     ValueError
-        Bad ``cost``, ``horizon``, ``replan_every``, ``max_iterations``,
+        Bad ``cost``, ``horizon_length``, ``replan_every``, ``max_iterations``,
         ``first_iterations``, ``u_init``, ``model`` or bounds; when called, ``i`` outside
         ``0..N-1`` (or before the current plan).
     """
@@ -226,14 +226,14 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
                         f"(it passes on only {', '.join(SOLVE_OPTIONS)}; z0 and z_init it sets itself)")
     if not isinstance(cost, QuadraticCost):
         raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
-    if horizon is None:
+    if horizon_length is None:
         if cost.horizon_length is None:
-            raise ValueError("horizon must be given for a cost without a horizon (all arguments constant)")
+            raise ValueError("horizon_length must be given for a cost without a horizon (all arguments constant)")
     else:
-        horizon = as_count(horizon, "horizon", 1)
+        horizon_length = as_count(horizon_length, "horizon_length", 1)
     replan_every = as_count(replan_every, "replan_every", 1)
-    if horizon is not None and replan_every > horizon:
-        raise ValueError(f"replan_every ({replan_every}) must not exceed horizon ({horizon}): "
+    if horizon_length is not None and replan_every > horizon_length:
+        raise ValueError(f"replan_every ({replan_every}) must not exceed horizon_length ({horizon_length}): "
                          "the plan would run out between re-plans")
     max_iterations = as_count(max_iterations, "max_iterations", 0)
     first_iterations = as_count(first_iterations, "first_iterations", 0)
@@ -241,4 +241,5 @@ def replanning_controller(cost, horizon=None, replan_every=1, max_iterations=1, 
         u_init = as_array(u_init, "u_init", (cost.m, "N"))
     solve_options["model"] = model_for(cost, solve_options.get("model"))
     box(solve_options.get("u_min"), solve_options.get("u_max"), cost.m, 1)  # fail early
-    return ReplanningController(cost, horizon, replan_every, max_iterations, u_init, first_iterations, solve_options)
+    return ReplanningController(cost, horizon_length, replan_every, max_iterations, u_init, first_iterations,
+                                solve_options)

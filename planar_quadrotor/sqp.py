@@ -43,7 +43,7 @@ and the step is a descent direction (the switching condition), when ``phi``
 satisfies Armijo's condition (IPOPT's rules and constants).  The objective
 measure is the barrier *Lagrangian* ``phi_mu + lam'c`` rather than IPOPT's
 ``phi_mu``: the multiplier term lets the steps trade cost against defects
-along the multipliers' direction (fewer iterations on the spec problems).
+along the multipliers' direction.
 A rejected first trial that raised the violation gets up to four second-order
 corrections (the same factorization, the trial's defects added to the
 linearization).  A blocked line search raises ``delta`` (a shorter, more
@@ -168,13 +168,21 @@ class InteriorPoint:
     """The primal-dual interior point of the module docstring on one :class:`ocp.Problem`.
 
     ``run(z (n, N+1), u (m, N), max_iterations)`` iterates from a guess and
-    returns an :class:`Outcome`; ``verbose`` prints IPOPT's table (iteration,
-    cost, inf_pr, inf_du, lg(mu), alpha, alpha_du, reg).  ``tolerance``: the
-    relative cost change of the unbounded Newton stop (see the module docstring).
+    returns an :class:`Outcome`.  ``tolerance``: the relative cost change of the
+    unbounded Newton stop (see the module docstring);  ``progress``: an
+    :class:`ocp.Progress` called with each iteration's record (the user's callback and
+    the printed table), which may stop the run.
+
+    The iteration's state (the barrier parameter ``mu``, the damping ``reg``, the
+    ``filter``, the fraction to the boundary ``tau``, the filter's margins
+    ``theta_max``, ``theta_min``) is set here and by :meth:`start` from the first
+    iterate, so each phase (:meth:`direction`, :meth:`line_search`, :meth:`restore`, ...)
+    can be called on a point :meth:`start` made.
     """
 
-    def __init__(self, problem, tolerance=1e-10, verbose=False):
-        self.problem, self.tolerance, self.verbose = problem, tolerance, verbose
+    def __init__(self, problem, tolerance=1e-10, progress=None):
+        self.problem, self.tolerance = problem, tolerance
+        self.progress = ocp.Progress() if progress is None else progress
         N, n, m = problem.N, problem.n, problem.m
         self.N, self.n, self.m, self.stride = N, n, m, n + m
         self.size = n + N * self.stride
@@ -185,6 +193,11 @@ class InteriorPoint:
         self.lo_b, self.hi_b = lower[self.il], upper[self.iu]
         self.bounded = self.il.size + self.iu.size > 0
         self.mu_min = TOLERANCE_KKT / 10
+        self.mu = MU_INIT if self.bounded else 0.0
+        self.tau = max(0.99, 1.0 - self.mu)
+        self.reg = Regularization(factor=10.0, floor=1e-4, compounding=False)
+        self.filter = []  # (theta, phi) pairs a trial point must improve on
+        self.theta_max, self.theta_min = np.inf, 0.0  # set from the first iterate by start()
 
     # -- layout --
     def _stacked_bounds(self):
@@ -279,7 +292,9 @@ class InteriorPoint:
         evaluated = self.evaluate(x)
         if evaluated is None:
             raise ValueError("the initial guess (u_init, z_init) gives a non-finite cost or defect")
-        return Iterate(x, np.zeros((self.N, self.n)), np.ones(self.il.size), np.ones(self.iu.size), *evaluated)
+        point = Iterate(x, np.zeros((self.N, self.n)), np.ones(self.il.size), np.ones(self.iu.size), *evaluated)
+        self.theta_max, self.theta_min = 1e4 * max(1.0, point.theta), 1e-4 * max(1.0, point.theta)
+        return point
 
     def optimality_error(self, point):
         """``(stationarity, infeasibility, complementarity)`` at ``point``: IPOPT's scaled optimality
@@ -331,7 +346,7 @@ class InteriorPoint:
         dx = self._flat(W)
         dlam = lam_new - point.lam
         dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
-        alpha_max = min(_largest_step(s_l, dx[il], self.tau), _largest_step(s_u, -dx[iu], self.tau))
+        alpha_max = min(largest_step(s_l, dx[il], self.tau), largest_step(s_u, -dx[iu], self.tau))
         phi = self.barrier_value(point.x, point.J, mu)
         # directional derivative of phi (elementwise: a BLAS dot of this length may start threads,
         # which on a busy machine wait for a core longer than the whole iteration takes)
@@ -347,7 +362,7 @@ class InteriorPoint:
         mu, zl, zu = self.mu, point.zl, point.zu
         dzl = mu / s_l - zl - zl / s_l * dx[self.il]
         dzu = mu / s_u - zu + zu / s_u * dx[self.iu]
-        return dzl, dzu, min(_largest_step(zl, dzl, self.tau), _largest_step(zu, dzu, self.tau))
+        return dzl, dzu, min(largest_step(zl, dzl, self.tau), largest_step(zu, dzu, self.tau))
 
     def judge(self, point, d, x_trial, alpha, dlam):
         """``(accepted, f_type, trial)`` of the trial point ``x_trial`` reached with step ``alpha``
@@ -395,7 +410,7 @@ class InteriorPoint:
         for _ in range(MAX_SOC):
             W, lam_soc = self.system.step(self._stages(d.g_bar), c_soc)
             dx = self._flat(W)
-            a_soc = min(_largest_step(s_l, dx[self.il], self.tau), _largest_step(s_u, -dx[self.iu], self.tau))
+            a_soc = min(largest_step(s_l, dx[self.il], self.tau), largest_step(s_u, -dx[self.iu], self.tau))
             ok, f_soc, p_soc = self.judge(point, d, point.x + a_soc * dx, alpha, d.dlam)
             if ok:
                 dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
@@ -425,7 +440,7 @@ class InteriorPoint:
                 return None
             W, _ = self.system.step(np.zeros((self.N + 1, self.stride)), c)
             dx = self._flat(W)
-            alpha = min(_largest_step(s_l, dx[self.il], 0.99), _largest_step(s_u, -dx[self.iu], 0.99))
+            alpha = min(largest_step(s_l, dx[self.il], 0.99), largest_step(s_u, -dx[self.iu], 0.99))
             while alpha > 1e-4:
                 evaluated = self.evaluate(x + alpha * dx)
                 if evaluated is not None and evaluated[2] <= (1 - 1e-4 * alpha) * theta:
@@ -450,14 +465,8 @@ class InteriorPoint:
         first) for at most ``max_iterations``; ``offset``: the iterations numbered before this call
         (a restart continues the history's numbering).  Returns an :class:`Outcome`."""
         point = self.start(z, u)
-        self.mu = MU_INIT if self.bounded else 0.0
-        self.reg = Regularization(factor=10.0, floor=1e-4, compounding=False)
-        self.theta_max, self.theta_min = 1e4 * max(1.0, point.theta), 1e-4 * max(1.0, point.theta)
-        self.filter = []  # (theta, phi) pairs a trial point must improve on
         costs, history = [point.J], []
         reason, converged = "maximum iterations reached", False
-        self._row(f"{'iter':>4} {'cost':>14} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8} "
-                  f"{'alpha_du':>8} {'reg':>8}")
         iteration = offset
         moved = True
         while True:
@@ -483,8 +492,9 @@ class InteriorPoint:
             if found is None:
                 history.append(IterationRecord(iteration, point.J, 0.0, -d.slope, 0.0, self.reg.value, infeasibility,
                                                stationarity, self.mu))
-                self._row(f"{iteration:>4} {point.J:14.6f} {infeasibility:9.2e} {stationarity:9.2e} {_lg(self.mu):>6} "
-                          f"{'rejected':>8} {'-':>8} {self.reg.value:8.1e}")
+                if self.progress(history[-1]):
+                    reason = ocp.STOPPED
+                    break
                 if self.reg.value >= RESTORE_AT and infeasibility > FEASIBLE:
                     # the current point enters the filter, then restoration moves to one it accepts
                     self.filter.append(((1 - GAMMA_THETA) * point.theta, d.phi - GAMMA_PHI * point.theta))
@@ -495,7 +505,6 @@ class InteriorPoint:
                         break
                     x, J, c, theta = restored
                     point = Iterate(x, point.lam, point.zl, point.zu, J, c, theta)
-                    self._row(f"{'':>4} {J:14.6f} {np.abs(c).max():9.2e} {'restored':>9}")
                     self.reg.value, moved = 0.0, True
                     continue
                 if not self.reg.increase():
@@ -513,13 +522,15 @@ class InteriorPoint:
             defect = np.abs(point.c).max()
             history.append(IterationRecord(iteration, point.J, (d.phi - trial.phi), -alpha * d.slope, alpha,
                                            self.reg.value, defect, stationarity, self.mu))
-            self._row(f"{iteration:>4} {point.J:14.6f} {defect:9.2e} {stationarity:9.2e} {_lg(self.mu):>6} "
-                      f"{alpha:8.4f} {d.alpha_du:8.4f} {self.reg.value:8.1e}")
             self.reg.decrease()
+            stop = self.progress(history[-1])
             # A full, unregularized Newton step converges quadratically: after a relative change
             # delta the next one is of order delta^2, so delta below sqrt(tolerance) is enough.
             if newton and defect < FEASIBLE and (abs(J_old - point.J) / max(point.J, 1.0)) ** 2 < self.tolerance:
                 reason, converged = "converged", True
+                break
+            if stop:
+                reason = ocp.STOPPED
                 break
         _, u = self._trajectory(point.x)
         barrier = None
@@ -531,12 +542,8 @@ class InteriorPoint:
             barrier = (self._stages(self.bound_curvature(point.zl, s_l, point.zu, s_u)), self._stages(g))
         return Outcome(u.copy(), costs, history, iteration - offset, converged, reason, barrier)
 
-    def _row(self, text):
-        if self.verbose:
-            print(text)
 
-
-def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, verbose=False):
+def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, progress=None):
     """The interior point on ``problem`` (an :class:`ocp.Problem`) from ``u_init (m, N)``: an
     :class:`ocp.ILQRResult` with ``method="sqp"``.
 
@@ -546,23 +553,23 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, ver
     bounds, a failed first attempt is restarted once from the solution with the control bounds
     alone (which the interior point's bound push lifts inside the state bounds; the attempts share
     ``max_iterations``, the reason and ``history`` show both).  The model must declare
-    ``second_order``.
+    ``second_order``.  ``progress``: an :class:`ocp.Progress` (the callback and the printed table).
     """
+    progress = ocp.Progress() if progress is None else progress
     if problem.model.second_order is None:
         raise ValueError("method 'sqp' needs a model with second_order (the dynamics' curvature)")
     started = time.perf_counter()
     if z_init is None:
         z_init = ocp.state_guess(problem.cost, problem.z0, problem.N, model=problem.model)
-    out = InteriorPoint(problem, tolerance, verbose).run(z_init, u_init, max_iterations)
-    if not out.converged and problem.bounds.on_states and out.iterations < max_iterations:
-        out = _restart(problem, u_init, out, max_iterations, tolerance, verbose)
+    out = InteriorPoint(problem, tolerance, progress).run(z_init, u_init, max_iterations)
+    if (not out.converged and out.reason != ocp.STOPPED and problem.bounds.on_states
+            and out.iterations < max_iterations):
+        out = _restart(problem, u_init, out, max_iterations, tolerance, progress)
     z, u = problem.rollout(out.u)
     if z is None:
         raise ValueError("the rollout of the solution overflows")
     J = problem.total(z, u)
     elapsed = time.perf_counter() - started
-    if verbose:
-        print(f"stopped after {out.iterations} iterations ({elapsed:.3f} s): {out.reason}; J = {J:.6f}")
 
     def gains():
         found = problem.gains(z, u, out.barrier)
@@ -574,24 +581,24 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, ver
                           elapsed, out.history, "sqp")
 
 
-def _restart(problem, u_init, failed, max_iterations, tolerance, verbose):
+def _restart(problem, u_init, failed, max_iterations, tolerance, progress):
     """The interior point once more, after a failed first attempt with state bounds: from the
     solution with the control bounds alone (itself from ``u_init`` and the state guess), which the
     interior point's bound push lifts inside the state bounds.  The attempts share the iteration
     budget; the history and the reason keep both."""
     controls_only = ocp.Problem(problem.model, problem.cost, problem.z0, problem.bounds._replace(z_min=None, z_max=None),
                                 horizon_length=problem.N)
-    if verbose:
+    if progress.verbose:
         print(f"restart: {failed.reason}; from the solution with the control bounds alone")
     used = failed.iterations
-    first = InteriorPoint(controls_only, tolerance, verbose).run(
+    first = InteriorPoint(controls_only, tolerance, progress).run(
         ocp.state_guess(problem.cost, problem.z0, problem.N, model=problem.model), u_init, max_iterations - used,
         offset=used)
     used += first.iterations
     z, _ = problem.rollout(first.u)
     if z is None:
         return failed
-    last = InteriorPoint(problem, tolerance, verbose).run(z, first.u, max_iterations - used, offset=used)
+    last = InteriorPoint(problem, tolerance, progress).run(z, first.u, max_iterations - used, offset=used)
     history = failed.history + first.history + last.history
     if last.reason == failed.reason:
         reason = f"{last.reason} (also after a restart from the control-bounded solution)"
@@ -619,7 +626,7 @@ def _switching(alpha, slope, theta):
     return math.log(alpha) + S_PHI * math.log(-slope) > math.log(DELTA_SWITCH) + S_THETA * math.log(theta)
 
 
-def _largest_step(s, ds, tau):
+def largest_step(s, ds, tau):
     """Largest ``alpha <= 1`` with ``s + alpha ds >= (1 - tau) s`` (fraction to the boundary)."""
     shrinking = ds < 0
     if not shrinking.any():
@@ -627,13 +634,8 @@ def _largest_step(s, ds, tau):
     return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
 
 
-largest_step = _largest_step  # public name for the real-time controller's fraction-to-boundary rule
 
 
 def _acceptable(theta, phi, entries, noise):
     """The trial ``(theta, phi)`` improves on every filter entry in violation or in the barrier objective."""
     return all(theta < t or phi < p + noise for t, p in entries)
-
-
-def _lg(mu):
-    return f"{np.log10(mu):6.1f}" if mu > 0 else "-"

@@ -304,6 +304,8 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     seeds = list(seeds)
     if not seeds:
         raise ValueError("seeds must contain at least one seed")
+    if plant is None:
+        plant = getattr(checks, "model", None)  # the robot the task was made for (task_checks)
     checks = list(checks)
     if not checks or not all(isinstance(c, SuccessCheck) for c in checks):
         raise ValueError("checks must be a non-empty list of SuccessCheck")
@@ -318,8 +320,6 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         raise ValueError("check names must be distinct")
     checks = [c._replace(target=as_array(c.target, f"target of check {c.name!r}", (quadrotor.NUMBER_STATES,)))
               for c in checks]
-    if plant is None:
-        plant = getattr(checks, "model", None)  # the robot the task was made for (task_checks)
     if plant is not None and not callable(getattr(plant, "step", None)):
         raise ValueError(f"plant must be a model with step(z, u) (e.g. quadrotor.model(...)), got {plant!r}")
     if executor is not None and not callable(getattr(executor, "submit", None)):

@@ -12,9 +12,9 @@ from .ocp import QuadraticCost
 SPEC_PATH = Path(__file__).with_name("ocp_spec.json")
 
 
-def load_spec(path=SPEC_PATH):
+def load_spec():
     """The benchmark problems (``ocp_spec.json``, shipped beside this module)."""
-    with open(path, encoding="utf-8") as fh:
+    with open(SPEC_PATH, encoding="utf-8") as fh:
         return json.load(fh)
 
 

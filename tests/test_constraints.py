@@ -140,7 +140,7 @@ def test_kkt_conditions_of_a_constrained_optimum_from_outside(course_2025_flip):
     # gradient of the rollout cost by forward sensitivities (independent of the solver's adjoint)
     S = sensitivities(model, z, u)
     approx = cost.quadratic_approximation(z, u)
-    grad = np.einsum("ni,nij->j", approx.q, S) + approx.r.ravel()
+    grad = 2 * (np.einsum("ni,nij->j", approx.q, S) + approx.r.ravel())  # q, r: half the gradients
     # active sets (an interior point stops about mu / multiplier inside the bound)
     tol = 1e-5
     u_flat = u.T.ravel()
@@ -193,7 +193,7 @@ def test_verbose_table_and_plot(capsys):
     cost = ilqr.flip_cost(model)
     res = ilqr.solve(Z0, ilqr.hover_guess(250, model), cost, model=model, u_min=0.0, u_max=10.0, verbose=True)
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].split() == ["iter", "cost", "inf_pr", "inf_du", "lg(mu)", "alpha", "alpha_du", "reg"]
+    assert lines[0].split() == ["iter", "cost", "actual", "expected", "alpha", "reg", "inf_pr", "inf_du", "lg(mu)"]
     assert len(lines) == len(res.history) + 2 and res.reason in lines[-1]
     fig = ilqr.plot_history(res)
     axes = fig.get_axes()

@@ -233,6 +233,12 @@ def test_a_cost_carries_its_model_and_the_solvers_default_to_it():
     assert own.model is model
     checks = study.task_checks(cost)
     assert checks.model is model  # robustness_study flies this robot by default
+    factory = study.policy_factory(plan)
+    default = study.robustness_study(factory, [3], checks, keep_trajectories=True)
+    told = study.robustness_study(factory, [3], list(checks), plant=model, horizon_length=250, keep_trajectories=True)
+    course = study.robustness_study(factory, [3], list(checks), horizon_length=250, keep_trajectories=True)
+    np.testing.assert_array_equal(default.trajectories[0][1], told.trajectories[0][1])
+    assert not np.allclose(course.trajectories[0][1], told.trajectories[0][1])
 
 
 @pytest.mark.parametrize("call", [

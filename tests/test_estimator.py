@@ -376,6 +376,33 @@ def test_a_push_with_exact_measurements_is_detected_and_teaches_no_factors(seed)
     assert np.abs(d_ungated - 1.0).max() > 0.1
 
 
+@pytest.mark.parametrize("seen", [[1], [1, 3, 5], [0, 1, 2, 3, 4, 5]])
+def test_the_push_gate_uses_the_chi_square_quantile_of_the_components_measured(seen):
+    # an innovation whose eps lies between the quantiles of |S| and of 6 degrees of freedom is a push
+    # for a frame of |S| components (a six-component threshold would miss it), and half of it is not
+    std = (0.002, 0.05, 0.002, 0.05, 0.005, 0.05)
+    k = len(seen)
+    low, high = chi2.isf(estimator.FALSE_ALARM, k), chi2.isf(estimator.FALSE_ALARM, k + 1)
+    target = 0.5 * (low + high)  # between the |S| and the |S|+1 quantile (below the six-component one)
+    z0 = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    direction = np.zeros(6)
+    direction[seen] = 1.0
+
+    def frame(scale):
+        y = np.full(6, np.nan)
+        y[seen] = (z0 + scale * direction)[seen]
+        return y
+
+    probe = estimator.ExtendedKalmanFilter(quadrotor.model(), std, z0=z0, push_std=None)
+    probe.update(frame(1.0))
+    scale = math.sqrt(target / probe.nis)  # eps is quadratic in the innovation
+    for factor, pushes in ((1.0, 1), (0.7, 0)):
+        ekf = estimator.ExtendedKalmanFilter(quadrotor.model(), std, z0=z0)
+        ekf.update(frame(factor * scale))
+        assert ekf.nis == pytest.approx(factor**2 * target, rel=1e-9)
+        assert ekf.pushes == pushes, (k, ekf.nis, low)
+
+
 def test_pushes_with_noisy_measurements_are_detected_and_teach_no_factors():
     push, pushes = np.array([0.6, -0.5, 0.8]), (100, 200, 300, 400)
     ekf = estimator.ExtendedKalmanFilter(quadrotor.model(), STD)

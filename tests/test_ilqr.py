@@ -215,8 +215,9 @@ class TestQuadraticCost:
         h = 1e-5
         q_fd = central_differences(lambda zz: cost.total(zz, u), z, h).T
         r_fd = central_differences(lambda uu: cost.total(z, uu), u, h).T
-        np.testing.assert_allclose(approx.q, q_fd, rtol=1e-6, atol=1e-7)
-        np.testing.assert_allclose(approx.r, r_fd, rtol=1e-6, atol=1e-7)
+        # the one convention: q, r are half the gradients
+        np.testing.assert_allclose(2 * approx.q, q_fd, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(2 * approx.r, r_fd, rtol=1e-6, atol=1e-7)
         g = cost.get_quadratic_approximation_cost(z, u, N)
         for x, y in zip(g, approx):
             np.testing.assert_array_equal(x, y)
@@ -240,11 +241,11 @@ class TestQuadraticCost:
         ui = lambda i, n: z.size + i * N + n  # noqa: E731
         for n in range(N + 1):
             H = np.array([[second(zi(i, n), zi(j, n)) for j in range(6)] for i in range(6)])
-            np.testing.assert_allclose(approx.Q[n], H, rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(approx.Q[n], 2 * cost.Q[n], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(2 * approx.Q[n], H, rtol=1e-6, atol=1e-6)  # Q: half the Hessian
+            np.testing.assert_allclose(approx.Q[n], cost.Q[n], rtol=1e-12, atol=1e-12)
         for n in range(N):
             H = np.array([[second(ui(i, n), ui(j, n)) for j in range(2)] for i in range(2)])
-            np.testing.assert_allclose(approx.R[n], H, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(2 * approx.R[n], H, rtol=1e-6, atol=1e-6)
             # the cost has no z-u cross terms and no coupling between steps
             assert abs(second(zi(0, n), ui(1, n))) < 1e-6
             assert abs(second(zi(2, n), zi(2, n + 1))) < 1e-6
@@ -256,8 +257,8 @@ class TestQuadraticCost:
         z, u = rng.standard_normal((6, N + 1)), rng.standard_normal((2, N))
         dz, du = rng.standard_normal((6, N + 1)), rng.standard_normal((2, N))
         a = cost.quadratic_approximation(z, u)
-        predicted = (cost.total(z, u) + np.sum(a.q * dz.T) + np.sum(a.r * du.T)
-                     + 0.5 * np.einsum("ni,nij,nj->", dz.T, a.Q, dz.T) + 0.5 * np.einsum("ni,nij,nj->", du.T, a.R, du.T))
+        predicted = (cost.total(z, u) + 2 * np.sum(a.q * dz.T) + 2 * np.sum(a.r * du.T)
+                     + np.einsum("ni,nij,nj->", dz.T, a.Q, dz.T) + np.einsum("ni,nij,nj->", du.T, a.R, du.T))
         assert cost.total(z + dz, u + du) == pytest.approx(predicted, rel=1e-11)
 
     @pytest.mark.parametrize(
@@ -401,9 +402,8 @@ class TestRolloutGradient:
         assert result.costs == [pytest.approx(cost.total(z, u), rel=1e-13)]
         A, B = quadrotor.get_linearization(z[:, :N], u)
         a = cost.quadratic_approximation(z, u)
-        # lqr's convention is the cost's (no factor 1/2): the weights are half the Hessians, the
-        # linear terms half the gradients
-        sol = lqr.finite_horizon_lqr(A, B, a.Q / 2, a.R / 2, q=a.q / 2, r=a.r / 2)
+        # one convention: the cost's quadratic model is what lqr takes, as it is
+        sol = lqr.finite_horizon_lqr(A, B, a.Q, a.R, q=a.q, r=a.r)
         np.testing.assert_allclose(result.K, sol.K, rtol=1e-9, atol=1e-9 * np.abs(sol.K).max())
         np.testing.assert_allclose(result.k, sol.k, rtol=1e-9, atol=1e-9 * np.abs(sol.k).max())
         d1, d2 = sol.expected
@@ -562,10 +562,13 @@ class TestBenchmarks:
         assert z[4].max() > 2 * math.pi - 0.1 and z[4].min() > -0.5
 
     def test_result_gains_are_the_backward_pass_at_the_solution(self, task):
-        # K, k are "gains of the last backward pass, taken around (z, u)": at a
-        # converged solution the feedforward k is (numerically) zero
-        # (measured max |k|: vertical 4.9e-5, flip 1.4e-4)
-        assert np.abs(task.result.k).max() < 1e-2
+        # K, k are the gains of one backward pass around the returned (z, u): the same numbers as a
+        # fresh pass of the problem there, and at a converged solution the feedforward k is ~ zero
+        res = task.result
+        fresh = ilqr.Problem(ilqr.QUADROTOR, task.cost, Z0).gains(res.z, res.u)
+        np.testing.assert_allclose(res.K, fresh.K, rtol=1e-9, atol=1e-9 * np.abs(fresh.K).max())
+        np.testing.assert_allclose(res.k, fresh.k, rtol=1e-6, atol=1e-9 * max(1.0, np.abs(fresh.k).max()))
+        assert np.abs(res.k).max() < 1e-2
 
 
 def _spec_json():
@@ -598,11 +601,11 @@ class TestSpec:
         # behaviour, not storage: the expansion at z = 0, u = 0 gives 2 Q_n and q_n = -2 Q_n zref_n
         a = cost.quadratic_approximation(np.zeros((6, N_BENCH + 1)), np.zeros((2, N_BENCH)))
         for n, (q_diag, zref) in expected.items():
-            np.testing.assert_allclose(a.Q[n], 2 * np.diag(q_diag), rtol=1e-14, atol=0)
-            np.testing.assert_allclose(-a.q[n] / 2, np.diag(q_diag) @ np.array(zref, float), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(a.Q[n], np.diag(q_diag), rtol=1e-14, atol=0)
+            np.testing.assert_allclose(-a.q[n], np.diag(q_diag) @ np.array(zref, float), rtol=1e-12, atol=1e-12)
         for n in (0, 250, 500, 999):
-            np.testing.assert_allclose(a.R[n], 2 * np.diag([0.1, 0.1]), rtol=1e-14)
-            np.testing.assert_allclose(-a.r[n] / 2, 0.1 * np.array([2.943, 2.943]), rtol=1e-12)
+            np.testing.assert_allclose(a.R[n], np.diag([0.1, 0.1]), rtol=1e-14)
+            np.testing.assert_allclose(-a.r[n], 0.1 * np.array([2.943, 2.943]), rtol=1e-12)
 
     @pytest.mark.parametrize("name", ["vertical", "flip"])
     def test_cost_from_spec_matches_the_json(self, name):
@@ -619,10 +622,10 @@ class TestSpec:
             else:
                 qd = pb["Q_run"]
                 zr = np.array(pb["zref_run"], float) + np.array([0, 0, 0, 0, pb["theta_ramp"] * n, 0])
-            np.testing.assert_allclose(a.Q[n] / 2, np.diag(qd), rtol=1e-14)
-            np.testing.assert_allclose(-a.q[n] / 2, np.diag(qd) @ zr, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(a.R[0] / 2, np.diag(pb["R"]), rtol=1e-14)
-        np.testing.assert_allclose(-a.r[0] / 2, np.diag(pb["R"]) @ spec["model"]["u_hover"], rtol=1e-12)
+            np.testing.assert_allclose(a.Q[n], np.diag(qd), rtol=1e-14)
+            np.testing.assert_allclose(-a.q[n], np.diag(qd) @ zr, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.R[0], np.diag(pb["R"]), rtol=1e-14)
+        np.testing.assert_allclose(-a.r[0], np.diag(pb["R"]) @ spec["model"]["u_hover"], rtol=1e-12)
         # the model constants of the spec are the quadrotor's
         mdl = spec["model"]
         assert (mdl["m"], mdl["I"], mdl["r"], mdl["g"], mdl["dt"]) == (
@@ -704,15 +707,15 @@ def test_verbose_prints_header_and_one_row_per_iteration(vertical, capsys):
     header = lines[0].lower()
     assert "iter" in header and "cost" in header
     rows = [line.split() for line in lines[1:] if re.match(r"^\s*\d+\s", line)]
-    numbers = [int(row[0]) for row in rows]
-    assert numbers == list(range(len(rows)))  # 0 = initial rollout, then 1, 2, ... consecutive
-    assert len(rows) - 1 == result.iterations  # one row per backward pass, the last one included
-    # every accepted cost is printed in its row (a row without a step has alpha "-")
-    accepted = [rows[0]] + [row for row in rows[1:] if "rejected" not in row and row[4] != "-"]
-    assert len(accepted) == len(result.costs)
-    for row, J in zip(accepted, result.costs):
+    assert [int(row[0]) for row in rows] == [record.iteration for record in result.history]  # a row a record
+    assert rows[-1][0] in (str(result.iterations), str(result.iterations - 1))  # the last pass may take no step
+    # every accepted cost is printed in its row
+    accepted = [row for row in rows if "rejected" not in row]
+    assert len(accepted) == len(result.costs) - 1
+    for row, J in zip(accepted, result.costs[1:]):
         assert float(row[1]) == pytest.approx(J, abs=1e-6, rel=1e-12)
     assert str(result.iterations) in lines[-1] and result.reason in out
+    assert f"{result.costs[0]:.6f}" in lines[-1]  # the initial cost, in the summary line
     assert np.all(np.diff(result.costs) <= 0)
 
 
@@ -912,3 +915,34 @@ def test_converged_reason_is_a_converged_reason():
     assert loose.converged and loose.reason in converged
     assert loose.iterations <= result.iterations
     assert loose.cost >= result.cost - 1e-9
+
+
+# ===========================================================================
+# 9. the callback: every iteration's record, and a way to stop
+# ===========================================================================
+@pytest.mark.parametrize("method", ["ilqr", "sqp"])
+def test_the_callback_sees_every_record_and_can_stop_the_run(method):
+    cost = short_task(80)
+    seen = []
+    full = ilqr.solve(Z0, cost=cost, method=method, callback=seen.append)
+    assert full.converged and seen == full.history  # once per iteration, the record of the history
+    def raise_at_2(record):
+        if record.iteration == 2:
+            raise StopIteration
+
+    for stop in (lambda record: record.iteration == 2, raise_at_2):
+        stopped = ilqr.solve(Z0, cost=cost, method=method, callback=stop)
+        assert stopped.reason == ilqr.STOPPED and not stopped.converged
+        assert stopped.history == full.history[:2]
+        assert np.isfinite(stopped.cost) and stopped.z.shape == full.z.shape  # a usable result all the same
+    with pytest.raises(ValueError, match="callback"):
+        ilqr.solve(Z0, cost=cost, method=method, callback="print")
+
+
+def test_verbose_is_the_table_callback(capsys):
+    cost = short_task(80)
+    lines = []
+    quiet = ilqr.solve(Z0, cost=cost, callback=ilqr.IterationTable(lines.append))
+    loud = ilqr.solve(Z0, cost=cost, verbose=True)
+    out = capsys.readouterr().out.splitlines()
+    assert out[:-1] == lines and quiet.history == loud.history  # the same table; the summary line besides

@@ -133,8 +133,6 @@ def test_default_model_reproduces_the_module_functions_bit_for_bit():
     np.testing.assert_array_equal(m.step_batch(z, u), quadrotor.next_states(z, u))
     for got, want in zip(m.linearize(z, u), quadrotor.get_linearization(z, u)):
         np.testing.assert_array_equal(got, want)
-    for got, want in zip(m.linearize(z, u), quadrotor._jacobians(z, u)):
-        np.testing.assert_array_equal(got, want)
     for got, want in zip(m.second_order(z, u, lam), quadrotor.second_order_terms(z, u, lam)):
         np.testing.assert_array_equal(got, want)
     # and the module's step is still the course's Euler step

@@ -52,8 +52,12 @@ def test_push_bound_counts_the_uncorrectable_seeds(robustness, final_check):
     out = robustness.push_bound(ilqr.flip_cost(), final_check, [2, 5], ilqr.QUADROTOR, heights=(0.0,))
     assert out["heights_m"]["0"] == {"correctable_rate": 0.5, "uncorrectable_seeds": [5]}
     assert out["bound"] == 0.5 and out["best_height_m"] == 0.0 and out["push_after_step"] == 900
-    scaled = out["ipopt_worst_scaled_error"]
-    assert scaled is None or scaled[5] > 1.0  # CasADi is optional
+
+
+def test_ipopt_confirms_the_uncorrectable_seed(robustness, final_check):
+    pytest.importorskip("casadi")  # a benchmark dependency (benchmarks/requirements.txt): absent in CI
+    out = robustness.push_bound(ilqr.flip_cost(), final_check, [2, 5], ilqr.QUADROTOR, heights=(0.0,))
+    assert out["ipopt_worst_scaled_error"][5] > 1.0  # IPOPT cannot meet the check either
 
 
 def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_path):

@@ -566,15 +566,15 @@ def test_plot_tracking_errors_draws_distance_and_angle_error(closing):
     fig.savefig(io.BytesIO(), format="png")
 
 
-def test_plot_costs_shows_the_gap_to_the_final_cost_on_a_log_scale(closing):
-    costs = [10.0, 4.0, 3.1, 3.001, 3.0]
+def test_plot_costs_shows_every_gap_to_the_final_cost_on_a_symmetric_log_scale(closing):
+    costs = [10.0, 4.0, 2.9, 3.001, 3.0]  # a solver may pass below its final cost on the way
     fig = qr.plot_costs(costs)
     closing(fig)
     (ax,) = fig.axes
-    assert ax.get_yscale() == "log"
+    assert ax.get_yscale() == "symlog"
     (line,) = ax.lines
-    np.testing.assert_array_equal(line.get_xdata(), [0, 1, 2, 3])
-    np.testing.assert_allclose(line.get_ydata(), [7.0, 1.0, 0.1, 0.001], rtol=1e-9)
+    np.testing.assert_array_equal(line.get_xdata(), [0, 1, 2, 3, 4])  # every point, the final zero too
+    np.testing.assert_allclose(line.get_ydata(), [7.0, 1.0, -0.1, 0.001, 0.0], rtol=1e-9, atol=1e-12)
     assert ax.get_xlabel() and ax.get_ylabel()
     fig.savefig(io.BytesIO(), format="png")
 
@@ -582,8 +582,10 @@ def test_plot_costs_shows_the_gap_to_the_final_cost_on_a_log_scale(closing):
 # ---------------------------------------------------------------------------
 # animation
 # ---------------------------------------------------------------------------
-def test_not_in_notebook_in_a_plain_process():
-    assert qr._in_notebook() is False
+def test_outside_a_notebook_animate_robot_returns_the_animation():
+    anim = qr.animate_robot(np.zeros((6, 3)), np.zeros((2, 2)))
+    assert isinstance(anim, FuncAnimation)  # a notebook would display it and return None
+    anim.to_jshtml()
 
 
 def embedded_frames(html):

@@ -44,8 +44,8 @@ def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
     # reserve 0: the reference solves the controller's own (barrier) problem, so by the principle of
     # optimality a Newton step on any window of it, ended by the reference's cost-to-go, stays put
     cost = ilqr.flip_cost(COARSE)
-    ref = mpc.reference_plan(cost, model=COARSE, reserve=0.0, **LIMITS)
-    ctrl = make(cost, ref, horizon=20)
+    ref = mpc.reference_plan(cost, model=COARSE, settings=mpc.RealTimeSettings(reserve=0.0), **LIMITS)
+    ctrl = make(cost, ref, horizon_length=20)
     for i in (0, 60, 124, 200, 240):
         stop = min(i + 20, 250)
         Z, U = ctrl.window_step.step(i, ref.z[:, i:stop + 1].T.copy(), ref.u[:, i:stop].T.copy(), ctrl.terminal(stop))
@@ -58,7 +58,7 @@ def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
 
 def test_without_pushes_the_controller_flies_its_reference():
     cost = ilqr.flip_cost(COARSE)
-    ref = mpc.reference_plan(cost, model=COARSE, reserve=0.0, **LIMITS)
+    ref = mpc.reference_plan(cost, model=COARSE, settings=mpc.RealTimeSettings(reserve=0.0), **LIMITS)
     t, z, u = fly(make(cost, ref))
     np.testing.assert_allclose(z, ref.z, atol=1e-5)
     np.testing.assert_allclose(u, ref.u, atol=1e-5)
@@ -101,7 +101,7 @@ def test_runs_are_reproducible_by_seed(coarse_flip):
 def test_the_controllers_model_is_the_one_it_plans_with():
     heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
     cost = ilqr.flip_cost(heavy)
-    ref = mpc.reference_plan(cost, model=heavy, reserve=0.0, **LIMITS)
+    ref = mpc.reference_plan(cost, model=heavy, settings=mpc.RealTimeSettings(reserve=0.0), **LIMITS)
     # the reference is a rollout of the heavy robot (a hand-written Euler step with its parameters)
     z = np.zeros(6)
     for n in range(250):
@@ -115,7 +115,8 @@ def test_the_controllers_model_is_the_one_it_plans_with():
     t, z_heavy, _ = quadrotor.simulate(np.zeros(6), mpc.mpc_controller(cost, reference=ref, model=heavy, **LIMITS),
                                       250, plant=heavy)
     np.testing.assert_allclose(z_heavy, ref.z, atol=1e-5)
-    light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, reserve=0.0, **LIMITS)
+    light_ref = mpc.reference_plan(ilqr.flip_cost(COARSE), model=COARSE, settings=mpc.RealTimeSettings(reserve=0.0),
+                                   **LIMITS)
     t, z_light, _ = quadrotor.simulate(np.zeros(6), make(ilqr.flip_cost(COARSE), light_ref), 250, plant=heavy)
     assert np.abs(z_light - ref.z).max() > 1e-2
 
@@ -146,18 +147,43 @@ def test_reference_time_and_pickling(coarse_flip):
 
 
 @pytest.mark.parametrize("kwargs, name", [
-    ({"horizon": 0}, "horizon"), ({"horizon": 2.5}, "horizon"), ({"iterations": 0}, "iterations"),
-    ({"barrier_weight": -1.0}, "barrier_weight"), ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"),
+    ({"horizon_length": 0}, "horizon_length"), ({"horizon_length": 2.5}, "horizon_length"),
     ({"u_min": 5.0, "u_max": 1.0}, "u_min"), ({"z_min": np.zeros(5)}, "z_min"),
     ({"reference": "plan"}, "reference"), ({"measurement_std": -1.0}, "measurement_std"),
-    ({"delay_steps": -1}, "delay_steps"), ({"check_weight": 0.0, "checks": []}, "check_weight"),
-    ({"push_iterations": 0}, "push_iterations"),
+    ({"delay_steps": -1}, "delay_steps"), ({"settings": {"iterations": 5}}, "settings"),
 ])
 def test_bad_arguments_are_named(coarse_flip, kwargs, name):
     cost, ref = coarse_flip
     options = {"reference": ref, "model": COARSE} | kwargs
     with pytest.raises(ValueError, match=name):
         mpc.mpc_controller(cost, **options)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"iterations": 0}, "iterations"), ({"iterations": 2.5}, "iterations"), ({"push_iterations": 0}, "push_iterations"),
+    ({"push_calls": -1}, "push_calls"), ({"barrier_weight": -1.0}, "barrier_weight"),
+    ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"), ({"check_weight": 0.0}, "check_weight"),
+    ({"check_margin": 1.5}, "check_margin"), ({"check_relaxation": "x"}, "check_relaxation"),
+    ({"reserve": 1.0}, "reserve"), ({"adapt": "yes"}, "adapt"),
+])
+def test_bad_settings_are_named(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        mpc.RealTimeSettings(**kwargs)
+    with pytest.raises(ValueError, match=name):
+        mpc.DEFAULT_SETTINGS.replace(**kwargs)
+    with pytest.raises(TypeError, match="iteration"):
+        mpc.RealTimeSettings(iteration=3)
+
+
+def test_the_settings_are_the_measured_defaults_and_reach_the_controller(coarse_flip):
+    s = mpc.RealTimeSettings()
+    assert (s.iterations, s.push_iterations, s.push_calls, s.barrier_weight, s.soft_weight, s.relaxation,
+            s.check_weight, s.check_margin, s.check_relaxation, s.adapt, s.reserve) == \
+        (3, 10, 10, 1e-2, 0.3, 0.01, 10.0, 0.9, 0.05, True, 0.3)
+    cost, ref = coarse_flip
+    ctrl = make(cost, ref, settings=s.replace(iterations=2, push_calls=0))
+    fly(ctrl)
+    assert set(ctrl.newton_steps) == {2} and ctrl.settings.iterations == 2
 
 
 def test_bad_calls_are_named(coarse_flip):
@@ -179,7 +205,7 @@ def test_the_filter_learns_the_heavier_plant_in_flight(coarse_flip):
     heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
     runs = {}
     for adapt in (False, True):
-        ctrl = make(cost, ref, adapt=adapt)
+        ctrl = make(cost, ref, settings=mpc.RealTimeSettings(adapt=adapt))
         runs[adapt] = (ctrl, quadrotor.simulate(np.zeros(6), ctrl, 250, plant=heavy))
     learned = runs[True][0]
     np.testing.assert_allclose(learned.disturbances[:, -1], [1 / 1.1, 1 / 1.2, 1.0], rtol=1e-3)
@@ -289,6 +315,22 @@ def test_the_check_barrier_has_the_derivatives_of_its_value(offset):
 
 
 @pytest.mark.slow
+def test_after_a_detected_push_the_calls_take_the_boosted_newton_steps(coarse_flip):
+    cost, ref = coarse_flip
+    checks = study.task_checks(cost)
+    ctrl = make(cost, ref, checks=checks)
+    fly(ctrl, seed=3)
+    steps = np.array(ctrl.newton_steps)
+    assert ctrl.filter.pushes >= 3 and len(steps) == 250
+    boosted = np.flatnonzero(steps == 10)
+    assert set(steps.tolist()) == {3, 10} and boosted.size >= 10
+    # pushes act after the steps i % 25 == 0: the boosted calls are the ten calls from the next one on
+    assert all((i - 1) % 25 < 10 for i in boosted), boosted
+    quiet = make(cost, ref, checks=checks, settings=mpc.RealTimeSettings(push_calls=0))
+    fly(quiet, seed=3)
+    assert set(quiet.newton_steps) == {3}
+
+
 def test_the_check_barrier_brings_a_late_push_into_the_box():
     # the full flip, seed 17 (one of the stored study's failures whose last push any controller could still
     # correct): the quadratic cost alone lands outside the final check's tolerances, with the boxes inside

@@ -298,3 +298,19 @@ def test_a_restoration_whose_factorization_fails_reports_failure(monkeypatch):
 
     monkeypatch.setattr(solver.system, "factorize", singular)
     assert solver.restore(point) is None
+
+
+def test_each_phase_of_the_interior_point_runs_on_a_started_point():
+    # the iteration's state is built by __init__ and start(): no phase depends on run() having begun
+    cost = ilqr.flip_cost(quadrotor.model(dt=0.04))
+    problem = ilqr.Problem(cost.model, cost, Z0, ilqr.Bounds.of(250, 6, 2, 0.0, 10.0, None, None))
+    ip = sqp.InteriorPoint(problem)
+    assert (ip.mu, ip.filter, ip.reg.value) == (sqp.MU_INIT, [], 0.0) and ip.tau == max(0.99, 1 - sqp.MU_INIT)
+    point = ip.start(ilqr.state_guess(cost, Z0, 250), ilqr.hover_guess(250, cost.model))
+    assert 0.0 < ip.theta_min < ip.theta_max < np.inf
+    ip.linearize(point)
+    d = ip.direction(point, True)
+    assert d is not None and np.isfinite(d.dx).all()
+    found = ip.line_search(point, d)
+    restored = ip.restore(point)
+    assert found is not None or restored is not None

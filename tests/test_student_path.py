@@ -137,11 +137,13 @@ def test_errors_name_what_is_wrong():
         ilqr.mpc_controller(ilqr.flip_cost(), replan_every=10)
 
 
-def test_plot_costs_takes_what_solve_returns():
-    result = ilqr.solve(Z0, cost=go_to(50), method="ilqr")
+@pytest.mark.parametrize("method", ["ilqr", "auto"])
+def test_plot_costs_takes_what_solve_returns_and_plots_every_point(method):
+    result = ilqr.solve(Z0, cost=go_to(50), method=method)
     fig = quadrotor.plot_costs(result)
     line = fig.axes[0].lines[0]
-    np.testing.assert_array_equal(line.get_xdata(), result.cost_iterations[:-1])
+    np.testing.assert_array_equal(line.get_xdata(), result.cost_iterations)
+    np.testing.assert_allclose(line.get_ydata(), np.asarray(result.costs) - result.costs[-1])
     with pytest.raises(ValueError, match="iterations"):
         quadrotor.plot_costs(result.costs, result.iterations)  # an int, the README's old call
 

@@ -98,7 +98,7 @@ def test_task_checks_of_the_flip():
 
 def test_robustness_study_rejects_bad_arguments():
     check = [ilqr.SuccessCheck("end", 10, np.zeros(6), 0.1, 0.1)]
-    hover = lambda: lqr.hover_controller()  # noqa: E731
+    hover = lambda: lqr.hover_controller(0.0, 0.0)  # noqa: E731
     with pytest.raises(ValueError, match="make_controller"):
         ilqr.robustness_study("hover", [0], check)
     with pytest.raises(ValueError, match="seeds"):
@@ -252,7 +252,7 @@ def test_executor_arguments_are_checked():
     checks = [ilqr.SuccessCheck("end", 10, np.zeros(6), 0.1, 0.1)]
     with ProcessPoolExecutor(1) as pool:
         with pytest.raises(ValueError, match="make_controller must be picklable"):
-            ilqr.robustness_study(lambda: lqr.hover_controller(), [0], checks, executor=pool)
+            ilqr.robustness_study(lambda: lqr.hover_controller(0.0, 0.0), [0], checks, executor=pool)
         with pytest.raises(ValueError, match="plant must be picklable"):
             ilqr.robustness_study(functools.partial(lqr.hover_controller), [0], checks, executor=pool,
                                   plant=ilqr.Model(lambda z, u: z, lambda z, u: None, dt=0.01))
