@@ -1,30 +1,13 @@
-"""The quadrotor module of the course's 2024 edition (Project 1, the looping with SQP and MPC), as a drop-in.
+"""The quadrotor module of the course's 2024 edition (Project 1: the looping with SQP and MPC), as a drop-in.
 
-A 2024 notebook imports it in place of the course's module::
-
-    import quadrotor_2024 as quadrotor
-
-and finds that edition's names and robot: ``MASS = 0.5`` kg, ``INERTIA = 0.1``
-kg m^2, ``LENGTH = 0.15`` m, ``DT = 0.04`` s (25 Hz), ``GRAVITY_CONSTANT = 9.81``,
-``DIM_STATE = 6``, ``DIM_CONTROL = 2``; :func:`next_state`, :func:`simulate`
-(a push after every step ``i % 25 == 0``, once a second, drawn from NumPy's
-global generator as the handout draws it: after ``np.random.seed(k)`` a run
-is the handout's) and :func:`animate_robot` (one frame per step on the
-handout's +-4 m axes, shown inline, no ffmpeg needed); also
-:func:`plot_trajectory`, :func:`plot_costs`, :func:`plot_history`.
-
-It is a thin view of the model, not a second copy of the dynamics
-(:mod:`planar_quadrotor.editions`): ``MODEL`` is
-``quadrotor.model(mass=0.5, inertia=0.1, length=0.15, dt=0.04)``, and the
-assignment's tasks come as costs made for it, which every solver and
-controller then uses without a ``model=``::
-
-    cost = quadrotor_2024.looping_cost()                     # the loop on the 25 Hz grid
-    plan = ilqr.solve(np.zeros(6), cost=cost, u_min=0, u_max=10)
-    ctrl = ilqr.mpc_controller(cost, u_min=0, u_max=10)
-
-The state ``z = [x, vx, y, vy, theta, omega]`` and the controls ``u = [u1, u2]``
-(N) are those of the course's ``quadrotor``.
+A 2024 notebook imports it in place of the handout's module, ``import quadrotor_2024 as quadrotor``, and
+finds the 2024 robot under the handout's names: ``MASS = 0.5`` kg, ``INERTIA = 0.1`` kg m^2,
+``LENGTH = 0.15`` m, ``DT = 0.04`` s, ``GRAVITY_CONSTANT = 9.81``, ``DIM_STATE = 6``, ``DIM_CONTROL = 2``,
+with ``next_state``, ``simulate`` (a push after every step ``i % 25 == 0``, drawn from NumPy's global
+generator as the handout draws it) and ``animate_robot`` (every step on +-4 m axes, inline, no ffmpeg).
+The assignment is the 2025 one on another robot: ``quadrotor_2025``'s docstring says more, and the
+calls are the same, e.g. ``ilqr.solve(np.zeros(6), cost=quadrotor_2024.looping_cost(), u_min=0,
+u_max=10)``.  ``MODEL`` is ``quadrotor.model(mass=0.5, inertia=0.1, length=0.15, dt=0.04)``.
 """
 from __future__ import annotations
 
@@ -46,15 +29,7 @@ MODEL = EDITION.model
 #: Rotor thrusts that hold the robot at rest with theta = 0: ``[m g / 2, m g / 2]`` (2.4525 N each).
 U_HOVER = MODEL.u_hover
 
-# The handout's functions, and what a student of this edition plots with (planar_quadrotor.editions).
-next_state = EDITION.next_state
-get_linearization = EDITION.get_linearization
-simulate = EDITION.simulate
-animate_robot = EDITION.animate_robot
-plot_trajectory = EDITION.plot_trajectory
-plot_costs = EDITION.plot_costs
-plot_history = EDITION.plot_history
-# The assignment's tasks on this grid, as costs that carry MODEL (no model= needed anywhere).
-looping_cost = EDITION.looping_cost
-flip_cost = EDITION.flip_cost
-vertical_pose_cost = EDITION.vertical_pose_cost
+# The handout's functions, the plots of this edition and its tasks as costs that carry MODEL (no model=
+# needed anywhere): planar_quadrotor.editions.HandoutFunctions.
+(next_state, get_linearization, simulate, animate_robot, plot_trajectory, plot_costs, plot_history,
+ looping_cost, flip_cost, vertical_pose_cost) = EDITION.functions()

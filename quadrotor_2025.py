@@ -46,15 +46,7 @@ MODEL = EDITION.model
 #: Rotor thrusts that hold the robot at rest with theta = 0: ``[m g / 2, m g / 2]`` (2.207 N each).
 U_HOVER = MODEL.u_hover
 
-# The handout's functions, and what a student of this edition plots with (planar_quadrotor.editions).
-next_state = EDITION.next_state
-get_linearization = EDITION.get_linearization
-simulate = EDITION.simulate
-animate_robot = EDITION.animate_robot
-plot_trajectory = EDITION.plot_trajectory
-plot_costs = EDITION.plot_costs
-plot_history = EDITION.plot_history
-# The assignment's tasks on this grid, as costs that carry MODEL (no model= needed anywhere).
-looping_cost = EDITION.looping_cost
-flip_cost = EDITION.flip_cost
-vertical_pose_cost = EDITION.vertical_pose_cost
+# The handout's functions, the plots of this edition and its tasks as costs that carry MODEL (no model=
+# needed anywhere): planar_quadrotor.editions.HandoutFunctions.
+(next_state, get_linearization, simulate, animate_robot, plot_trajectory, plot_costs, plot_history,
+ looping_cost, flip_cost, vertical_pose_cost) = EDITION.functions()

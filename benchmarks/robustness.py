@@ -12,6 +12,11 @@ one report from them::
     python benchmarks/robustness.py --rows NAME ... --output b.json
     python benchmarks/robustness.py --merge a.json b.json
 
+or on a dask cluster (``pip install ".[cluster]"``; every row's seeds on the scheduler's
+workers, so the per-call times are the workers')::
+
+    python benchmarks/robustness.py --scheduler tcp://HOST:8786
+
 For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
 seed=s, plant=..., measurement_std=..., delay_steps=..., fault=...)`` (pushes
 uniform(-1, 1) on vx, vy, omega once a second: after every step i % 100 == 0
@@ -343,6 +348,8 @@ def main(argv=None):
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
     parser.add_argument("--rows", nargs="*", help="only these real-time rows (default all); no pooled rows then")
     parser.add_argument("--no-bounds", action="store_true", help="skip the bounds (push_bound) and the oracle")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run every study on this dask.distributed scheduler (extra 'cluster')")
     parser.add_argument("--merge", nargs="+", type=Path, metavar="PART",
                         help="write one report from the JSON of runs with --rows (say on two processes) and exit")
     args = parser.parse_args(argv)
@@ -391,17 +398,27 @@ def main(argv=None):
     print(f"\n{len(seeds)} seeds\n{'controller':44s} {'succ':>6} {'checks':>6} {'lowest':>8} {'wall p50':>8} "
           f"{'p99':>6} {'max':>6} {'cpu p50':>7} {'p99':>6} {'max':>6} {'>10ms':>5} {'wall s':>7}\n"
           f"{'':44s} {'':>6} {'':>6} {'[m]':>8} {'[ms per call]':>50}", flush=True)
+    cluster = None
+    if args.scheduler:
+        from dask.distributed import Client  # the optional extra 'cluster'
+
+        cluster = Client(args.scheduler)
+        print(f"on the dask scheduler {args.scheduler}: {len(cluster.scheduler_info()['workers'])} workers",
+              flush=True)
+    executor = None if cluster is None else cluster.get_executor()
     results, studies, bound_of = {}, {}, {}
     for name, (factory, options, bound, constrained_row) in rows.items():
         options = dict(options)
         row_checks = options.pop("checks", checks)
-        studies[name], results[name] = run(name, factory, seeds, row_checks, constrained_row,
+        studies[name], results[name] = run(name, factory, seeds, row_checks, constrained_row, executor=executor,
                                            keep=name == "real-time MPC", **options)
         results[name]["bound"] = bound
         bound_of[name] = bound
+    if cluster is not None:
+        cluster.close()
 
     speedup = None
-    if not args.rows:
+    if not args.rows and cluster is None:
         realtime = rows["real-time MPC"][0]
         with ProcessPoolExecutor(args.workers) as pool:
             pooled, summary = run(f"real-time MPC again, on {args.workers} processes", realtime, seeds, checks, True,
@@ -465,6 +482,7 @@ def main(argv=None):
         "reference": {"J": reference.plan.cost, "iterations": reference.plan.iterations,
                       "thrust_range_N": [float(reference.u.min()), float(reference.u.max())]},
         "process_pool": speedup,
+        "scheduler": args.scheduler,
         "oracle": {"failed": len(verdicts), "unreachable": unreachable, "per_seed": verdicts},
         "push_bound": bounds,
         "controllers": results,

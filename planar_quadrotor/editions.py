@@ -20,6 +20,8 @@ takes its functions from one :class:`Edition`, so the dynamics stay those of
 """
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 from . import ocp, quadrotor, tasks
 from .checks import as_array
 
@@ -96,3 +98,22 @@ class Edition:
     plot_trajectory = staticmethod(quadrotor.plot_trajectory)
     plot_costs = staticmethod(quadrotor.plot_costs)
     plot_history = staticmethod(ocp.plot_history)
+
+    def functions(self):
+        """What an edition module exports besides its constants, as a :class:`HandoutFunctions`."""
+        return HandoutFunctions(*(getattr(self, name) for name in HandoutFunctions._fields))
+
+
+class HandoutFunctions(NamedTuple):
+    """An edition module's functions: the handout's, the plots, the tasks as costs made for its robot."""
+
+    next_state: Callable
+    get_linearization: Callable
+    simulate: Callable
+    animate_robot: Callable
+    plot_trajectory: Callable
+    plot_costs: Callable
+    plot_history: Callable
+    looping_cost: Callable
+    flip_cost: Callable
+    vertical_pose_cost: Callable

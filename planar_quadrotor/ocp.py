@@ -854,8 +854,16 @@ class ILQRResult:
         return [0] + [rec.iteration for rec in self.history if rec.alpha > 0]
 
     def policy(self, z, i):
-        """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller."""
-        u = self._ut[i] + self.K[i] @ (np.asarray(z, dtype=float) - self._zt[i])
+        """Feedback law ``u_i + K_i (z - z_i)`` (clamped to the bounds), a ``simulate`` controller:
+        ``z (n,)`` the state at step ``i`` in ``0..N-1`` (``ValueError`` naming either otherwise)."""
+        N = self._ut.shape[0]
+        if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
+            raise ValueError(f"i must be a step of the plan, an integer in 0..{N - 1} (it has {N} controls), "
+                             f"got {i!r}")
+        z = np.asarray(z, dtype=float)
+        if z.shape != self._zt.shape[1:]:
+            raise ValueError(f"z must be a state of shape {self._zt.shape[1:]}, got {z.shape}")
+        u = self._ut[i] + self.K[i] @ (z - self._zt[i])
         if self._lo is not None:
             u = np.minimum(np.maximum(u, self._lo[i]), self._hi[i])
         return u

@@ -213,8 +213,9 @@ class _Run(NamedTuple):
     trajectory: Optional[tuple]
 
 
-def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajectory, sensors):
-    """One run of the study: a fresh controller, every call timed, the checks evaluated (picklable, module level)."""
+def _fly(make_controller, z0, N, seed, checks, keep_trajectory, flight):
+    """One run of the study: a fresh controller, every call timed, the checks evaluated (picklable, module level);
+    ``flight``: the options of ``quadrotor.simulate`` (the plant, the pushes, the sensors, a fault)."""
     controller = make_controller()
     if not callable(controller):
         raise ValueError("make_controller() must return a callable controller(z, i)")
@@ -227,7 +228,7 @@ def _fly(make_controller, z0, N, disturbance, seed, plant, checks, keep_trajecto
         run_times.append(time.perf_counter() - started)
         return u
 
-    t, z, u = quadrotor.simulate(z0, timed, N, disturbance=disturbance, seed=seed, plant=plant, **sensors)
+    t, z, u = quadrotor.simulate(z0, timed, N, seed=seed, **flight)
     steps = getattr(controller, "replan_steps", None)
     errors, passed = {}, {}
     for c in checks:
@@ -249,13 +250,17 @@ def policy_factory(result):
     return functools.partial(getattr, result, "policy")
 
 
-def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=None, disturbance=True,
-                     keep_trajectories=False, executor=None, plant=None, measurement_std=None, delay_steps=0,
-                     fault=None):
+#: The options of ``quadrotor.simulate`` a study passes on (``flight``), with the study's defaults.
+FLIGHT_OPTIONS = {"disturbance": True, "plant": None, "measurement_std": None, "delay_steps": 0, "fault": None,
+                  "push_every": None}
+
+
+def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=None, keep_trajectories=False,
+                     executor=None, **flight):
     """Run a controller over many disturbance seeds and score it against ``checks``.
 
-    For each seed ``s``: ``quadrotor.simulate(z0, make_controller(), N,
-    disturbance=disturbance, seed=s, plant=plant)`` with a fresh controller
+    For each seed ``s``: ``quadrotor.simulate(z0, make_controller(), N, seed=s,
+    **flight)`` with a fresh controller
     (a stateful MPC controller must not carry one run's plan into the next),
     every call timed; then each :class:`SuccessCheck` is evaluated on the
     states.  The runs are independent: with an ``executor`` they run there,
@@ -273,7 +278,6 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     checks : list of :class:`SuccessCheck` (e.g. :func:`task_checks`).
     z0 : (6,), default the origin at rest.
     horizon_length : int, default the largest check step.
-    disturbance : bool, passed to ``simulate`` (False: every seed gives the same run).
     keep_trajectories : bool, keep ``(t, z, u)`` of every run in ``result.trajectories``.
     executor : None or :class:`concurrent.futures.Executor`
         None: the runs one after the other in this process.  Otherwise one
@@ -282,12 +286,13 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         executor is not shut down.  Threads give no speed-up (the runs are
         Python-bound) and their timings include waiting for the GIL (with a
         ``ThreadPoolExecutor`` nothing is pickled, so any factory works).
-    plant : None or a model (``quadrotor.model(...)``), the robot that flies
-        (``simulate``'s ``plant``; default the robot the checks' task was made for,
-        ``task_checks(cost).model``, else the course robot).  The controller keeps
-        whatever model it was built with.
-    measurement_std, delay_steps, fault : ``simulate``'s: noisy measurements, a late
-        actuator, a rotor that weakens in flight (default: none of them).
+    **flight : the options of ``quadrotor.simulate`` for every run (:data:`FLIGHT_OPTIONS`):
+        ``disturbance`` (default True; False: every seed gives the same run), ``plant`` (the
+        robot that flies: default the robot the checks' task was made for,
+        ``task_checks(cost).model``, else the course robot; the controller keeps whatever
+        model it was built with), ``measurement_std``, ``delay_steps``, ``fault`` (noisy
+        measurements, a late actuator, a rotor that weakens in flight; default none),
+        ``push_every``.  Any other name raises ``TypeError``.
 
     Returns
     -------
@@ -304,8 +309,14 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     seeds = list(seeds)
     if not seeds:
         raise ValueError("seeds must contain at least one seed")
-    if plant is None:
-        plant = getattr(checks, "model", None)  # the robot the task was made for (task_checks)
+    unknown = sorted(set(flight) - set(FLIGHT_OPTIONS))
+    if unknown:
+        raise TypeError(f"robustness_study() got unexpected argument(s) {', '.join(unknown)} (the flight's options "
+                        f"are simulate's {', '.join(FLIGHT_OPTIONS)})")
+    flight = {**FLIGHT_OPTIONS, **flight}
+    if flight["plant"] is None:
+        flight["plant"] = getattr(checks, "model", None)  # the robot the task was made for (task_checks)
+    plant = flight["plant"]
     checks = list(checks)
     if not checks or not all(isinstance(c, SuccessCheck) for c in checks):
         raise ValueError("checks must be a non-empty list of SuccessCheck")
@@ -325,10 +336,8 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(f"executor must be a concurrent.futures.Executor (with submit), got {executor!r}")
 
-    args = (z0, N, disturbance)
-    sensors = {"measurement_std": measurement_std, "delay_steps": delay_steps, "fault": fault}
     if executor is None:
-        runs = [_fly(make_controller, *args, seed, plant, checks, keep_trajectories, sensors) for seed in seeds]
+        runs = [_fly(make_controller, z0, N, seed, checks, keep_trajectories, flight) for seed in seeds]
     else:
         if not isinstance(executor, ThreadPoolExecutor):  # threads share the objects, others pickle them
             for name, value in (("make_controller", make_controller), ("plant", plant)):
@@ -337,7 +346,7 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
                 except Exception as exc:  # lambdas, closures, local classes: PicklingError, AttributeError, ...
                     raise ValueError(f"{name} must be picklable to run on an executor (a module-level function "
                                      f"or a functools.partial of one, not a lambda or a closure): {exc}") from None
-        futures = [executor.submit(_fly, make_controller, *args, seed, plant, checks, keep_trajectories, sensors)
+        futures = [executor.submit(_fly, make_controller, z0, N, seed, checks, keep_trajectories, flight)
                    for seed in seeds]
         try:
             runs = [future.result() for future in futures]
@@ -352,12 +361,13 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
                        for metric in runs[0].errors[c.name]}
               for c in checks}
     replans = [run.replans for run in runs]
-    return RobustnessResult(seeds, checks, success, passed, errors, np.array([run.times for run in runs]),
-                            np.array([run.thrust_min for run in runs]), np.array([run.thrust_max for run in runs]),
-                            None if None in replans else np.array(replans),
-                            [run.trajectory for run in runs] if keep_trajectories else None,
-                            np.array([run.lowest_altitude for run in runs]),
-                            np.array([run.cpu_times for run in runs]))
+    return RobustnessResult(
+        seeds=seeds, checks=checks, success=success, passed=passed, errors=errors,
+        step_times=np.array([run.times for run in runs]), cpu_times=np.array([run.cpu_times for run in runs]),
+        thrust_min=np.array([run.thrust_min for run in runs]), thrust_max=np.array([run.thrust_max for run in runs]),
+        lowest_altitude=np.array([run.lowest_altitude for run in runs]),
+        replans=None if None in replans else np.array(replans),
+        trajectories=[run.trajectory for run in runs] if keep_trajectories else None)
 
 
 # ---------------------------------------------------------------------------

@@ -317,3 +317,13 @@ def test_every_python_block_of_the_readme_runs(tmp_path):
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path,
                          env=dict(os.environ, MPLBACKEND="Agg"), timeout=900)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
+
+
+def test_the_policy_names_a_step_outside_the_plan_and_a_bad_state():
+    result = ilqr.solve(Z0, cost=go_to(20), method="ilqr")
+    np.testing.assert_allclose(result.policy(result.z[:, 19], 19), result.u[:, 19])
+    for i in (20, -1, 2.0, True):
+        with pytest.raises(ValueError, match=r"i must be a step of the plan, an integer in 0\.\.19"):
+            result.policy(result.z[:, 0], i)
+    with pytest.raises(ValueError, match=r"z must be a state of shape \(6,\)"):
+        result.policy(result.z[:, :2], 0)

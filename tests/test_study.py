@@ -115,6 +115,8 @@ def test_robustness_study_rejects_bad_arguments():
         ilqr.task_checks(ilqr.flip_cost(), position_tol=0)
     with pytest.raises(ValueError, match="waypoints"):
         ilqr.task_checks(ilqr.flip_cost(), waypoints=[1000])
+    with pytest.raises(TypeError, match="measurement_sd.*simulate's disturbance, plant, measurement_std"):
+        ilqr.robustness_study(hover, [0], check, measurement_sd=0.1)  # a typo is named, not dropped
 
 
 # ---------------------------------------------------------------------------
