@@ -326,7 +326,8 @@ def merge(paths):
     rows = [name for part in parts for name in part["controllers"]]
     if len(rows) != len(set(rows)):
         raise SystemExit(f"a row is in two parts: {sorted({r for r in rows if rows.count(r) > 1})}")
-    order = first.get("row_order") or rows  # the script's rows as realtime_rows lists them (older parts: as given)
+    # the script's rows as realtime_rows lists them (the newest part that records them; older parts: as given)
+    order = next((part["row_order"] for part in reversed(parts) if part.get("row_order")), rows)
     controllers = {name: row for part in parts for name, row in part["controllers"].items()}
     report["controllers"] = {name: controllers[name] for name in sorted(controllers, key=lambda r: (
         order.index(r) if r in order else len(order), rows.index(r)))}
@@ -336,8 +337,10 @@ def merge(paths):
     report["process_pool"] = next((part["process_pool"] for part in parts if part.get("process_pool")), None)
     report["date"] = max(part["date"] for part in parts)
     report["commit"] = ", ".join(dict.fromkeys(part["commit"] for part in parts))
-    report["parts"] = [{"rows": list(part["controllers"]), "date": part["date"], "commit": part["commit"]}
-                       for part in parts]
+    report["parts"] = [entry for part in parts  # a merged part keeps the parts it was merged from
+                       for entry in part.get("parts") or [{"rows": list(part["controllers"]), "date": part["date"],
+                                                           "commit": part["commit"]}]]
+    report["row_order"] = order
     return report
 
 

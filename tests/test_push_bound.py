@@ -79,6 +79,15 @@ def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_p
     assert report["oracle"]["failed"] == 8 and report["date"] == "2026-01-01 01:00:00"
     paths[1].write_text(json.dumps(dict(b, commit="def")))
     assert robustness.merge(paths)["commit"] == "abc, def"
+    # a merged report is a part again: its parts are kept, the newest row order rules
+    merged = tmp_path / "merged.json"
+    merged.write_text(json.dumps(robustness.merge(paths)))
+    c = dict(base, date="2026-01-02 00:00:00", commit="ghi", controllers={"real-time MPC, 2024 robot": {"n": 3}},
+             row_order=base["row_order"][:2] + ["real-time MPC, 2024 robot", "real-time MPC, 2025 robot"])
+    (tmp_path / "c.json").write_text(json.dumps(c))
+    again = robustness.merge([merged, tmp_path / "c.json"])
+    assert list(again["controllers"]) == c["row_order"]
+    assert [p["commit"] for p in again["parts"]] == ["abc", "def", "ghi"]
     paths[1].write_text(json.dumps(dict(b, seeds=[0, 9])))
     with pytest.raises(SystemExit, match="seeds"):
         robustness.merge(paths)
