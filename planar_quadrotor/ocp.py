@@ -940,8 +940,9 @@ class IterationTable:
         r = record
         alpha = "rejected" if r.alpha == 0.0 else f"{r.alpha:8.4f}"
         lg = "-" if r.barrier <= 0.0 else f"{np.log10(r.barrier):.1f}"
+        du = "-" if np.isnan(r.stationarity) else f"{r.stationarity:9.2e}"  # iLQR computes no KKT residual
         self.write(f"{r.iteration:>4} {r.cost:14.6f} {r.actual:10.3e} {r.expected:10.3e} {alpha:>8} "
-                   f"{r.regularization:8.1e} {r.violation:9.2e} {r.stationarity:9.2e} {lg:>6}")
+                   f"{r.regularization:8.1e} {r.violation:9.2e} {du:>9} {lg:>6}")
 
 
 class Progress:
