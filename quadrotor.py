@@ -69,10 +69,13 @@ def as_array(value, name, shape):
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be an array of numbers: {exc}") from None
-    sizes = {}
+    sizes = {}  # the size each label stands for
     fits = arr.ndim == len(shape)
-    for s, a in zip(shape, arr.shape) if fits else ():
-        fits = fits and (s is None or (sizes.setdefault(s, a) == a if isinstance(s, str) else s == a))
+    for expected, found in zip(shape, arr.shape) if fits else ():
+        if isinstance(expected, str):
+            expected = sizes.setdefault(expected, found)
+        if expected is not None and expected != found:
+            fits = False
     if not fits:
         text = ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "")
         raise ValueError(f"{name} must have shape ({text}), got {arr.shape}")

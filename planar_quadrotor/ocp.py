@@ -252,7 +252,9 @@ class QuadraticCost:
                 if None in shape:
                     horizons[name] = arr.shape[axis] - extra
                 return arr
-        fmt = " or ".join(str(tuple("N" if s is None else s for s in sh)) for sh in shapes)
+        steps = "N+1" if extra else "N"  # the free axis: one entry per state (N+1) or per control (N)
+        fmt = " or ".join("(" + ", ".join(steps if s is None else str(s) for s in sh) + ("," if len(sh) == 1 else "")
+                          + ")" for sh in shapes)
         hint = ""
         if arr.ndim == 2 and len(shapes[0]) == 1 and arr.shape[1] == shapes[0][0]:
             hint = f" (time is the last axis: {name}.T?)"

@@ -327,3 +327,23 @@ def test_the_policy_names_a_step_outside_the_plan_and_a_bad_state():
             result.policy(result.z[:, 0], i)
     with pytest.raises(ValueError, match=r"z must be a state of shape \(6,\)"):
         result.policy(result.z[:, :2], 0)
+
+
+def test_shape_errors_name_the_argument_actually_wrong_and_its_dimensions():
+    cost = ilqr.flip_cost()
+    t, z, u = quadrotor.simulate(Z0, lambda z, i: quadrotor.U_HOVER, 10)
+    cases = [
+        (lambda: ilqr.QuadraticCost(cost.z_ref.T, cost.Q, cost.u_ref, cost.R),
+         r"^z_ref must have shape \(6,\) or \(6, N\+1\) .*got \(1001, 6\) \(time is the last axis: z_ref\.T\?\)"),
+        (lambda: lqr.finite_horizon_lqr(np.eye(6), np.zeros((6, 2)), np.eye(6), np.eye(2)),
+         r"^A must have shape \(N, n, n\), got \(6, 6\)"),
+        (lambda: lqr.infinite_horizon_lqr(np.zeros((6, 5)), np.zeros((6, 2)), np.eye(6), np.eye(2)),
+         r"^A must have shape \(n, n\), got \(6, 5\)"),  # a label used twice names equal sizes
+        (lambda: quadrotor.get_linearization(z, u),
+         r"^z \(6, 11\) and u \(2, 10\) must have the same number of steps .*pass z\[:, :-1\]"),
+        (lambda: quadrotor.plot_trajectory(t[:-1], z, u), r"^t \(one time per state of z \(6, 11\)\) must have shape \(11,\)"),
+        (lambda: quadrotor.plot_trajectory(t, z, u[:, :-1]), r"^u \(one control per step of z \(6, 11\)\)"),
+    ]
+    for call, message in cases:
+        with pytest.raises(ValueError, match=message):
+            call()
