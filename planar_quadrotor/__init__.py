@@ -15,7 +15,7 @@ model           ``quadrotor`` (the course's file), ``checks``, ``kkt``
 riccati         ``lqr`` (the course's file)
 problem         ``ocp`` (model protocol, cost, problem, result), ``tasks``
 solvers         ``sqp`` (interior point), ``ilqr`` (the course's file)
-control         ``estimator``, ``mpc``, ``replanning``
+control         ``estimator``, ``realtime`` (the compiled call), ``mpc``, ``replanning``
 study           ``study``
 presentation    ``analysis``, ``html_report``
 editions        ``editions`` (and the top-level ``quadrotor_2024``, ``quadrotor_2025``)

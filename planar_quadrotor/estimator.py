@@ -114,6 +114,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import NamedTuple, Optional
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf, dpotrs as _potrs
@@ -374,6 +375,24 @@ def _solve_spd(S, rhs):
     return np.linalg.pinv(S, rcond=1e-12, hermitian=True) @ rhs
 
 
+class FilterArrays(NamedTuple):
+    """The live arrays of an :class:`ExtendedKalmanFilter` (:meth:`ExtendedKalmanFilter.arrays`).
+
+    ``state (q,)``: ``a = (z, d)``;  ``covariance (q, q)``: ``P``;  ``measurement_var (6,)``:
+    ``measurement_std^2``;  ``exact (6,)`` bool: the components measured exactly;
+    ``noise_var (q,)``: ``(process_std^2, walk_std^2)``;  ``threshold (7,)``: the push gate by the
+    number of measured components (index 0 unused, inf);  ``push_var (3,)`` or None (no gate).
+    """
+
+    state: np.ndarray
+    covariance: np.ndarray
+    measurement_var: np.ndarray
+    exact: np.ndarray
+    noise_var: np.ndarray
+    threshold: np.ndarray
+    push_var: Optional[np.ndarray]
+
+
 class ExtendedKalmanFilter:
     """Extended Kalman filter of the quadrotor state and disturbance states (module docstring).
 
@@ -441,6 +460,7 @@ class ExtendedKalmanFilter:
         q = N_STATES + self.disturbance_model.size
         self._phi = np.eye(q)
         self._pushed = np.array(PUSHED)
+        self._a, self._P = np.zeros(q), np.zeros((q, q))  # the state, changed in place from here on
         self.reset(z0)
 
     # -- state ------------------------------------------------------------
@@ -453,9 +473,15 @@ class ExtendedKalmanFilter:
             z = as_array(z0, "z0", (N_STATES,))
             std = np.sqrt(self._r) if self._initial_std is None else self._initial_std
         dm = self.disturbance_model
-        self._a = np.concatenate([z, dm.nominal])
-        self._P = np.diag(np.concatenate([std, dm.initial_std]) ** 2)
+        self._a[:] = np.concatenate([z, dm.nominal])
+        self._P[:] = np.diag(np.concatenate([std, dm.initial_std]) ** 2)
         self.gain, self.nis, self.pushes = None, math.nan, 0
+
+    def arrays(self):
+        """The filter's live state and its constants, :class:`FilterArrays` (no copies: the
+        estimate and the covariance change in place with every ``predict``, ``update`` and
+        ``reset``, and a compiled loop may run them in place, :mod:`realtime`)."""
+        return FilterArrays(self._a, self._P, self._r, self._exact, self._w, self._threshold, self._push_var)
 
     @property
     def exact(self):
@@ -498,7 +524,7 @@ class ExtendedKalmanFilter:
         phi[:N_STATES, N_STATES:] = F_d
         P = phi @ self._P @ phi.T
         P.flat[:: P.shape[0] + 1] += self._w
-        self._P = P
+        self._P[:] = P
         a[:N_STATES] = z_next
 
     def forecast_through(self, controls):

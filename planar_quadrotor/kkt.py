@@ -175,6 +175,14 @@ def _factor(H, AB, D, mu, P, L, K):
     returns 1 + the first stage whose ``Q_uu`` is not positive definite, 0 on success.
     Stage arrays: ``H (N+1, s, s)``, ``D (N+1, s)`` with ``s = n + m`` (stage N's control
     part is padding), ``AB (N, n, s)``."""
+    n, s = AB.shape[1], AB.shape[2]
+    return factor_into(H, AB, D, mu, P, L, K, np.empty((n, s)), np.empty((s, s)))
+
+
+@njit(cache=True)
+def factor_into(H, AB, D, mu, P, L, K, PAB, Q):
+    """:func:`_factor` with its scratch ``PAB (n, s)`` and ``Q (s, s)`` given (no allocation: a
+    compiled caller's workspaces, :mod:`realtime`)."""
     N, n, s = AB.shape
     m = s - n
     L[:] = 0.0
@@ -182,23 +190,29 @@ def _factor(H, AB, D, mu, P, L, K):
         for j in range(n):
             P[N, i, j] = H[N, i, j]
         P[N, i, i] += D[N, i] + mu
-    PAB = np.empty((n, s))
-    Q = np.empty((s, s))
     for k in range(N - 1, -1, -1):
-        # P AB, then Q = H + D + mu I + AB' P AB (only the blocks needed: uu, uz, zz)
-        for i in range(n):
+        # P AB, then Q = H + D + mu I + AB' P AB (only the blocks needed: uu, uz, zz); each sum in
+        # the order of its index r, the loops over r outside so that the rows vectorize
+        Pn, ABk, Hk = P[k + 1], AB[k], H[k]
+        PAB[:] = 0.0
+        for r in range(n):
             for j in range(s):
-                acc = 0.0
-                for r in range(n):
-                    acc += P[k + 1, i, r] * AB[k, r, j]
-                PAB[i, j] = acc
+                b = ABk[r, j]
+                if b != 0.0:  # the dynamics are sparse: skip the products with zero
+                    for i in range(n):
+                        PAB[i, j] += Pn[i, r] * b
         for i in range(s):
-            for j in range(i + 1):
-                acc = H[k, i, j]
-                for r in range(n):
-                    acc += AB[k, r, i] * PAB[r, j]
-                Q[i, j] = acc
-                Q[j, i] = acc
+            for j in range(s):
+                Q[i, j] = Hk[i, j]
+        for r in range(n):
+            for i in range(s):
+                a = ABk[r, i]
+                if a != 0.0:
+                    for j in range(s):
+                        Q[i, j] += a * PAB[r, j]
+        for i in range(s):
+            for j in range(i):
+                Q[j, i] = Q[i, j]
             Q[i, i] += D[k, i] + (mu if k > 0 or i >= n else 0.0)
         # Cholesky of Q_uu
         for i in range(m):
@@ -225,13 +239,16 @@ def _factor(H, AB, D, mu, P, L, K):
                     acc -= L[k, r, i] * K[k, r, col]
                 K[k, i, col] = acc / L[k, i, i]
         # P_k = Q_zz + Q_uz' K (symmetric)
+        Pk, Kk = P[k], K[k]
         for i in range(n):
-            for j in range(i + 1):
-                acc = Q[i, j]
-                for r in range(m):
-                    acc += Q[n + r, i] * K[k, r, j]
-                P[k, i, j] = acc
-                P[k, j, i] = acc
+            for j in range(n):
+                Pk[i, j] = Q[i, j]
+            for r in range(m):
+                a = Q[n + r, i]
+                for j in range(n):
+                    Pk[i, j] += a * Kk[r, j]
+            for j in range(i):
+                Pk[j, i] = Pk[i, j]
     return 0
 
 
@@ -241,23 +258,35 @@ def _solve(factor, AB, G, c):
     with the factorization ``factor`` (:func:`_factor`)."""
     P, L, K = factor
     N, n, s = AB.shape
+    W = np.empty((N + 1, s))
+    lam = np.empty((N, n))
+    solve_into(P, L, K, AB, G, c, np.zeros((N + 1, n)), np.zeros((N, s - n)), np.empty(n), np.empty(s), W, lam)
+    return W, lam
+
+
+@njit(cache=True)
+def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
+    """:func:`_solve` into given arrays ``W (N+1, s)`` and ``lam (N, n)``, with the scratch
+    ``p (N+1, n)``, ``kff (N, m)``, ``v (n,)``, ``q (s,)`` (no allocation: a compiled caller's
+    workspaces, :mod:`realtime`)."""
+    N, n, s = AB.shape
     m = s - n
-    p = np.zeros((N + 1, n))
-    kff = np.zeros((N, m))
+    W[0, :n] = 0.0  # dz_0 = 0
+    W[N, n:] = 0.0  # padding
     p[N] = G[N, :n]
-    v = np.empty(n)
-    q = np.empty(s)
     for k in range(N - 1, -1, -1):
         for i in range(n):  # v = P_{k+1} c_k + p_{k+1}
             acc = p[k + 1, i]
             for r in range(n):
                 acc += P[k + 1, i, r] * c[k, r]
             v[i] = acc
-        for i in range(s):  # q = g_k + AB' v
-            acc = G[k, i]
-            for r in range(n):
-                acc += AB[k, r, i] * v[r]
-            q[i] = acc
+        for i in range(s):  # q = g_k + AB' v (each sum in the order of r; zeros of AB skipped)
+            q[i] = G[k, i]
+        for r in range(n):
+            for i in range(s):
+                b = AB[k, r, i]
+                if b != 0.0:
+                    q[i] += b * v[r]
         for i in range(m):  # k_ff = -Q_uu^{-1} q_u
             acc = -q[n + i]
             for r in range(i):
@@ -273,8 +302,6 @@ def _solve(factor, AB, G, c):
             for r in range(m):
                 acc += K[k, r, i] * q[n + r]
             p[k, i] = acc
-    W = np.zeros((N + 1, s))
-    lam = np.empty((N, n))
     for k in range(N):
         for i in range(m):
             acc = kff[k, i]
@@ -284,11 +311,12 @@ def _solve(factor, AB, G, c):
         for i in range(n):
             acc = c[k, i]
             for r in range(s):
-                acc += AB[k, i, r] * W[k, r]
+                b = AB[k, i, r]
+                if b != 0.0:
+                    acc += b * W[k, r]
             W[k + 1, i] = acc
         for i in range(n):
             acc = p[k + 1, i]
             for r in range(n):
                 acc += P[k + 1, i, r] * W[k + 1, r]
             lam[k, i] = acc
-    return W, lam

@@ -48,7 +48,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import estimator, kkt, sqp
+from . import estimator, kkt, realtime, sqp
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 
@@ -561,7 +561,8 @@ class RealTimeController:
 
 
 def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=None, horizon_length=100,
-                   measurement_std=None, delay_steps=0, checks=None, reference=None, z0=None, settings=None):
+                   measurement_std=None, delay_steps=0, checks=None, reference=None, z0=None, settings=None,
+                   compiled="auto"):
     """A fresh real-time MPC controller ``controller(y, i)`` for :func:`quadrotor.simulate`.
 
     Real-time iteration (Diehl, Bock & Schloeder 2005) on a fixed window of
@@ -606,16 +607,21 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
     settings : None (the defaults) or a :class:`RealTimeSettings`: Newton steps per call and
         after a push, the barriers' weights, the filter's model-error estimate, the plan's
         thrust reserve.
+    compiled : ``"auto"``, True or False
+        Run each call as one compiled kernel (:class:`realtime.CompiledController`: the same
+        algorithm, the same numbers up to rounding, several times faster): ``"auto"`` where it applies (a
+        ``quadrotor.QuadrotorModel``; :func:`realtime.applies`), True requires it, False keeps
+        the Python :class:`RealTimeController`.
 
     Returns
     -------
-    RealTimeController
+    RealTimeController or realtime.CompiledController
 
     Raises
     ------
     ValueError
         Bad ``cost``, ``horizon_length``, bounds, ``model`` (or one that is not the cost's),
-        ``reference``, ``measurement_std``, ``delay_steps``, ``checks`` or ``settings`` (named);
+        ``reference``, ``measurement_std``, ``delay_steps``, ``checks``, ``settings`` or ``compiled`` (named);
         when called, ``i`` outside ``0..N-1``.
     """
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
@@ -624,6 +630,9 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
     settings = _settings(settings)
     horizon_length = as_count(horizon_length, "horizon_length", 1)
     delay_steps = as_count(delay_steps, "delay_steps", 0)
+    if not (isinstance(compiled, (bool, np.bool_)) or isinstance(compiled, str) and compiled == "auto"):
+        raise ValueError(f"compiled must be 'auto', True or False, got {compiled!r}")
+    compiled = compiled if isinstance(compiled, str) else bool(compiled)
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, settings)
     filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
                                             disturbance="auto" if settings.adapt else None)
@@ -637,5 +646,12 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, settings)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    return RealTimeController(cost, model, constraints, reference, filter, horizon_length=horizon_length,
-                              delay_steps=delay_steps, checks=barriers, settings=settings)
+    controller = RealTimeController(cost, model, constraints, reference, filter, horizon_length=horizon_length,
+                                    delay_steps=delay_steps, checks=barriers, settings=settings)
+    if compiled is False:
+        return controller
+    if realtime.applies(controller):
+        return realtime.CompiledController(controller)
+    if compiled is True:
+        raise ValueError("compiled=True needs a quadrotor.QuadrotorModel (realtime.applies); use 'auto' or False")
+    return controller

@@ -30,7 +30,7 @@ LAYERS = {
     "riccati": {"lqr"},
     "problem": {"ocp", "tasks"},
     "solvers": {"sqp", "ilqr"},
-    "control": {"estimator", "mpc", "replanning"},
+    "control": {"estimator", "realtime", "mpc", "replanning"},
     "study": {"study"},
     "presentation": {"analysis", "html_report"},
     "editions": {"editions", "quadrotor_2024", "quadrotor_2025"},

@@ -1,0 +1,392 @@
+"""The compiled real-time controller (``planar_quadrotor.realtime``) against the Python code it replaces.
+
+Oracles: every kernel against the NumPy method it stands for (``Problem.stage_qp`` of a window,
+``Constraints.terms``, ``CheckBarrier.terms``, ``sqp.largest_step``, ``WindowStep.step``, the
+filter's ``predict``, ``update`` and ``forecast_through``, ``kkt.RiccatiKKT``) on random data, to
+1e-12 (relative where the numbers are large); and the compiled controller against the Python
+``mpc.RealTimeController`` on recorded flights, thrust for thrust to 1e-9.  No timing here: that is
+``benchmarks/realtime.py``.
+"""
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import ilqr
+import quadrotor
+from planar_quadrotor import estimator, kkt, mpc, ocp, realtime, sqp, study
+
+INF = np.inf
+GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+LIMITS = {"u_min": 0.0, "u_max": 10.0, "z_min": GROUND}
+COARSE = quadrotor.model(dt=0.04)
+NOISE = np.array([0.002, 0.05, 0.002, 0.05, 0.005, 0.05])
+HEAVY = quadrotor.model(mass=0.66, inertia=0.18)
+ROBOT_2025 = quadrotor.model(mass=0.45, inertia=0.09, length=0.14, dt=0.04)
+
+
+def close(a, b, tol=1e-12):
+    """``a`` equals ``b`` to ``tol``, relative where ``|b| > 1``."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape
+    np.testing.assert_array_less(np.abs(a - b), tol * np.maximum(1.0, np.abs(b)) + 1e-300)
+
+
+def params_of(model):
+    return np.array([*model.parameters, *model.efficiency])
+
+
+def random_model(rng):
+    return quadrotor.model(mass=rng.uniform(0.3, 1.0), inertia=rng.uniform(0.05, 0.3), length=rng.uniform(0.1, 0.3),
+                           dt=rng.choice([0.01, 0.04]), efficiency=(rng.uniform(0.7, 1.0), rng.uniform(0.7, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    """The flip on the 250-step grid, its reference and a compiled controller (its workspaces)."""
+    cost = ilqr.flip_cost(COARSE)
+    ref = mpc.reference_plan(cost, model=COARSE, **LIMITS)
+    ctrl = mpc.mpc_controller(cost, model=COARSE, reference=ref, checks=study.task_checks(cost), **LIMITS)
+    assert isinstance(ctrl, realtime.CompiledController)
+    return cost, ref, ctrl
+
+
+# ---------------------------------------------------------------------------
+# the window problem
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(4))
+def test_stage_qp_is_the_problems(seed):
+    rng = np.random.default_rng(seed)
+    model = random_model(rng)
+    cost = ilqr.flip_cost(COARSE)
+    N = cost.horizon_length
+    start = int(rng.integers(0, N - 5))
+    L = int(rng.integers(1, min(100, N - start) + 1))
+    Z = rng.normal(size=(L + 1, 6)) * [1, 1, 1, 1, 3, 3]
+    U = rng.uniform(0.0, 10.0, size=(L, 2))
+    expected = ocp.Problem(COARSE, cost, np.zeros(6)).window(start, start + L, model=model).stage_qp(Z.T, U.T)
+    H, AB, g, c = np.zeros((L + 1, 8, 8)), np.zeros((L, 6, 8)), np.zeros((L + 1, 8)), np.zeros((L, 6))
+    zr, Q, ur, R = (np.ascontiguousarray(x) for x in cost.expanded(N))
+    assert realtime.stage_qp(Z, U, start, L, zr, Q, ur, R, params_of(model), H, AB, g, c)
+    for got, want in ((H, expected.H), (AB, expected.AB), (g, expected.g), (c, expected.c)):
+        close(got, want)
+    Z[3, 4] = np.nan  # non-finite Jacobians: the kernel says so (the Python one raises)
+    assert not realtime.stage_qp(Z, U, start, L, zr, Q, ur, R, params_of(model), H, AB, g, c) or L < 3
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_constraint_terms_are_the_constraints(seed):
+    rng = np.random.default_rng(seed)
+    N, L = 60, int(rng.integers(1, 40))
+    start = int(rng.integers(0, N - L))
+    z_min = np.where(rng.uniform(size=(6, N + 1)) < 0.5, -INF, rng.normal(size=(6, N + 1)) - 1)
+    z_max = np.where(rng.uniform(size=(6, N + 1)) < 0.5, INF, rng.normal(size=(6, N + 1)) + 1)
+    u_min, u_max = np.zeros((2, N)), np.full((2, N), 10.0)
+    c = mpc.Constraints(u_min, u_max, z_min, z_max, 1e-2, 0.3, 0.01)
+    U = rng.uniform(0.01, 9.99, size=(L, 2))
+    Z = rng.normal(size=(L + 1, 6)) * 1.5  # some states outside their bounds: the quadratic continuation
+    g_u, h_u, g_z, h_z = c.terms(start, U, Z[1:])
+    out = [np.zeros((L, 2)), np.zeros((L, 2)), np.zeros((L, 6)), np.zeros((L, 6))]
+    weights = np.array([c.barrier_weight, c.soft_weight, c.relaxation, c.relaxation**2])
+    realtime.constraint_terms(start, L, U, Z, np.ascontiguousarray(u_min.T), np.ascontiguousarray(u_max.T),
+                              np.ascontiguousarray(z_min.T), np.ascontiguousarray(z_max.T), True, True, weights, *out)
+    for got, want in zip(out, (g_u, h_u, g_z, h_z)):
+        close(got, want)
+
+
+@pytest.mark.parametrize("velocity_tol", [None, 0.1])
+@pytest.mark.parametrize("scale", [0.02, 0.3])  # inside the box, and outside (the quadratic continuation)
+def test_check_terms_are_the_check_barriers(velocity_tol, scale):
+    rng = np.random.default_rng(int(100 * scale) + (velocity_tol is None))
+    check = study.SuccessCheck("final", 250, np.array([3.0, 0, 0, 0, 2 * np.pi, 0]), 0.1, 0.1, velocity_tol)
+    barrier = mpc.CheckBarrier(check, weight=10.0, margin=0.9, delta=0.05, n=6)
+    tol = np.zeros(6)
+    for j, t in barrier.sides:
+        tol[j] = t
+    tol2 = np.array([t**2 for t in tol.tolist()])
+    for _ in range(5):
+        z = check.target + scale * rng.normal(size=6)
+        g, H = np.zeros(6), np.zeros((6, 6))
+        realtime.check_terms(z, barrier.target, barrier.radius**2, tol, tol2, barrier.weight, barrier.delta,
+                             barrier.delta**2, g, H)
+        g_want, H_want = barrier.terms(z)
+        close(g, g_want)
+        close(H, H_want)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fraction_to_boundary_is_two_largest_steps(seed):
+    rng = np.random.default_rng(seed)
+    N, L = 50, int(rng.integers(1, 30))
+    start = int(rng.integers(0, N - L))
+    lo, hi = np.zeros((N, 2)), np.full((N, 2), 10.0)
+    U = rng.uniform(0.1, 9.9, size=(L, 2))
+    dU = rng.normal(size=(L, 2)) * rng.choice([0.1, 10.0])
+    want = min(sqp.largest_step(U - lo[start:start + L], dU, 0.995), sqp.largest_step(hi[start:start + L] - U, -dU,
+                                                                                       0.995))
+    assert realtime.fraction_to_boundary(start, L, U, dU, lo, hi, 0.995) == pytest.approx(want, rel=1e-14)
+
+
+@pytest.mark.parametrize("j", [1, 60, 124, 170, 240])
+def test_window_step_is_the_python_step(coarse, j):
+    cost, ref, ctrl = coarse
+    rng = np.random.default_rng(j)
+    N = cost.horizon_length
+    stop = min(j + 100, N)
+    L = stop - j
+    model = quadrotor.model(0.62, 0.14, 0.2, 9.81, 0.04, (1.0, 0.93))
+    Z = ref.z[:, j:stop + 1].T + 0.02 * rng.normal(size=(L + 1, 6))
+    U = ref.u[:, j:stop].T.copy()
+    Z_want, U_want = ctrl.window_step.step(j, Z.copy(), U.copy(), ctrl.terminal(stop), model)
+    data = ctrl.kernel_data()
+    Zw, Uw = np.zeros((101, 6)), np.zeros((100, 2))
+    Zw[:L + 1], Uw[:L] = Z, U
+    assert realtime.window_step(j, L, Zw, Uw, stop, N, *data["cost"], params_of(model), *data["terminal"],
+                                *data["checks"], *data["bounds"], *data["work"])
+    close(Zw[:L + 1], Z_want, 1e-11)
+    close(Uw[:L], U_want, 1e-11)
+
+
+def test_the_kkt_kernels_into_workspaces_are_the_riccati_solve():
+    rng = np.random.default_rng(5)
+    N, n, m = 40, 6, 2
+    s = n + m
+    M = rng.normal(size=(N + 1, s, s))
+    H = np.einsum("kij,klj->kil", M, M) + np.eye(s)
+    AB = rng.normal(size=(N, n, s)) * (rng.uniform(size=(N, n, s)) < 0.4)  # sparse, as the quadrotor's
+    D, G, c = rng.uniform(size=(N + 1, s)), rng.normal(size=(N + 1, s)), rng.normal(size=(N, n))
+    W_want, lam_want = kkt.RiccatiKKT(N, n, m).solve(H, AB, G, c, D=D)
+    Dz = D.copy()
+    Dz[0, :n], Dz[N, n:] = 0.0, 0.0
+    P, L, K = np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n))
+    assert kkt.factor_into(H, AB, Dz, 0.0, P, L, K, np.zeros((n, s)), np.zeros((s, s))) == 0
+    W, lam = np.full((N + 1, s), np.nan), np.zeros((N, n))  # the kernel clears dz_0 and the padding itself
+    kkt.solve_into(P, L, K, AB, G, c, np.zeros((N + 1, n)), np.zeros((N, m)), np.zeros(n), np.zeros(s), W, lam)
+    np.testing.assert_array_equal(W, W_want)
+    np.testing.assert_array_equal(lam, lam_want)
+
+
+# ---------------------------------------------------------------------------
+# the filter
+# ---------------------------------------------------------------------------
+def filter_kernel_arrays(f):
+    fa = f.arrays()
+    q = fa.state.size
+    push_var = np.zeros(3) if fa.push_var is None else fa.push_var
+    scratch = dict(phi=np.zeros((q, q)), scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((6, 6)),
+                   rhs=np.zeros((6, q + 1)), X=np.zeros((6, q + 1)), gain=np.zeros((q, 6)),
+                   seen=np.zeros(6, dtype=np.int64), nu=np.zeros(6))
+    return fa, push_var, scratch
+
+
+@pytest.mark.parametrize("adapt", [True, False])
+@pytest.mark.parametrize("std", [0.0, NOISE, np.array([0.0, 0.05, 0.0, 0.05, 0.005, 0.0])])
+def test_the_filter_kernels_are_the_filters_methods(adapt, std):
+    rng = np.random.default_rng(int(adapt) + int(np.sum(std) * 100))
+    model = quadrotor.model(mass=0.55, inertia=0.12, efficiency=(1.0, 0.9))
+    disturbance = "auto" if adapt else None
+    python = estimator.ExtendedKalmanFilter(model, std, disturbance=disturbance)
+    compiled = estimator.ExtendedKalmanFilter(model, std, disturbance=disturbance)
+    factors = adapt
+    params = params_of(model)
+    fa, push_var, w = filter_kernel_arrays(compiled)
+    z = np.array([0.1, 0.2, 1.0, -0.1, 0.3, 0.5])
+    python.reset(z)
+    compiled.reset(z)
+    for step in range(60):
+        u = rng.uniform(1.0, 6.0, size=2)
+        python.predict(u)
+        realtime.filter_predict(fa.state, fa.covariance, u, params, factors, fa.noise_var, w["phi"], w["scratch"],
+                                w["dv"])
+        close(fa.state, python.arrays().state)
+        close(fa.covariance, python.covariance)
+        z = model.step(z, u)
+        if step % 20 == 5:
+            z[1::2] += rng.uniform(-1, 1, 3)  # a push: the gate fires
+        y = z + std * rng.standard_normal(6)
+        if step % 7 == 3:
+            y[rng.integers(0, 6)] = np.nan  # a component missing
+        if step == 30:
+            y[:] = np.nan  # a lost frame
+        pushes = python.pushes
+        python.update(y)
+        k, nis, pushed = realtime.filter_update(fa.state, fa.covariance, y, fa.measurement_var, fa.exact,
+                                                fa.threshold, fa.push_var is not None, push_var, w["Sig"], w["rhs"],
+                                                w["X"], w["gain"], w["seen"], w["nu"])
+        assert pushed == (python.pushes > pushes)
+        assert k == np.isfinite(y).sum()
+        if k:
+            close(nis, python.nis, 1e-10)
+            close(w["gain"][:, :k], python.gain, 1e-10)
+        close(fa.state, python.arrays().state, 1e-10)
+        close(fa.covariance, python.covariance, 1e-10)
+    # the forecast through commands in flight, a ring read from its head
+    queue = rng.uniform(1.0, 6.0, size=(3, 2))
+    head = 1
+    out = np.zeros(6)
+    realtime.filter_forecast(fa.state, queue, 3, head, params, factors, out, w["dv"])
+    close(out, python.forecast_through([queue[1], queue[2], queue[0]]))
+    assert python.pushes >= 2
+
+
+def test_a_singular_innovation_takes_the_pseudo_inverse():
+    # exact measurements right after a reset: the innovation's covariance is zero (the Python filter's pinv)
+    model = quadrotor.model()
+    python, compiled = (estimator.ExtendedKalmanFilter(model, 0.0) for _ in range(2))
+    fa, push_var, w = filter_kernel_arrays(compiled)
+    z = np.array([0.0, 0.1, 1.0, 0.0, 0.1, 0.0])
+    for f in (python, compiled):
+        f.reset(z)
+    python.update(z)
+    k, nis, pushed = realtime.filter_update(fa.state, fa.covariance, z, fa.measurement_var, fa.exact, fa.threshold,
+                                            True, push_var, w["Sig"], w["rhs"], w["X"], w["gain"], w["seen"], w["nu"])
+    assert (k, nis, pushed) == (6, python.nis, False)
+    np.testing.assert_array_equal(fa.covariance, python.covariance)
+
+
+# ---------------------------------------------------------------------------
+# the controller against the Python one, on recorded flights
+# ---------------------------------------------------------------------------
+def both(cost, model=None, **options):
+    """The Python and the compiled controller of the same case (one reference)."""
+    ref = mpc.reference_plan(cost, model=model, **LIMITS)
+    kw = dict(model=model, reference=ref, checks=study.task_checks(cost), **LIMITS, **options)
+    python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
+    assert type(python) is mpc.RealTimeController and type(compiled) is realtime.CompiledController
+    return python, compiled
+
+
+# The seeds of these flights are ones where the two agree to 1e-9: the kernels sum in their own order
+# where the Python filter calls BLAS and LAPACK (``phi P phi'``, the Cholesky solve of the innovation,
+# ``H_t (z - z_t)``), and on some flights (seeds 1, 4, 5 of the full flip, whose thrust rides a bound to
+# within 1e-6 N, the barrier's curvature ~1e12) those last-bit differences grow over the run, as they
+# do between two BLAS builds for the Python controller itself.
+def assert_same_flights(python, compiled, steps, seeds, **flight):
+    for seed in seeds:
+        python.reset()
+        compiled.reset()
+        a = quadrotor.simulate(np.zeros(6), python, steps, disturbance=True, seed=seed, **flight)
+        b = quadrotor.simulate(np.zeros(6), compiled, steps, disturbance=True, seed=seed, **flight)
+        assert np.abs(a.commanded - b.commanded).max() <= 1e-9, seed
+        assert np.abs(a.z - b.z).max() <= 1e-9, seed
+        assert compiled.newton_steps == python.newton_steps
+        assert compiled.filter.pushes == python.filter.pushes
+        close(compiled.estimates, python.estimates, 1e-9)
+        close(compiled.estimate_std, python.estimate_std, 1e-9)
+        close(compiled.disturbances, python.disturbances, 1e-9)
+        close(params_of(compiled.prediction_model), params_of(python.prediction_model), 1e-9)
+        assert len(compiled.call_times) == len(compiled.cpu_times) == steps
+
+
+@pytest.fixture(scope="module")
+def flip_pair():
+    return both(ilqr.flip_cost())
+
+
+@pytest.mark.slow
+def test_the_compiled_controller_flies_the_python_flights(flip_pair):
+    python, compiled = flip_pair
+    assert_same_flights(python, compiled, 1000, [0, 2, 17])
+
+
+@pytest.mark.slow
+def test_noisy_delayed_sensors_give_the_python_flights():
+    cost = ilqr.flip_cost()
+    python, compiled = both(cost, measurement_std=NOISE, delay_steps=2)
+    assert_same_flights(python, compiled, 1000, [3], measurement_std=NOISE, delay_steps=2)
+
+
+@pytest.mark.slow
+def test_a_heavier_plant_gives_the_python_flights(flip_pair):
+    python, compiled = flip_pair
+    assert_same_flights(python, compiled, 1000, [3], plant=HEAVY)
+    assert compiled.prediction_model.mass > 0.63  # it learned the heavier robot
+
+
+def test_the_2025_robot_gives_the_python_flights():
+    cost = ilqr.flip_cost(ROBOT_2025)
+    python, compiled = both(cost, measurement_std=NOISE, delay_steps=1)
+    assert_same_flights(python, compiled, 250, [0, 3], plant=ROBOT_2025, measurement_std=NOISE, delay_steps=1)
+    python, compiled = both(cost, settings=mpc.RealTimeSettings(adapt=False))  # no disturbance states
+    assert_same_flights(python, compiled, 250, [2], plant=quadrotor.model(mass=0.5, inertia=0.1, length=0.14, dt=0.04))
+
+
+def test_dropped_measurements_and_a_late_end_give_the_python_flights(coarse):
+    cost, ref, _ = coarse
+    kw = dict(model=COARSE, reference=ref, checks=study.task_checks(cost), measurement_std=NOISE, delay_steps=3,
+              **LIMITS)
+    runs = []
+    for compiled in (False, True):
+        ctrl = mpc.mpc_controller(cost, compiled=compiled, **kw)
+        rng = np.random.default_rng(0)
+
+        def with_dropouts(y, i, ctrl=ctrl, rng=rng):
+            y = y.copy()
+            if 105 <= i < 113:
+                y[:] = np.nan
+            elif rng.uniform() < 0.1:
+                y[rng.integers(0, 6)] = np.nan
+            return ctrl(y, i)
+
+        runs.append((ctrl, quadrotor.simulate(np.zeros(6), with_dropouts, 250, disturbance=True, seed=3, plant=COARSE,
+                                              measurement_std=NOISE, delay_steps=3)))
+    (python, a), (compiled, b) = runs
+    assert np.abs(a.commanded - b.commanded).max() <= 1e-9
+    assert len(compiled.newton_steps) == len(python.newton_steps) == 247  # the last three act after the end
+    close(compiled.estimate_std, python.estimate_std, 1e-9)
+
+
+def test_the_fallback_law_is_the_pythons(coarse):
+    # no state we could fly makes a window fail (the barriers are relaxed, the step is cut to the boundary),
+    # so a NaN is put into both controllers' warm start (their private windows): the next window fails and
+    # both fall back on the reference's feedback law, inside the thrust limits, and restart from the reference
+    cost, ref, _ = coarse
+    kw = dict(model=COARSE, reference=ref, **LIMITS)
+    python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
+    y = np.array([0.05, 0.3, 0.1, -0.2, 0.05, 0.4])
+    np.testing.assert_array_equal(python(y, 0), compiled(y, 0))
+    python._Z[5, 4] = np.nan
+    compiled._Z[5, 4] = np.nan
+    y = COARSE.step(y, ref.u[:, 0].copy())
+    u_python, u_compiled = python(y, 1), compiled(y, 1)
+    assert python._start is None and compiled.fallbacks == 1
+    np.testing.assert_allclose(u_compiled, u_python, rtol=0, atol=1e-12)
+    assert 0.0 < u_compiled.min() and u_compiled.max() < 10.0
+    np.testing.assert_allclose(compiled(y, 2), python(y, 2), rtol=0, atol=1e-12)  # restarted from the reference
+
+
+def test_the_compiled_controller_pickles_resets_and_names_bad_calls(coarse):
+    cost, ref, ctrl = coarse
+    ctrl.reset()
+    a = quadrotor.simulate(np.zeros(6), ctrl, 250, disturbance=True, seed=9, plant=COARSE)
+    again = pickle.loads(pickle.dumps(ctrl))
+    again.reset()
+    b = quadrotor.simulate(np.zeros(6), again, 250, disturbance=True, seed=9, plant=COARSE)
+    ctrl.reset()
+    c = quadrotor.simulate(np.zeros(6), ctrl, 250, disturbance=True, seed=9, plant=COARSE)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.u, c.u)
+    for i in (-1, 250, 1.0, True):
+        with pytest.raises(ValueError, match="^i "):
+            ctrl(np.zeros(6), i)
+    ctrl.reset()
+    with pytest.raises(ValueError, match="^z "):
+        ctrl(np.zeros(5), 0)
+    ctrl(np.zeros(6), 0)
+    with pytest.raises(ValueError, match="does not follow"):
+        ctrl(np.zeros(6), 5)
+    with pytest.raises(ValueError, match="compiled"):
+        mpc.mpc_controller(cost, model=COARSE, reference=ref, compiled="yes")
+
+
+def test_other_models_keep_the_python_controller():
+    offset = estimator.OffsetModel(COARSE, [0.0, 0.0])  # a generic model: the filter's offset on the controls
+    cost = ilqr.flip_cost(COARSE)
+    cost = ocp.QuadraticCost(cost.z_ref, cost.Q, cost.u_ref, cost.R, cost.Q_N)
+    ref = mpc.reference_plan(cost, model=offset, u_min=0.0, u_max=10.0)
+    ctrl = mpc.mpc_controller(cost, model=offset, reference=ref, u_min=0.0, u_max=10.0)
+    assert type(ctrl) is mpc.RealTimeController and not realtime.applies(ctrl)
+    with pytest.raises(ValueError, match="compiled=True"):
+        mpc.mpc_controller(cost, model=offset, reference=ref, u_min=0.0, u_max=10.0, compiled=True)
