@@ -479,9 +479,7 @@ class RealTimeController:
     def __call__(self, y, i):
         started, cpu = time.perf_counter(), time.thread_time()
         N = self.cost.horizon_length
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
-            raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
-        i = int(i)
+        i = realtime.step_index(i, N)
         y = self._measurement(y)
         z = self._estimate(y, i)
         j = i + self.delay_steps  # the step the control returned now acts at

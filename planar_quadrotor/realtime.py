@@ -683,6 +683,13 @@ def _controller_call(y, i, first, state, counts, settings, ref_z, ref_u, ref_K, 
 # ---------------------------------------------------------------------------
 # the controller
 # ---------------------------------------------------------------------------
+def step_index(i, N):
+    """The step ``i`` of a controller call as an int in ``0..N-1``; ``ValueError`` naming it otherwise."""
+    if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
+        raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
+    return int(i)
+
+
 def applies(controller):
     """Whether :class:`CompiledController` runs this :class:`mpc.RealTimeController`'s case: a
     :class:`quadrotor.QuadrotorModel` whose filter has the :class:`estimator.ModelFactors` disturbance
@@ -865,9 +872,7 @@ class CompiledController:
     def __call__(self, y, i):
         started, cpu = time.perf_counter(), time.thread_time()
         N = self.cost.horizon_length
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
-            raise ValueError(f"i must be an integer step index in 0..{N - 1}, got {i!r}")
-        i = int(i)
+        i = step_index(i, N)
         y = self._measurement(y)
         f = self.filter
         first = self._next is None
