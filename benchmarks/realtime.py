@@ -34,7 +34,6 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 import tracemalloc
@@ -46,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
+from benchmarks.robustness import git_commit  # noqa: E402  (the study's record of the commit)
 from planar_quadrotor import mpc, realtime, study  # noqa: E402
 
 GROUND = np.array([-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf])
@@ -54,16 +54,6 @@ FLOOR = -0.05  # m
 STALL = 10e-3  # s: a call this slow is the machine, counted apart
 STEPS = 1000
 AGREE = 1e-9
-
-
-def git_commit():
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True).stdout.strip()
-        return out.stdout.strip() + ("+uncommitted changes" if dirty else "")
-    except OSError:
-        return None
 
 
 def machine():
