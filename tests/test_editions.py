@@ -28,20 +28,29 @@ from planar_quadrotor import mpc, replanning, study
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def euler_2025(z, u):
-    """The 2025 handout's model: m = 0.45, I = 0.09, r = 0.14, g = 9.81, dt = 0.04."""
-    x, vx, y, vy, th, om = z
-    f = np.array([vx, -(u[0] + u[1]) * np.sin(th) / 0.45, vy, (u[0] + u[1]) * np.cos(th) / 0.45 - 9.81, om,
-                  0.14 * (u[0] - u[1]) / 0.09])
-    return np.asarray(z, dtype=float) + 0.04 * f
+def handout_step(z, u, mass, inertia, length, dt, gravity=9.81):
+    """The handouts' next_state, as they write it: the derivative entry by entry, one Euler step."""
+    x, vx, y, vy, theta, omega = z
+    dzdt = np.array([vx, (-(u[0] + u[1]) * np.sin(theta)) / mass, vy,
+                     ((u[0] + u[1]) * np.cos(theta) - mass * gravity) / mass, omega, (length * (u[0] - u[1])) / inertia])
+    return np.asarray(z, dtype=float) + dzdt * dt
 
 
-def test_the_names_and_values_of_the_2025_module():
-    q = quadrotor_2025
+#: The 2025 handout's model: m = 0.45, I = 0.09, r = 0.14, g = 9.81, dt = 0.04.
+euler_2025 = functools.partial(handout_step, mass=0.45, inertia=0.09, length=0.14, dt=0.04)
+
+
+@pytest.mark.parametrize("module, mass, inertia, length", [(quadrotor_2024, 0.5, 0.1, 0.15),
+                                                           (quadrotor_2025, 0.45, 0.09, 0.14)])
+def test_the_names_values_and_step_of_each_editions_module(module, mass, inertia, length):
+    q = module
     assert (q.MASS, q.INERTIA, q.LENGTH, q.DT, q.GRAVITY_CONSTANT, q.DIM_STATE, q.DIM_CONTROL) == \
-        (0.45, 0.09, 0.14, 0.04, 9.81, 6, 2)
-    assert q.MODEL == quadrotor.model(mass=0.45, inertia=0.09, length=0.14, dt=0.04)
-    np.testing.assert_allclose(q.U_HOVER, [0.45 * 9.81 / 2] * 2)
+        (mass, inertia, length, 0.04, 9.81, 6, 2)
+    assert q.MODEL == quadrotor.model(mass=mass, inertia=inertia, length=length, dt=0.04)
+    np.testing.assert_allclose(q.U_HOVER, [mass * 9.81 / 2] * 2)
+    z, u = np.array([0.1, 0.2, 0.3, -0.4, 0.5, 0.6]), np.array([3.0, 2.0])
+    np.testing.assert_allclose(q.next_state(z, u), handout_step(z, u, mass, inertia, length, 0.04),
+                               rtol=1e-14, atol=1e-14)
 
 
 def test_next_state_is_the_euler_step_of_the_2025_robot():
@@ -110,7 +119,7 @@ EDITIONS = {
 
 
 def handout_simulate(z0, controller, horizon_length, mass, inertia, length, dt, every, gravity=9.81):
-    """The handouts' simulate, as they write it: the Euler step, then (disturbance=True, unless ``every`` is
+    """The handouts' simulate, as they write it: their Euler step (:func:`handout_step`), then (disturbance=True, unless ``every`` is
     None) after every step i % every == 0 a push dist[1::2] = np.random.uniform(-1., 1, (3,)) from NumPy's
     global generator."""
     z = np.empty((6, horizon_length + 1))
@@ -118,11 +127,7 @@ def handout_simulate(z0, controller, horizon_length, mass, inertia, length, dt, 
     u = np.zeros((2, horizon_length))
     for i in range(horizon_length):
         u[:, i] = controller(z[:, i], i)
-        x, vx, y, vy, theta, omega = z[:, i]
-        dzdt = np.array([vx, (-(u[0, i] + u[1, i]) * np.sin(theta)) / mass, vy,
-                         ((u[0, i] + u[1, i]) * np.cos(theta) - mass * gravity) / mass, omega,
-                         (length * (u[0, i] - u[1, i])) / inertia])
-        z[:, i + 1] = z[:, i] + dzdt * dt
+        z[:, i + 1] = handout_step(z[:, i], u[:, i], mass, inertia, length, dt, gravity)
         if every is not None and np.mod(i, every) == 0:
             dist = np.zeros(6)
             dist[1::2] = np.random.uniform(-1.0, 1, (3,))
@@ -185,17 +190,6 @@ def test_a_controller_returning_one_number_drives_both_rotors(edition):
         module.simulate(np.zeros(6), lambda z, i: np.nan if i == 2 else 1.0, 5)
     with pytest.raises(ValueError, match="3 numbers at step 0"):
         module.simulate(np.zeros(6), lambda z, i: [1.0, 2.0, 3.0], 5)
-
-
-def test_the_2024_module_has_the_2024_handouts_names_and_robot():
-    q = quadrotor_2024
-    assert (q.MASS, q.INERTIA, q.LENGTH, q.DT, q.GRAVITY_CONSTANT, q.DIM_STATE, q.DIM_CONTROL) == \
-        (0.5, 0.1, 0.15, 0.04, 9.81, 6, 2)
-    assert q.MODEL == quadrotor.model(mass=0.5, inertia=0.1, length=0.15, dt=0.04)
-    np.testing.assert_allclose(q.U_HOVER, [0.5 * 9.81 / 2] * 2)
-    z, u = np.array([0.1, 0.2, 0.3, -0.4, 0.5, 0.6]), np.array([3.0, 2.0])
-    expected = handout_simulate(z, lambda *_: u, 1, 0.5, 0.1, 0.15, 0.04, None)[0][:, 1]
-    np.testing.assert_allclose(q.next_state(z, u), expected, rtol=1e-14, atol=1e-14)
 
 
 @pytest.mark.parametrize("module", [quadrotor_2024, quadrotor_2025])
