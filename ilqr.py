@@ -194,8 +194,9 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
         Newton step to stop at (with bounds the interior point stops on its scaled KKT error,
         ``sqp.TOLERANCE_KKT``).
     verbose : bool, print one table row per iteration (:class:`ocp.IterationTable`, a callback).
-    callback : None or ``callback(record)``, called once per iteration (rejected steps too) with its
-        :class:`ocp.IterationRecord` (iteration, cost, reductions, step size, damping, violation,
+    callback : None or ``callback(record)``, called once per iteration that took or rejected a step
+        (the records of ``result.history``; an iLQR pass that stops on the expected reduction has
+        none) with its :class:`ocp.IterationRecord` (iteration, cost, reductions, step size, damping, violation,
         stationarity, barrier parameter); returning True or raising ``StopIteration`` stops the run
         there (``reason == "stopped by the callback"``, ``converged`` False), like scipy's
         ``minimize(callback=)``.
