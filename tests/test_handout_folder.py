@@ -32,23 +32,28 @@ HANDOUT = textwrap.dedent('''\
     ''')
 
 SCRIPT = textwrap.dedent('''\
+    import pickle
     import numpy as np
     import quadrotor as handout
     assert handout.HANDOUT and not hasattr(handout, "NUMBER_STATES"), handout.__file__
     import quadrotor_2025 as quadrotor
     import ilqr
+    import lqr
     from planar_quadrotor import mpc
     import planar_quadrotor.quadrotor as ours
-    assert ours is not handout and "planar_quadrotor" in ours.__file__, ours.__file__
+    assert ours is not handout and ours.__name__ == "planar_quadrotor.quadrotor" and hasattr(ours, "NUMBER_STATES")
+    assert pickle.loads(pickle.dumps(quadrotor.MODEL)) == quadrotor.MODEL  # a model pickles in this folder
+    K, _ = lqr.infinite_horizon_lqr(*ours.get_linearization(np.zeros(6), ours.U_HOVER), np.eye(6), np.eye(2))
     cost = ilqr.flip_cost(quadrotor.MODEL)
     plan = ilqr.solve(np.zeros(6), cost=cost, model=quadrotor.MODEL, u_min=0, u_max=10)
     assert plan.converged, plan.reason
     controller = mpc.mpc_controller(cost, model=quadrotor.MODEL, u_min=0, u_max=10)
+    assert type(controller).__name__ == "CompiledController", type(controller)  # the real-time call users get
     t, z, u = quadrotor.simulate(np.zeros(6), controller, cost.horizon_length)
     assert abs(z[4, -1] - 2 * np.pi) < 0.1 and u.min() >= 0 and u.max() <= 10, z[:, -1]
     z_next = handout.next_state(np.zeros(6), np.full(2, 2.0))
     assert np.allclose(z_next, quadrotor.next_state(np.zeros(6), np.full(2, 2.0)))
-    print("handout folder OK", round(plan.cost, 3), plan.iterations)
+    print("handout folder OK", round(plan.cost, 3), plan.iterations, K.shape)
     ''')
 
 

@@ -2,7 +2,9 @@
 
 * The course's files (``quadrotor.py``, ``lqr.py``, ``ilqr.py``, the editions) sit at the top of the
   repository and import the package, never a sibling by its top-level name (a handout's file of
-  that name in the student's folder would be taken); ``quadrotor.py`` imports nothing of ours.
+  that name in the student's folder would be taken); ``quadrotor.py`` imports nothing of ours, and
+  ``lqr.py``, ``ilqr.py`` are thin: each takes its names from the package module of its name.
+* No symbolic link anywhere: a checkout without links (Git for Windows, a ZIP) is the same tree.
 * The package's modules import each other package-relatively, each only from its own layer or the
   layers below it (``LAYERS``, the table of the README and of ``planar_quadrotor/__init__.py``).
 * No module uses another one's private names, and the imports form no circle (an import inside a
@@ -20,13 +22,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "planar_quadrotor"
 COURSE = {p.stem: p for p in sorted(ROOT.glob("*.py"))}
-INSIDE = {p.stem: p for p in sorted((ROOT / PACKAGE).glob("*.py"))
-          if p.stem != "__init__" and not p.is_symlink()}
-MODULES = {**INSIDE, **COURSE}
+INSIDE = {p.stem: p for p in sorted((ROOT / PACKAGE).glob("*.py")) if p.stem != "__init__"}
+#: Every module of the project: the package's by their names, the course's files at the top as "top.<name>".
+MODULES = {**INSIDE, **{f"top.{name}": path for name, path in COURSE.items()}}
 
 #: Lowest first; a module may import from its own layer and the layers before it.
 LAYERS = {
-    "model": {"quadrotor", "checks", "kkt", "course_files"},
+    "model": {"quadrotor", "checks", "kkt"},
     "riccati": {"lqr"},
     "problem": {"ocp", "tasks"},
     "solvers": {"sqp", "ilqr"},
@@ -36,6 +38,7 @@ LAYERS = {
     "editions": {"editions", "quadrotor_2024", "quadrotor_2025"},
 }
 LEVEL = {name: level for level, names in enumerate(LAYERS.values()) for name in names}
+LEVEL.update({f"top.{name}": LEVEL[name] for name in COURSE})
 
 
 def tree(path):
@@ -85,39 +88,59 @@ def private_uses(path, known):
     return used
 
 
+def project_imports(name):
+    """The project's modules that module ``name`` (a key of MODULES) imports, by their MODULES keys."""
+    found = []
+    for how, module, names in imports(MODULES[name], set(INSIDE) | set(COURSE)):
+        found.append((how, f"top.{module}" if how == "top" else module, names))
+    return found
+
+
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_no_module_uses_another_ones_private_names(name):
-    assert private_uses(MODULES[name], set(MODULES)) == []
+    assert private_uses(MODULES[name], set(INSIDE) | set(COURSE)) == []
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_every_module_has_its_layer_and_imports_only_from_below(name):
     assert name in LEVEL, f"{name} is in no layer of LAYERS"
-    upward = [module for _, module, _ in imports(MODULES[name], set(MODULES)) if LEVEL[module] > LEVEL[name]]
+    upward = [module for _, module, _ in project_imports(name) if LEVEL[module] > LEVEL[name]]
     assert upward == [], f"{name} ({LEVEL[name]}) imports from a layer above: {upward}"
 
 
 @pytest.mark.parametrize("name", sorted(INSIDE))
 def test_the_package_imports_itself_relatively(name):
-    assert [m for how, m, _ in imports(INSIDE[name], set(MODULES)) if how != "relative"] == []
+    assert [m for how, m, _ in project_imports(name) if how != "relative"] == []
 
 
 @pytest.mark.parametrize("name", sorted(COURSE))
 def test_the_course_files_import_the_package_not_a_sibling(name):
-    found = imports(COURSE[name], set(MODULES))
+    found = project_imports(f"top.{name}")
     assert [m for how, m, _ in found if how != "package"] == []
     if name == "quadrotor":
         assert found == [], "quadrotor.py must work alone (NumPy and Matplotlib only)"
+    if name in ("lqr", "ilqr"):
+        assert {m for _, m, _ in found} == {name}, f"{name}.py takes its names from planar_quadrotor.{name} alone"
 
 
-def test_the_course_files_are_in_the_package_as_links():
-    for name in ("quadrotor", "lqr", "ilqr"):
-        link = ROOT / PACKAGE / f"{name}.py"
-        assert link.is_symlink() and link.resolve() == COURSE[name].resolve(), link
+def test_no_symbolic_links_in_the_tree():
+    listed = subprocess.run(["git", "ls-files", "-s"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode != 0:  # not a git checkout (a ZIP or the sdist): look at the files themselves
+        links = [str(p) for p in ROOT.rglob("*") if p.is_symlink()]
+    else:
+        links = [line.split("\t", 1)[1] for line in listed.stdout.splitlines() if line.startswith("120000")]
+    assert links == []
+
+
+def test_the_package_runs_the_top_level_quadrotor_file():
+    code = ("import planar_quadrotor.quadrotor as q, quadrotor as top\n"
+            "print(q.__file__ == top.__file__, q.__name__, q.model() == top.model(), q is top)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "planar_quadrotor.quadrotor", "True", "False"]
 
 
 def test_the_imports_form_no_circle():
-    graph = {name: {m for _, m, _ in imports(path, set(MODULES))} - {name} for name, path in MODULES.items()}
+    graph = {name: {m for _, m, _ in project_imports(name)} - {name} for name in MODULES}
     state = {}
 
     def visit(node, path):
