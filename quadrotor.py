@@ -29,7 +29,6 @@ and wrong model away from the linearization point).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import functools
 import math
 import re
@@ -104,17 +103,25 @@ def step(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DE
 
 def _euler(x, vx, y, vy, theta, omega, u1, u2, mass, inertia, length, gravity, dt):
     """The explicit Euler step on plain floats: the next ``(x, vx, y, vy, theta, omega)``."""
+    return euler_terms(x, vx, y, vy, theta, omega, u1, u2, math.sin(theta), math.cos(theta), mass, inertia, length,
+                       gravity, dt)
+
+
+def euler_terms(x, vx, y, vy, theta, omega, u1, u2, sin_theta, cos_theta, mass, inertia, length, gravity, dt):
+    """The one source of the dynamics: the next ``(x, vx, y, vy, theta, omega)`` after one Euler step.
+
+    Plain arithmetic, so the same lines serve floats (:func:`step`), rows of arrays
+    (:func:`next_states`) and the package's compiled kernels (Numba compiles this function);
+    ``sin_theta``, ``cos_theta`` are given, so each caller takes them from its own library.
+    """
     thrust = (u1 + u2) / mass
-    return (x + dt * vx, vx - dt * thrust * math.sin(theta), y + dt * vy,
-            vy + dt * (thrust * math.cos(theta) - gravity), theta + dt * omega, omega + dt * length * (u1 - u2) / inertia)
+    return (x + dt * vx, vx + dt * (-thrust * sin_theta), y + dt * vy, vy + dt * (thrust * cos_theta - gravity),
+            theta + dt * omega, omega + dt * (length * (u1 - u2) / inertia))
 
 
 def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Euler steps of a whole trajectory at once: ``z (6, N)``, ``u (2, N)`` -> ``(6, N)``, no checks."""
-    thrust = (u[0] + u[1]) / mass
-    nxt = z + dt * np.array([z[1], -thrust * np.sin(z[4]), z[3], thrust * np.cos(z[4]) - gravity, z[5],
-                             length * (u[0] - u[1]) / inertia])
-    return nxt
+    return np.array(euler_terms(*z, *u, np.sin(z[4]), np.cos(z[4]), mass, inertia, length, gravity, dt))
 
 
 def _plain_point(z, u):
@@ -196,36 +203,33 @@ def _kinematics(dt):
     return A
 
 
-def _jacobian_point(theta, total, mass, inertia, length, dt):
-    """``A (6, 6)``, ``B (6, 2)`` at one point: the angle ``theta`` and the total thrust ``total``
-    (the batched :func:`_jacobians`' arithmetic, entry for entry)."""
-    s, c = math.sin(theta), math.cos(theta)
+def jacobian_terms(sin_theta, cos_theta, total, mass, inertia, length, dt):
+    """The one source of the Jacobians: the entries of ``A``, ``B`` that are not constants,
+    ``(A[1, 4], A[3, 4], B[1, :], B[3, :], B[5, 0])`` (``B[5, 1] = -B[5, 0]``), at the angle's
+    sine and cosine and the total thrust ``total``; plain arithmetic like :func:`euler_terms`."""
     thrust = total / mass
+    return (-dt * thrust * cos_theta, -dt * thrust * sin_theta, -dt / mass * sin_theta, dt / mass * cos_theta,
+            dt * length / inertia)
+
+
+def _jacobian_point(theta, total, mass, inertia, length, dt):
+    """``A (6, 6)``, ``B (6, 2)`` at one point: the angle ``theta`` and the total thrust ``total``."""
+    a14, a34, b1, b3, b5 = jacobian_terms(math.sin(theta), math.cos(theta), total, mass, inertia, length, dt)
     A = _kinematics(dt).copy()  # the identity plus dt on (x, vx), (y, vy), (theta, omega)
-    A[1, 4] = -dt * thrust * c
-    A[3, 4] = -dt * thrust * s
+    A[1, 4], A[3, 4] = a14, a34
     B = np.zeros((NUMBER_STATES, NUMBER_CONTROLS))
-    B[1] = -dt / mass * s
-    B[3] = dt / mass * c
-    B[5, 0] = dt * length / inertia
-    B[5, 1] = -dt * length / inertia
+    B[1], B[3], B[5] = b1, b3, (b5, -b5)
     return A, B
 
 
 def _jacobians(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Batched Jacobians for ``z (6, N)``, ``u (2, N)`` without checks (``gravity`` does not enter)."""
-    n = z.shape[1]
-    s, c = np.sin(z[4]), np.cos(z[4])
-    thrust = (u[0] + u[1]) / mass
-    A = np.broadcast_to(np.eye(NUMBER_STATES), (n, 6, 6)).copy()
-    A[:, 0, 1] = A[:, 2, 3] = A[:, 4, 5] = dt
-    A[:, 1, 4] = -dt * thrust * c
-    A[:, 3, 4] = -dt * thrust * s
-    B = np.zeros((n, NUMBER_STATES, NUMBER_CONTROLS))
-    B[:, 1, :] = (-dt / mass * s)[:, None]
-    B[:, 3, :] = (dt / mass * c)[:, None]
-    B[:, 5, 0] = dt * length / inertia
-    B[:, 5, 1] = -dt * length / inertia
+    a14, a34, b1, b3, b5 = jacobian_terms(np.sin(z[4]), np.cos(z[4]), u[0] + u[1], mass, inertia, length, dt)
+    A = np.broadcast_to(_kinematics(dt), (z.shape[1], NUMBER_STATES, NUMBER_STATES)).copy()
+    A[:, 1, 4], A[:, 3, 4] = a14, a34
+    B = np.zeros((z.shape[1], NUMBER_STATES, NUMBER_CONTROLS))
+    B[:, 1, :], B[:, 3, :] = b1[:, None], b3[:, None]
+    B[:, 5, 0], B[:, 5, 1] = b5, -b5
     return A, B
 
 
@@ -264,7 +268,21 @@ def as_positive(value, name, allow_zero=False):
     return value
 
 
-@dataclass(frozen=True)
+def quadrotor_parameters(model):
+    """``(mass, inertia, length, gravity, dt, (e1, e2))`` that ``model`` declares as a planar quadrotor
+    of these dynamics, or None for any other model.
+
+    A check by protocol, not by class: a :class:`QuadrotorModel` from a student's edited copy of this
+    file, from the package's copy, or unpickled elsewhere declares the same parameters and is the
+    same robot.  A model declares itself by a ``quadrotor_parameters`` attribute.
+    """
+    declared = getattr(model, "quadrotor_parameters", None)
+    if declared is None or callable(declared):
+        return None
+    return tuple(declared)
+
+
+@dataclass(frozen=True, eq=False)
 class QuadrotorModel:
     """The planar quadrotor with given parameters, as a discrete model for the solvers.
 
@@ -281,8 +299,9 @@ class QuadrotorModel:
     all the module's functions with this model's parameters, plus
     ``u_hover (2,)``, the thrusts that hold it at rest.  Build it with
     :func:`model` (or directly: the parameters are checked either way).
-    Frozen, hashable, compared by its parameters, and picklable (so it can
-    travel to worker processes).
+    Frozen, hashable, compared by the parameters it declares (:func:`quadrotor_parameters`, so
+    equal to the same robot made by another copy of this file), and picklable (so it can travel
+    to worker processes).
 
     Attributes
     ----------
@@ -320,6 +339,20 @@ class QuadrotorModel:
     def parameters(self):
         """``(mass, inertia, length, gravity, dt)``."""
         return (self.mass, self.inertia, self.length, self.gravity, self.dt)
+
+    @property
+    def quadrotor_parameters(self):
+        """What this model declares (:func:`quadrotor_parameters`): ``(*parameters, efficiency)``."""
+        return (*self.parameters, self.efficiency)
+
+    def __eq__(self, other):
+        if other is self:
+            return True
+        theirs = quadrotor_parameters(other)
+        return NotImplemented if theirs is None else self.quadrotor_parameters == theirs
+
+    def __hash__(self):
+        return hash(self.quadrotor_parameters)
 
     @property
     def u_hover(self):
@@ -418,13 +451,15 @@ class RotorFault(NamedTuple):
 
     def apply(self, plant):
         """The :class:`QuadrotorModel` ``plant`` with the fault (its other rotor unchanged)."""
-        if not isinstance(plant, QuadrotorModel):
-            raise ValueError(f"a rotor fault needs a quadrotor.model(...) plant, got {type(plant).__name__}")
+        declared = quadrotor_parameters(plant)
+        if declared is None:
+            raise TypeError(f"a rotor fault needs a quadrotor.model(...) plant, got {type(plant).__name__}")
         if self.rotor not in (1, 2):
             raise ValueError(f"fault.rotor must be 1 or 2, got {self.rotor!r}")
-        efficiency = list(plant.efficiency)
+        *parameters, efficiency = declared
+        efficiency = list(efficiency)
         efficiency[self.rotor - 1] *= as_positive(self.efficiency, "fault.efficiency")
-        return dataclasses.replace(plant, efficiency=tuple(efficiency))
+        return model(*parameters, efficiency=tuple(efficiency))
 
 
 class Simulation(tuple):
@@ -531,8 +566,8 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
         pending.extend(hover.copy() for _ in range(delay))
     fault_step, faulty_step = N, None
     if fault is not None:
-        if not isinstance(fault, RotorFault):
-            raise ValueError(f"fault must be a quadrotor.RotorFault, got {fault!r}")
+        if not all(hasattr(fault, name) for name in RotorFault._fields):
+            raise TypeError(f"fault must be a quadrotor.RotorFault(rotor, efficiency, time), got {fault!r}")
         faulty_step = fault.apply(plant).step
         fault_step = math.ceil(as_positive(fault.time, "fault.time", allow_zero=True) / dt - 1e-9)
     draw = _push_source(seed) if disturbance else None

@@ -262,8 +262,8 @@ class ModelFactors(NoDisturbance):
     size = 3
 
     def __init__(self, model, walk_std=0.005, initial_std=0.2):
-        if not isinstance(model, quadrotor.QuadrotorModel):
-            raise ValueError(f"disturbance 'factors' needs a quadrotor.QuadrotorModel, got {type(model).__name__}")
+        if quadrotor.quadrotor_parameters(model) is None:
+            raise TypeError(f"disturbance 'factors' needs a quadrotor.model(...), got {type(model).__name__}")
         super().__init__(model)
         self.nominal = np.ones(3)
         self.walk_std = _stds(walk_std, "walk_std", 3)
@@ -355,7 +355,7 @@ def _disturbance_model(model, disturbance):
             raise ValueError("disturbance must be built on the filter's model")
         return disturbance
     if isinstance(disturbance, str) and disturbance == "auto":
-        disturbance = "factors" if isinstance(model, quadrotor.QuadrotorModel) else "input"
+        disturbance = "factors" if quadrotor.quadrotor_parameters(model) is not None else "input"
     kinds = {"factors": ModelFactors, "input": ControlOffset}
     if isinstance(disturbance, str) and disturbance in kinds:
         return kinds[disturbance](model)
