@@ -30,6 +30,10 @@ from __future__ import annotations
 
 from planar_quadrotor import editions, quadrotor
 
+__all__ = ["MASS", "INERTIA", "LENGTH", "DT", "GRAVITY_CONSTANT", "DIM_STATE", "DIM_CONTROL", "EDITION", "MODEL",
+           "U_HOVER", "next_state", "get_linearization", "simulate", "animate_robot", "plot_trajectory", "plot_costs",
+           "plot_history", "looping_cost", "flip_cost", "vertical_pose_cost"]
+
 MASS = 0.45
 INERTIA = 0.09
 LENGTH = 0.14

@@ -26,6 +26,13 @@ import numpy as np
 
 from . import quadrotor, study
 
+__all__ = ["check_errors", "circle_linearization", "Column", "compare_hover_weights", "constrained_plans_table",
+           "distance_to", "enable_figure_alt_text", "figure_description", "flight_table", "plan_table",
+           "plot_estimation", "plot_estimation_error", "plot_paths", "plot_thrusts", "position_error",
+           "quadratic_model_error", "reference_mismatch", "replay_table", "replay_under_disturbance", "rms",
+           "seed_study", "settle_time", "solver_table", "stored_study_summary", "study_table", "Table",
+           "tracking_metrics", "tracking_table"]
+
 
 # --------------------------------------------------------------------------- metrics
 def rms(e):

@@ -25,6 +25,8 @@ from typing import Callable, NamedTuple
 from . import ocp, quadrotor, tasks
 from .checks import as_array
 
+__all__ = ["HANDOUT_LIMITS", "Edition", "HandoutFunctions"]
+
 #: The handouts' animation axes, in m (both axes).
 HANDOUT_LIMITS = (-4.0, 4.0)
 

@@ -123,8 +123,11 @@ from scipy.special import chdtri
 from . import ocp, quadrotor
 from .checks import as_array, as_count
 
-N_STATES = quadrotor.NUMBER_STATES
-N_CONTROLS = quadrotor.NUMBER_CONTROLS
+from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES  # noqa: E402  (the course's names)
+
+__all__ = ["DIFFUSE_STD", "FACTOR_RANGE", "FALSE_ALARM", "PROCESS_STD", "PUSH_STD", "PUSHED", "ControlOffset",
+           "ExtendedKalmanFilter", "FilterArrays", "ModelFactors", "NoDisturbance", "observed", "ObservedController",
+           "OffsetModel"]
 
 #: Per-step process noise std on the state (see the module docstring).
 PROCESS_STD = (1e-4, 5e-3, 1e-4, 5e-3, 1e-4, 5e-3)
@@ -182,7 +185,7 @@ class NoDisturbance:
         _check_model(model)
         self.model = model
         self.nominal = self.walk_std = self.initial_std = np.zeros(0)
-        self._no_columns = np.zeros((N_STATES, 0))
+        self._no_columns = np.zeros((NUMBER_STATES, 0))
 
     def _linearize(self, z, u):
         A, B = self.model.linearize(z[:, None], u[:, None])
@@ -211,13 +214,13 @@ class ControlOffset(NoDisturbance):
     initial_std : float or (2,), N, std of the initial ``d = 0`` (default 0.5).
     """
 
-    size = N_CONTROLS
+    size = NUMBER_CONTROLS
 
     def __init__(self, model, walk_std=0.015, initial_std=0.5):
         super().__init__(model)
-        self.nominal = np.zeros(N_CONTROLS)
-        self.walk_std = _stds(walk_std, "walk_std", N_CONTROLS)
-        self.initial_std = _stds(initial_std, "initial_std", N_CONTROLS)
+        self.nominal = np.zeros(NUMBER_CONTROLS)
+        self.walk_std = _stds(walk_std, "walk_std", NUMBER_CONTROLS)
+        self.initial_std = _stds(initial_std, "initial_std", NUMBER_CONTROLS)
 
     def step(self, z, u, d):
         """``model.step(z, u + d)``."""
@@ -438,11 +441,11 @@ class ExtendedKalmanFilter:
         _check_model(model)
         self.model = model
         self.disturbance_model = _disturbance_model(model, disturbance)
-        self._r = _stds(measurement_std, "measurement_std", N_STATES) ** 2
+        self._r = _stds(measurement_std, "measurement_std", NUMBER_STATES) ** 2
         self._exact = self._r == 0
         self._any_exact = bool(self._exact.any())
-        self._initial_std = None if initial_std is None else _stds(initial_std, "initial_std", N_STATES)
-        w = np.concatenate([_stds(process_std, "process_std", N_STATES), self.disturbance_model.walk_std])
+        self._initial_std = None if initial_std is None else _stds(initial_std, "initial_std", NUMBER_STATES)
+        w = np.concatenate([_stds(process_std, "process_std", NUMBER_STATES), self.disturbance_model.walk_std])
         self._w = w**2
         if push_std is None:
             self._push_var = None
@@ -456,8 +459,8 @@ class ExtendedKalmanFilter:
             raise ValueError(f"false_alarm must be a probability in (0, 1), got {false_alarm!r}")
         self.false_alarm = float(false_alarm)
         #: gate thresholds by the number of measured components (index 0 unused)
-        self._threshold = np.concatenate([[np.inf], chdtri(np.arange(1, N_STATES + 1), self.false_alarm)])
-        q = N_STATES + self.disturbance_model.size
+        self._threshold = np.concatenate([[np.inf], chdtri(np.arange(1, NUMBER_STATES + 1), self.false_alarm)])
+        q = NUMBER_STATES + self.disturbance_model.size
         self._phi = np.eye(q)
         self._pushed = np.array(PUSHED)
         self._a, self._P = np.zeros(q), np.zeros((q, q))  # the state, changed in place from here on
@@ -467,10 +470,10 @@ class ExtendedKalmanFilter:
     def reset(self, z0=None):
         """Start again from ``z0 (6,)`` (None: zeros, diffuse) with the nominal disturbance."""
         if z0 is None:
-            z = np.zeros(N_STATES)
-            std = np.full(N_STATES, DIFFUSE_STD) if self._initial_std is None else self._initial_std
+            z = np.zeros(NUMBER_STATES)
+            std = np.full(NUMBER_STATES, DIFFUSE_STD) if self._initial_std is None else self._initial_std
         else:
-            z = as_array(z0, "z0", (N_STATES,))
+            z = as_array(z0, "z0", (NUMBER_STATES,))
             std = np.sqrt(self._r) if self._initial_std is None else self._initial_std
         dm = self.disturbance_model
         self._a[:] = np.concatenate([z, dm.nominal])
@@ -491,12 +494,12 @@ class ExtendedKalmanFilter:
     @property
     def estimate(self):
         """State estimate ``z_hat (6,)`` (a copy)."""
-        return self._a[:N_STATES].copy()
+        return self._a[:NUMBER_STATES].copy()
 
     @property
     def disturbance(self):
         """Disturbance estimate ``d_hat (p,)`` (a copy)."""
-        return self._a[N_STATES:].copy()
+        return self._a[NUMBER_STATES:].copy()
 
     @property
     def covariance(self):
@@ -506,7 +509,7 @@ class ExtendedKalmanFilter:
     @property
     def state_std(self):
         """``sqrt(diag(P))`` of the state (6,)."""
-        return np.sqrt(np.maximum(np.diag(self._P)[:N_STATES], 0.0))
+        return np.sqrt(np.maximum(np.diag(self._P)[:NUMBER_STATES], 0.0))
 
     def prediction_model(self):
         """The model with the current disturbance estimate applied (see ``model_with`` of the
@@ -519,18 +522,18 @@ class ExtendedKalmanFilter:
         """Propagate ``(z, d)`` and ``P`` through one step of the control ``u (2,)`` that acted."""
         u = _control(u)
         a, phi = self._a, self._phi
-        z_next, A, F_d = self.disturbance_model.transition(a[:N_STATES], u, a[N_STATES:])
-        phi[:N_STATES, :N_STATES] = A
-        phi[:N_STATES, N_STATES:] = F_d
+        z_next, A, F_d = self.disturbance_model.transition(a[:NUMBER_STATES], u, a[NUMBER_STATES:])
+        phi[:NUMBER_STATES, :NUMBER_STATES] = A
+        phi[:NUMBER_STATES, NUMBER_STATES:] = F_d
         P = phi @ self._P @ phi.T
         P.flat[:: P.shape[0] + 1] += self._w
         self._P[:] = P
-        a[:N_STATES] = z_next
+        a[:NUMBER_STATES] = z_next
 
     def forecast_through(self, controls):
         """State ``(6,)`` reached from the estimate through an iterable of ``(2,)`` controls (e.g. the queue
         of commands sent and not yet acted), ``d`` held, ``P`` unchanged; no checks."""
-        z, d = self.estimate, self._a[N_STATES:]
+        z, d = self.estimate, self._a[NUMBER_STATES:]
         for u in controls:
             z = self.disturbance_model.step(z, u, d)
         return z
@@ -540,8 +543,8 @@ class ExtendedKalmanFilter:
         y = _measurement(y)
         seen = ~np.isnan(y)
         if seen.all():
-            S = slice(None, N_STATES)
-            k = N_STATES
+            S = slice(None, NUMBER_STATES)
+            k = NUMBER_STATES
         else:
             S = np.flatnonzero(seen)
             k = S.size
@@ -590,9 +593,9 @@ class ExtendedKalmanFilter:
         """Components measured exactly equal the measurement, with no variance left."""
         hard = self._exact & seen
         if hard.any():
-            self._a[:N_STATES][hard] = y[hard]
-            self._P[:N_STATES][hard] = 0.0
-            self._P[:, :N_STATES][:, hard] = 0.0
+            self._a[:NUMBER_STATES][hard] = y[hard]
+            self._P[:NUMBER_STATES][hard] = 0.0
+            self._P[:, :NUMBER_STATES][:, hard] = 0.0
 
 
 def _control(u):
@@ -600,9 +603,9 @@ def _control(u):
     try:
         u = np.asarray(u, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"u must be {N_CONTROLS} numbers, got {u!r}") from None
-    if u.shape != (N_CONTROLS,):
-        raise ValueError(f"u must have shape ({N_CONTROLS},), got {u.shape}")
+        raise ValueError(f"u must be {NUMBER_CONTROLS} numbers, got {u!r}") from None
+    if u.shape != (NUMBER_CONTROLS,):
+        raise ValueError(f"u must have shape ({NUMBER_CONTROLS},), got {u.shape}")
     u1, u2 = u.tolist()
     if not (math.isfinite(u1) and math.isfinite(u2)):
         raise ValueError(f"u contains NaN or inf: {u}")
@@ -614,9 +617,9 @@ def _measurement(y):
     try:
         y = np.asarray(y, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"y must be an array of {N_STATES} numbers (NaN: missing), got {y!r}") from None
-    if y.shape != (N_STATES,):
-        raise ValueError(f"y must have shape ({N_STATES},), got {y.shape}")
+        raise ValueError(f"y must be an array of {NUMBER_STATES} numbers (NaN: missing), got {y!r}") from None
+    if y.shape != (NUMBER_STATES,):
+        raise ValueError(f"y must have shape ({NUMBER_STATES},), got {y.shape}")
     if np.isinf(y).any():
         raise ValueError(f"y contains inf (use NaN for a missing component): {y}")
     return y
@@ -637,7 +640,7 @@ class ObservedController:
 
     Attributes
     ----------
-    filter : the :class:`ExtendedKalmanFilter`;  controller;  delay_steps : int;
+    kalman_filter : the :class:`ExtendedKalmanFilter` (``.filter``);  controller;  delay_steps : int;
     acting : (2,) the control that acts at step ``i`` of the last call (feed it to the plant);
     estimates : (6, calls) the filtered ``z_hat`` of every call;
     estimate_std : (6, calls) its ``state_std``;  disturbances : (p, calls) ``d_hat``;
@@ -645,8 +648,8 @@ class ObservedController:
     applied : (2, calls) the control that acted at each call's step.
     """
 
-    def __init__(self, controller, filter, delay_steps, u_hover):
-        self.controller, self.filter, self.delay_steps = controller, filter, delay_steps
+    def __init__(self, controller, kalman_filter, delay_steps, u_hover):
+        self.controller, self.filter, self.delay_steps = controller, kalman_filter, delay_steps
         self._u_hover = u_hover
         self._clear()
 
@@ -675,13 +678,13 @@ class ObservedController:
         queue = self._queue
         z_pred = f.forecast_through(queue)
         u = np.array(self.controller(z_pred, i + self.delay_steps), dtype=float)
-        if u.shape != (N_CONTROLS,) or not np.isfinite(u).all():
+        if u.shape != (NUMBER_CONTROLS,) or not np.isfinite(u).all():
             raise ValueError(f"controller returned {u!r} at step {i + self.delay_steps}, expected 2 finite numbers")
         queue.append(u)
         self.acting = queue.popleft()
         self._next = i + 1
         self._augmented.append(f._a.copy())
-        self._variances.append(f._P.diagonal()[:N_STATES].copy())
+        self._variances.append(f._P.diagonal()[:NUMBER_STATES].copy())
         self._predictions.append(z_pred)
         self._applied.append(self.acting)
         return u
@@ -693,30 +696,30 @@ class ObservedController:
     @property
     def estimates(self):
         """Filtered estimates ``(6, calls)``."""
-        return self._columns(self._augmented, self.filter._a.size)[:N_STATES]
+        return self._columns(self._augmented, self.filter._a.size)[:NUMBER_STATES]
 
     @property
     def estimate_std(self):
         """Their std ``(6, calls)``."""
-        return np.sqrt(np.maximum(self._columns(self._variances, N_STATES), 0.0))
+        return np.sqrt(np.maximum(self._columns(self._variances, NUMBER_STATES), 0.0))
 
     @property
     def disturbances(self):
         """Disturbance estimates ``(p, calls)``."""
-        return self._columns(self._augmented, self.filter._a.size)[N_STATES:]
+        return self._columns(self._augmented, self.filter._a.size)[NUMBER_STATES:]
 
     @property
     def predictions(self):
         """States handed to the controller ``(6, calls)`` (estimates of step ``i + delay_steps``)."""
-        return self._columns(self._predictions, N_STATES)
+        return self._columns(self._predictions, NUMBER_STATES)
 
     @property
     def applied(self):
         """Controls that acted at each call's step ``(2, calls)``."""
-        return self._columns(self._applied, N_CONTROLS)
+        return self._columns(self._applied, NUMBER_CONTROLS)
 
 
-def observed(controller, filter, delay_steps=0, u_hover=None):
+def observed(controller, kalman_filter, delay_steps=0, u_hover=None):
     """Close a feedback law ``controller(z, i) -> u`` over a filter: ``controller(y, i) -> u`` on measurements.
 
     Parameters
@@ -724,7 +727,7 @@ def observed(controller, filter, delay_steps=0, u_hover=None):
     controller : callable ``controller(z (6,), i) -> u (2,)``
         Any state feedback (``result.policy``, ``lqr.hover_controller(...)``, an MPC);
         it is called with the estimate of the state at step ``i + delay_steps``.
-    filter : ExtendedKalmanFilter
+    kalman_filter : ExtendedKalmanFilter
         Its current estimate is the prior of the first call (its ``reset`` state).
     delay_steps : int >= 0
         Steps between a call and the step its control acts at (crazyflie_nmpc's
@@ -745,14 +748,14 @@ def observed(controller, filter, delay_steps=0, u_hover=None):
         A bad argument (named), e.g. ``delay_steps`` not an int >= 0.
     """
     if not callable(controller):
-        raise ValueError("controller must be callable as controller(z, i)")
-    if not isinstance(filter, ExtendedKalmanFilter):
-        raise ValueError(f"filter must be an ExtendedKalmanFilter, got {type(filter).__name__}")
+        raise TypeError("controller must be callable as controller(z, i)")
+    if not isinstance(kalman_filter, ExtendedKalmanFilter):
+        raise TypeError(f"kalman_filter must be an ExtendedKalmanFilter, got {type(kalman_filter).__name__}")
     delay_steps = as_count(delay_steps, "delay_steps", 0)
     if u_hover is None and delay_steps:
-        if filter.model.u_hover is None:
+        if kalman_filter.model.u_hover is None:
             raise ValueError("u_hover must be given for a delay with a model that declares no u_hover")
-        u_hover = filter.model.u_hover
+        u_hover = kalman_filter.model.u_hover
     if u_hover is not None:
-        u_hover = as_array(u_hover, "u_hover", (N_CONTROLS,))
-    return ObservedController(controller, filter, delay_steps, u_hover)
+        u_hover = as_array(u_hover, "u_hover", (NUMBER_CONTROLS,))
+    return ObservedController(controller, kalman_filter, delay_steps, u_hover)

@@ -48,6 +48,9 @@ except ImportError as missing:  # a plain `pip install .` has the runtime depend
 
 from . import quadrotor  # noqa: E402  (the animation player's offline style)
 
+__all__ = ["ANIMATION_ALT", "TEMPLATE", "execute", "export_html", "latex_output_to_mathml", "main", "MathMLRenderer",
+           "OfflineHTMLExporter", "OfflineOutputsPreprocessor", "remote_resources", "tex_to_mathml"]
+
 ANIMATION_ALT = ("Animation of the planar quadrotor along this cell's trajectory "
                  "(JavaScript player: one frame per image; use the buttons below to play or step)")
 

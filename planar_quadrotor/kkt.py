@@ -47,10 +47,12 @@ inside a Python loop over the stages.
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from numba import njit
+
+from . import compilation
+
+__all__ = ["factor_into", "RiccatiKKT", "solve_into"]
 
 
 class RiccatiKKT:
@@ -63,7 +65,7 @@ class RiccatiKKT:
     """
 
     def __init__(self, N, n, m):
-        _announce_compilation()
+        _warm_up()
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
         self.shape = (N + 1, self.stride)  #: the stage layout of ``G``, ``D`` and ``W``
@@ -132,22 +134,19 @@ class RiccatiKKT:
         return self.step(G, c)
 
 
-_ANNOUNCED = []
+_WARM = []  # the kernels have run in this process
 
 
-def _announce_compilation():
-    """Say so, once, when the kernels are about to be compiled (the first solve after an install):
-    that takes seconds, later processes load them from Numba's cache."""
-    if _ANNOUNCED:
+def _warm_up():
+    """Run both kernels once on a one-step problem (compiling them, said, on a cold cache), so that
+    the first solve does not pay for it unannounced."""
+    if _WARM:
         return
-    _ANNOUNCED.append(True)
-    try:  # Numba's cache index of the largest kernel; its location is Numba's (beside this file, or a user cache)
-        cached = all(Path(kernel._cache._cache_file._index_path).exists() for kernel in (_factor, _solve))
-    except AttributeError:
-        return
-    if not cached:
-        print("kkt: compiling the Riccati kernels with Numba (once after an install, about 10 s; then cached)",
-              flush=True)
+    _WARM.append(True)
+    with compilation.first_compilation("the Riccati kernels", (_factor, _solve)):
+        kkt = RiccatiKKT(1, 1, 1)
+        H = np.tile(np.eye(2), (2, 1, 1))
+        kkt.solve(H, np.array([[[1.0, 1.0]]]), np.zeros((2, 2)), np.zeros((1, 1)))
 
 
 # ---------------------------------------------------------------------------

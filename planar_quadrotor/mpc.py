@@ -52,6 +52,9 @@ from . import estimator, kkt, realtime, sqp
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 
+__all__ = ["DEFAULT_SETTINGS", "POLISH_STEPS", "CheckBarrier", "Constraints", "mpc_controller", "RealTimeController",
+           "RealTimeSettings", "Reference", "reference_plan", "WindowStep"]
+
 #: Full-horizon Newton steps that polish the offline plan into the controller's barrier problem (at most).
 POLISH_STEPS = 40
 
@@ -418,7 +421,7 @@ class RealTimeController:
     Attributes
     ----------
     reference : the offline :class:`Reference`;  window_step : the :class:`WindowStep`;
-    filter : the :class:`estimator.ExtendedKalmanFilter`;  delay_steps : int;
+    kalman_filter : the :class:`estimator.ExtendedKalmanFilter` (``.filter``);  delay_steps : int;
     settings : the :class:`RealTimeSettings`;  horizon_length : steps per window;
     call_times, cpu_times : list of float, wall and thread CPU seconds of every call;
     newton_steps : list of int, the Newton steps each call took;
@@ -429,11 +432,11 @@ class RealTimeController:
     the commands in flight and the records (to start another run).
     """
 
-    def __init__(self, cost, model, constraints, reference, filter, *, horizon_length, delay_steps=0, checks=(),
-                 settings=DEFAULT_SETTINGS):
+    def __init__(self, cost, model, constraints, reference, kalman_filter, *, horizon_length, delay_steps=0,
+                 checks=(), settings=DEFAULT_SETTINGS):
         self.cost, self.model, self.constraints = cost, model, constraints
         self.reference, self.horizon_length, self.settings = reference, horizon_length, settings
-        self.filter, self.delay_steps = filter, delay_steps
+        self.filter, self.delay_steps = kalman_filter, delay_steps
         N = cost.horizon_length
         self._ref_z, self._ref_u = reference.z.T.copy(), reference.u.T.copy()  # stage-first rows
         self._hover = np.asarray(model.u_hover if model.u_hover is not None else self._ref_u[0], dtype=float)
@@ -632,8 +635,8 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
         raise ValueError(f"compiled must be 'auto', True or False, got {compiled!r}")
     compiled = compiled if isinstance(compiled, str) else bool(compiled)
     constraints = _constraints(cost, u_min, u_max, z_min, z_max, settings)
-    filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
-                                            disturbance="auto" if settings.adapt else None)
+    kalman_filter = estimator.ExtendedKalmanFilter(model, 0.0 if measurement_std is None else measurement_std,
+                                                   disturbance="auto" if settings.adapt else None)
     barriers = []
     for check in checks or ():
         if not 0 < int(check.step) <= cost.horizon_length:
@@ -644,8 +647,9 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, settings)
     elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
         raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
-    controller = RealTimeController(cost, model, constraints, reference, filter, horizon_length=horizon_length,
-                                    delay_steps=delay_steps, checks=barriers, settings=settings)
+    controller = RealTimeController(cost, model, constraints, reference, kalman_filter,
+                                    horizon_length=horizon_length, delay_steps=delay_steps, checks=barriers,
+                                    settings=settings)
     if compiled is False:
         return controller
     if realtime.applies(controller):

@@ -48,6 +48,11 @@ import numpy as np
 from . import lqr, quadrotor
 from .checks import as_array, as_count, as_positive, check_weight
 
+__all__ = ["ACCEPT", "ALPHA_MIN", "QUADROTOR", "REGULARIZATION_MAX", "STOPPED", "backward_pass", "Bounds", "box",
+           "check_model", "cost_gradient", "DiscreteModel", "hover_guess", "ILQRResult", "IterationRecord",
+           "IterationTable", "linear_model", "Model", "model_for", "model_rollout", "plot_history", "Problem",
+           "Progress", "QuadraticApproximation", "QuadraticCost", "Regularization", "StageQP", "state_guess"]
+
 
 # ---------------------------------------------------------------------------
 # model
@@ -81,14 +86,14 @@ class DiscreteModel(Protocol):
 
 
 def check_model(model):
-    """``model`` if it has every member of :class:`DiscreteModel`; ``ValueError`` naming what is missing."""
+    """``model`` if it has every member of :class:`DiscreteModel`; ``TypeError`` naming what is missing."""
     missing = [m for m in ("step", "step_batch", "linearize", "second_order", "dt", "u_hover")
                if not hasattr(model, m)]
     if missing:
-        raise ValueError(f"model must be a model (quadrotor.model(...) or ocp.Model(step, linearize, ...)); "
+        raise TypeError(f"model must be a model (quadrotor.model(...) or ocp.Model(step, linearize, ...)); "
                          f"{type(model).__name__} has no {', '.join(missing)}")
     if not (callable(model.step) and callable(model.step_batch) and callable(model.linearize)):
-        raise ValueError("model.step, .step_batch and .linearize must be callable")
+        raise TypeError("model.step, .step_batch and .linearize must be callable")
     return model
 
 
@@ -97,12 +102,20 @@ def model_for(cost, model=None):
     (``cost.model``), else the course robot :data:`QUADROTOR`.
 
     Raises ``ValueError`` naming both when ``model`` and ``cost.model`` are given and differ
-    (a cost made for one robot is not silently solved on another).
+    (a cost made for one robot is not silently solved on another), and when the cost carries
+    no model but the time step of its grid (``cost.dt``, the course's tasks) and ``model``
+    steps another one.
     """
-    made_for = getattr(cost, "model", None)
+    made_for, grid = getattr(cost, "model", None), getattr(cost, "dt", None)
     if model is None:
         return QUADROTOR if made_for is None else made_for
     check_model(model)
+    if made_for is None and grid is not None and model.dt is not None and model.dt != grid:
+        N = cost.horizon_length
+        span = "" if N is None else f" ({N} steps, {N * grid:g} s; on this model {N * model.dt:g} s)"
+        raise ValueError(f"the cost is laid on a {grid:g} s grid{span}, and model={model!r} steps {model.dt:g} s: "
+                         "build the task for this robot instead, e.g. ilqr.flip_cost(model) or "
+                         "ilqr.vertical_pose_cost(model) (an edition's own: quadrotor_2025.flip_cost())")
     if made_for is not None and model != made_for:
         raise ValueError(f"model={model!r} is not the model the cost was made for, {made_for!r}: "
                          "give neither (the cost's is used) or build the cost for this model")
@@ -207,6 +220,9 @@ class QuadraticCost:
     model : None or the model the cost is made for (a :class:`DiscreteModel`, e.g.
         ``quadrotor_2025.MODEL``).  The solvers and controllers then default to it, and a
         different ``model=`` given to them raises ``ValueError`` (:func:`model_for`).
+    dt : None or the time step in s of the grid the cost is laid on, for a cost that carries no
+        model (the course's tasks: 0.01 s, 1000 steps for 10 s).  A model that steps another
+        ``dt`` raises ``ValueError`` (:func:`model_for`): its plan would last another time.
 
     ``n`` and ``m`` are read from ``Q`` and ``R``.  A constant argument applies
     at every step.  ``horizon_length`` is the ``N`` of the time-varying
@@ -214,8 +230,9 @@ class QuadraticCost:
     use.
     """
 
-    def __init__(self, z_ref, Q, u_ref, R, Q_N=None, model=None):
+    def __init__(self, z_ref, Q, u_ref, R, Q_N=None, model=None, dt=None):
         self.model = None if model is None else check_model(model)
+        self.dt = None if dt is None else as_positive(dt, "dt")
         Q, R = _numbers(Q, "Q"), _numbers(R, "R")
         if Q.ndim not in (2, 3) or Q.shape[-1] != Q.shape[-2]:
             raise ValueError(f"Q must have shape (n, n) or (N+1, n, n), got {Q.shape}")
@@ -325,7 +342,7 @@ class QuadraticCost:
             Q_N = self.Q_N
         elif self.Q.ndim == 2:
             Q_N = self.Q  # a window ending before N ends with the running weight
-        return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N, model=self.model)
+        return QuadraticCost(z_ref, Q, u_ref, R, Q_N=Q_N, model=self.model, dt=self.dt)
 
     def quadratic_approximation(self, z, u):
         """The exact quadratic model of J along ``z (n, N+1)``, ``u (m, N)``
@@ -370,17 +387,22 @@ def _weighted(dz, Q, du, R):
 def box(lower, upper, count, steps, names=("u_min", "u_max")):
     """Per-step bounds ``(lo, hi)``, each ``(count, steps)`` (state-first), or ``(None, None)`` if unbounded.
 
-    Each of ``lower``/``upper`` is None (unbounded), a scalar, a per-component
-    array ``(count,)`` or a per-step array ``(count, steps)``; ``-inf``/``inf``
-    mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
-    shape, NaN, or ``lower >= upper`` anywhere (an interior point needs room
-    between the bounds).
+    Each of ``lower``/``upper`` is None (unbounded), a scalar (controls only: the same bound on
+    every rotor), a per-component array ``(count,)`` or a per-step array ``(count, steps)``;
+    ``-inf``/``inf`` mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
+    shape, a scalar state bound (it would bound every state: x, the velocities and theta as
+    well as y), NaN, or ``lower >= upper`` anywhere (an interior point needs room between the
+    bounds).
     """
     if lower is None and upper is None:
         return None, None
     arrays = []
     for value, name, default in ((lower, names[0], -np.inf), (upper, names[1], np.inf)):
         arr = _numbers(default if value is None else value, name)
+        if arr.ndim == 0 and value is not None and name.startswith("z"):
+            raise ValueError(f"{name}={value!r} would bound every state (x, vx, y, vy, theta, omega), not one: give "
+                             f"one bound per state, -np.inf/np.inf where there is none; the ground y >= 0 is "
+                             f"z_min=[-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]")
         if arr.ndim == 0:
             arr = np.full((count, steps), float(arr))
         elif arr.shape == (count,):
@@ -388,8 +410,9 @@ def box(lower, upper, count, steps, names=("u_min", "u_max")):
         elif arr.shape == (count, steps):
             arr = arr.copy()
         else:
-            raise ValueError(f"{name} must be a scalar or have shape ({count},) or ({count}, {steps}), "
-                             f"got {arr.shape}")
+            one = "one number for every control, " if name.startswith("u") else ""
+            raise ValueError(f"{name} must be {one}one bound per component, shape ({count},), or one per component "
+                             f"and step, shape ({count}, {steps}); got shape {arr.shape}")
         if np.isnan(arr).any():
             raise ValueError(f"{name} contains NaN")
         arrays.append(arr)
@@ -576,8 +599,8 @@ class Problem:
         ``K``, ``k`` around ``(z, u)`` the feedback law clipped to the control bounds."""
         b = self.bounds
         if K is None:
-            return rollout(self.model, self.z0, u, k=k, alpha=alpha)
-        return rollout(self.model, self.z0, u, K, k, alpha, z, b.u_min, b.u_max)
+            return model_rollout(self.model, self.z0, u, k=k, alpha=alpha)
+        return model_rollout(self.model, self.z0, u, K, k, alpha, z, b.u_min, b.u_max)
 
     # -- derivatives --
     def stage_qp(self, z, u, lam=None):
@@ -643,7 +666,7 @@ class Problem:
         return (r + np.einsum("nij,ni->nj", qp.B, lam[1:])).T, lam[0]
 
 
-def rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u_max=None):
+def model_rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u_max=None):
     """The states ``model`` reaches from ``z0 (n,)``: ``(z (n, N+1), u (m, N))``, the controls as applied.
 
     Without gains the open loop ``u (m, N) + alpha k'``; with gains ``K (N, m, n)``
@@ -771,7 +794,10 @@ class IterationRecord(NamedTuple):
     ``violation``: constraint violation of the iterate, the largest dynamics
     defect ``|F(z_n, u_n) - z_{n+1}|`` or bound violation;  ``stationarity``:
     the scaled KKT residual (the gradient of the Lagrangian; NaN where not
-    computed);  ``barrier``: the interior point's barrier parameter (0 without bounds).
+    computed);  ``barrier``: the interior point's barrier parameter (0 without bounds);
+    ``violation_sum``: the constraint violation as the handouts define it, the sum of
+    ``|F(z_n, u_n) - z_{n+1}|`` over every step and state (0 for iLQR, whose iterates are
+    rollouts).
     """
 
     iteration: int
@@ -783,6 +809,7 @@ class IterationRecord(NamedTuple):
     violation: float = 0.0
     stationarity: float = float("nan")
     barrier: float = 0.0
+    violation_sum: float = 0.0
 
 
 @dataclass
@@ -925,12 +952,15 @@ STOPPED = "stopped by the callback"
 
 class IterationTable:
     """The callback ``verbose=True`` stands for: prints each :class:`IterationRecord` as a row of one
-    table (a header before the first): iteration, cost, the actual and the expected reduction, the
-    step size (``rejected`` for 0), the damping, the constraint violation (``inf_pr``), the scaled
-    KKT residual (``inf_du``) and ``lg(mu)``, the barrier parameter's log10 (``-`` for none)."""
+    table (a header before the first), in the handouts' words where they have one: ``iter``, the
+    ``cost`` J, the ``actual`` and the ``expected`` reduction, the step length ``alpha``
+    (``rejected`` for 0), the damping ``reg``, the constraint violation as the sum ``sum|c|`` and
+    the largest ``max|c|`` of the dynamics defects ``c = F(z_n, u_n) - z_{n+1}`` (or bound
+    violations), the scaled KKT residual ``kkt`` (``-`` where not computed) and ``lg(mu)``, the
+    barrier parameter's log10 (``-`` for none)."""
 
-    HEADER = (f"{'iter':>4} {'cost':>14} {'actual':>10} {'expected':>10} {'alpha':>8} {'reg':>8} {'inf_pr':>9} "
-              f"{'inf_du':>9} {'lg(mu)':>6}")
+    HEADER = (f"{'iter':>4} {'cost':>14} {'actual':>10} {'expected':>10} {'alpha':>8} {'reg':>8} {'sum|c|':>9} "
+              f"{'max|c|':>9} {'kkt':>9} {'lg(mu)':>6}")
 
     def __init__(self, write=print):
         self.write, self.rows = write, 0
@@ -944,7 +974,7 @@ class IterationTable:
         lg = "-" if r.barrier <= 0.0 else f"{np.log10(r.barrier):.1f}"
         du = "-" if np.isnan(r.stationarity) else f"{r.stationarity:9.2e}"  # iLQR computes no KKT residual
         self.write(f"{r.iteration:>4} {r.cost:14.6f} {r.actual:10.3e} {r.expected:10.3e} {alpha:>8} "
-                   f"{r.regularization:8.1e} {r.violation:9.2e} {du:>9} {lg:>6}")
+                   f"{r.regularization:8.1e} {r.violation_sum:9.2e} {r.violation:9.2e} {du:>9} {lg:>6}")
 
 
 class Progress:
@@ -954,7 +984,7 @@ class Progress:
 
     def __init__(self, callback=None, verbose=False):
         if callback is not None and not callable(callback):
-            raise ValueError(f"callback must be callable as callback(record), got {callback!r}")
+            raise TypeError(f"callback must be callable as callback(record), got {callback!r}")
         self.hooks = [hook for hook in (IterationTable() if verbose else None, callback) if hook is not None]
         self.verbose = bool(verbose)
 

@@ -19,7 +19,9 @@ import numpy as np
 from . import quadrotor
 from .checks import as_array, as_count
 from .ilqr import solve
-from .ocp import QuadraticCost, box, hover_guess, model_for, rollout
+from .ocp import QuadraticCost, box, hover_guess, model_for, model_rollout
+
+__all__ = ["SOLVE_OPTIONS", "closed_loop_guess", "replanning_controller", "ReplanningController", "shift_controls"]
 
 #: The options a re-plan passes on to ``ilqr.solve``.
 SOLVE_OPTIONS = ("model", "tolerance", "verbose", "u_min", "u_max", "method")
@@ -69,7 +71,7 @@ def closed_loop_guess(model, z, plan, steps, length, u_min=None, u_max=None):
     lo = hi = None
     if u_min is not None:
         lo, hi = np.repeat(u_min[:, None], length, axis=1), np.repeat(u_max[:, None], length, axis=1)
-    z_new, u_new = rollout(model, np.array(z, dtype=float), u, K, None, 0.0, z_plan, lo, hi)
+    z_new, u_new = model_rollout(model, np.array(z, dtype=float), u, K, None, 0.0, z_plan, lo, hi)
     if z_new is None:
         return shift_controls(plan.u, steps, length), None
     return u_new, z_new
@@ -138,7 +140,7 @@ class ReplanningController:
                 guess, states = hover_guess(stop - i), None
             else:
                 guess = shift_controls(self.u_init, i, stop - i)
-                states, _ = rollout(self._model, z, guess)
+                states, _ = model_rollout(self._model, z, guess)
             self._solve(z, i, stop, guess, states, self.first_iterations, self.first_method)
         elif i - self.plan_start >= self.replan_every:
             stop = self._stop(i)

@@ -86,13 +86,18 @@ import numpy as np
 from . import kkt, ocp
 from .ocp import IterationRecord, Regularization
 
+__all__ = ["BOUND_PUSH", "BOUND_RELAX", "CURVATURE_MAX", "DELTA_SWITCH", "ETA_PHI", "FEASIBLE", "GAMMA_PHI",
+           "GAMMA_THETA", "KAPPA_EPS", "KAPPA_MU", "KAPPA_SOC", "MAX_RESTORATION", "MAX_SOC", "MIN_STEP_FRACTION",
+           "MU_INIT", "RESTORE_AT", "S_PHI", "S_THETA", "THETA_MU", "TOLERANCE_KKT", "Direction", "InteriorPoint",
+           "Iterate", "largest_step", "Outcome", "solve", "Trial"]
+
 CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anyway
 FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
 TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
 MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
 BOUND_RELAX = 1e-8  # state bounds are relaxed by this (relative; IPOPT's bound_relax_factor)
 BOUND_PUSH = 1e-2  # the start is moved at least this far inside the bounds (relative, IPOPT's bound_push)
-ALPHA_MIN = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
+MIN_STEP_FRACTION = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
 # filter constants (Waechter & Biegler 2006, section 3.1)
 GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH, S_THETA, S_PHI, ETA_PHI = 1e-5, 1e-8, 1.0, 1.1, 2.3, 1e-8
 RESTORE_AT, MAX_RESTORATION = 1e2, 50  # restoration once the regularization reaches this; its steps at most
@@ -395,7 +400,7 @@ class InteriorPoint:
             corrected = self.second_order_correction(point, d, alpha, trial)
             if corrected is not None:
                 return corrected
-        while not accepted and alpha >= 2 * ALPHA_MIN * d.alpha_max:
+        while not accepted and alpha >= 2 * MIN_STEP_FRACTION * d.alpha_max:
             alpha *= 0.5
             accepted, f_type, trial = self.judge(point, d, point.x + alpha * d.dx, alpha, d.dlam)
         return (d, alpha, trial, f_type) if accepted else None
@@ -491,7 +496,7 @@ class InteriorPoint:
             found = self.line_search(point, d)
             if found is None:
                 history.append(IterationRecord(iteration, point.J, 0.0, -d.slope, 0.0, self.reg.value, infeasibility,
-                                               stationarity, self.mu))
+                                               stationarity, self.mu, point.theta))
                 if self.progress(history[-1]):
                     reason = ocp.STOPPED
                     break
@@ -521,7 +526,7 @@ class InteriorPoint:
             costs.append(point.J)
             defect = np.abs(point.c).max()
             history.append(IterationRecord(iteration, point.J, (d.phi - trial.phi), -alpha * d.slope, alpha,
-                                           self.reg.value, defect, stationarity, self.mu))
+                                           self.reg.value, defect, stationarity, self.mu, point.theta))
             self.reg.decrease()
             stop = self.progress(history[-1])
             # A full, unregularized Newton step converges quadratically: after a relative change

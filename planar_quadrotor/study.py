@@ -26,6 +26,9 @@ from .checks import as_array, as_count, as_positive
 from .ocp import QuadraticCost
 from .tasks import load_spec
 
+__all__ = ["FLIGHT_OPTIONS", "call_time_statistics", "plot_study", "policy_factory", "robustness_study",
+           "RobustnessResult", "SuccessCheck", "task_checks", "TaskChecks"]
+
 
 class SuccessCheck(NamedTuple):
     """A success criterion at one step of a run.
@@ -305,7 +308,7 @@ def robustness_study(make_controller, seeds, checks, z0=None, horizon_length=Non
         be pickled for an ``executor``; whatever a run raises is raised here.
     """
     if not callable(make_controller):
-        raise ValueError("make_controller must be callable as make_controller() -> controller(z, i)")
+        raise TypeError("make_controller must be callable as make_controller() -> controller(z, i)")
     seeds = list(seeds)
     if not seeds:
         raise ValueError("seeds must contain at least one seed")

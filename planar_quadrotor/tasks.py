@@ -9,6 +9,8 @@ import numpy as np
 from .checks import as_positive
 from .ocp import QuadraticCost
 
+__all__ = ["SPEC_PATH", "cost_from_spec", "flip_cost", "load_spec", "task_grid", "vertical_pose_cost"]
+
 SPEC_PATH = Path(__file__).with_name("ocp_spec.json")
 
 
@@ -70,7 +72,8 @@ def cost_from_spec(name, spec=None, model=None):
     Returns
     -------
     QuadraticCost with ``z_ref (6, N+1)``, ``Q (N+1, 6, 6)``, ``u_ref (2,)``, ``R (2, 2)``;
-    its ``model`` is ``model`` (so the solvers default to it).
+    its ``model`` is ``model`` (so the solvers default to it); without a model its ``dt`` is the
+    spec's 0.01 s, so that a robot of another step is refused, not given a plan of another length.
     """
     spec = load_spec() if spec is None else spec
     if name not in spec["problems"]:
@@ -90,7 +93,9 @@ def cost_from_spec(name, spec=None, model=None):
     Q = np.tile(np.diag(pb["Q_run"]), (N + 1, 1, 1))
     Q[n_wp] = np.diag(pb["Q_wp"])
     Q[N] = np.diag(pb["Q_N"])
-    return QuadraticCost(z_ref, Q, u_ref, np.diag(pb["R"]), model=model)
+    # the spec's task (no model) is laid on the spec's grid: a model of another step raises (ocp.model_for)
+    dt = spec["model"]["dt"] if model is None else None
+    return QuadraticCost(z_ref, Q, u_ref, np.diag(pb["R"]), model=model, dt=dt)
 
 
 def vertical_pose_cost(model=None):

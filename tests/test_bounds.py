@@ -163,3 +163,19 @@ def test_bounded_flip_reaches_the_ipopt_optimum(bounded_flip):
         assert np.hypot(res.z[0, n] - x, res.z[2, n] - y) < 0.05 and abs(res.z[4, n] - theta) < 0.05
     projected, _, scale, at_lo = projected_gradient(cost, res)
     assert at_lo.any() and np.abs(projected).max() < 1e-8 * scale
+
+
+def test_a_scalar_state_bound_is_refused_with_the_grounds_form():
+    cost = ilqr.vertical_pose_cost()
+    with pytest.raises(ValueError, match=r"would bound every state .*z_min=\[-np.inf, -np.inf, 0.0, -np.inf"):
+        ilqr.solve(np.zeros(6), cost=cost, z_min=0.0)
+    with pytest.raises(ValueError, match=r"z_max=10.0 would bound every state"):
+        ilqr.solve(np.zeros(6), cost=cost, z_max=10.0)
+
+
+def test_a_control_bound_of_the_wrong_shape_says_which_shapes_fit():
+    cost = ilqr.vertical_pose_cost()
+    with pytest.raises(ValueError, match=r"u_max must be one number for every control, one bound per component, "
+                                         r"shape \(2,\), or one per component and step, shape \(2, 1000\); "
+                                         r"got shape \(3,\)"):
+        ilqr.solve(np.zeros(6), cost=cost, u_min=0.0, u_max=[10.0, 10.0, 10.0])

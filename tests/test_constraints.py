@@ -193,8 +193,21 @@ def test_verbose_table_and_plot(capsys):
     cost = ilqr.flip_cost(model)
     res = ilqr.solve(Z0, ilqr.hover_guess(250, model), cost, model=model, u_min=0.0, u_max=10.0, verbose=True)
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].split() == ["iter", "cost", "actual", "expected", "alpha", "reg", "inf_pr", "inf_du", "lg(mu)"]
+    assert lines[0].split() == ["iter", "cost", "actual", "expected", "alpha", "reg", "sum|c|", "max|c|", "kkt",
+                                "lg(mu)"]
     assert len(lines) == len(res.history) + 2 and res.reason in lines[-1]
+    # the handout's quantities, each in its column: alpha, the sum and the largest |c|, the cost
+    for line, rec in zip(lines[1:], res.history):
+        cells = line.split()
+        assert float(cells[1]) == pytest.approx(rec.cost, rel=1e-6, abs=1e-6)
+        assert cells[4] == ("rejected" if rec.alpha == 0 else f"{rec.alpha:.4f}")
+        assert float(cells[6]) == pytest.approx(rec.violation_sum, rel=1e-2, abs=1e-300)
+        assert float(cells[7]) == pytest.approx(rec.violation, rel=1e-2, abs=1e-300)
+    # the sum over every step and state is at least the largest, and at most that many times it
+    size = 6 * res.u.shape[1]
+    assert all(r.violation <= r.violation_sum * (1 + 1e-12) <= size * r.violation * (1 + 1e-12) + 1e-300
+               for r in res.history if r.alpha > 0)
+    assert res.history[0].violation_sum > res.history[-1].violation_sum
     fig = ilqr.plot_history(res)
     axes = fig.get_axes()
     assert len(axes) == 3

@@ -245,7 +245,7 @@ def test_a_model_that_is_not_the_costs_is_refused_naming_both(call):
     cost = quadrotor_2025.looping_cost()
     with pytest.raises(ValueError, match=r"model=.*mass=0\.6.*not the model the cost was made for.*mass=0\.45"):
         call(cost, quadrotor.model())
-    with pytest.raises(ValueError, match="must be a model"):
+    with pytest.raises(TypeError, match="must be a model"):
         ilqr.QuadraticCost(np.zeros(6), np.eye(6), np.zeros(2), np.eye(2), model="2025")
 
 

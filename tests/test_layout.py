@@ -28,7 +28,7 @@ MODULES = {**INSIDE, **{f"top.{name}": path for name, path in COURSE.items()}}
 
 #: Lowest first; a module may import from its own layer and the layers before it.
 LAYERS = {
-    "model": {"quadrotor", "checks", "kkt"},
+    "model": {"quadrotor", "checks", "compilation", "kkt"},
     "riccati": {"lqr"},
     "problem": {"ocp", "tasks"},
     "solvers": {"sqp", "ilqr"},
@@ -174,3 +174,15 @@ def test_the_checks_find_what_they_look_for(tmp_path):
     assert sorted(private_uses(a, known)) == ["beta._other", "from beta import _hidden", "gamma._inner"]
     assert sorted((how, m) for how, m, _ in imports(a, known)) == [
         ("package", "gamma"), ("relative", "gamma"), ("top", "beta"), ("top", "beta")]
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_every_module_declares_its_public_names(name):
+    if name == "quadrotor":  # the package's quadrotor is the top-level file's module (its __all__)
+        return
+    declared = [node for node in tree(MODULES[name]).body if isinstance(node, ast.Assign)
+                and any(isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets)]
+    assert declared, f"{name} declares no __all__"
+    module = __import__(f"{PACKAGE}.{name}" if name in INSIDE else name.removeprefix("top."), fromlist=["_"])
+    missing = [n for n in module.__all__ if not hasattr(module, n)]
+    assert missing == [] and len(set(module.__all__)) == len(module.__all__), missing
