@@ -1,30 +1,23 @@
-"""Planar (2D) quadrotor: model, simulation, linearization, plots and animation.
+"""Planar (2D) quadrotor: the course's model, simulation and animation, in one file that works alone.
 
-Drop-in replacement for the course module of the same name: the constants,
-``get_next_state``, ``simulate`` and ``animate_robot`` keep their names and
-shapes, so course notebooks that ``import quadrotor`` run unchanged.
+A drop-in for the course's module of the same name: the constants, ``get_next_state``,
+``simulate`` and ``animate_robot`` keep their names and shapes (they come first below), and the
+file needs only NumPy and Matplotlib, so it can be copied alone into a folder.
 
-Conventions (used by every module of this project)
---------------------------------------------------
-* state   ``z = [x, vx, y, vy, theta, omega]``   (m, m/s, m, m/s, rad, rad/s)
-* control ``u = [u1, u2]``                         (N, thrust of each rotor)
-* a trajectory of states is ``(6, N+1)``, of controls ``(2, N)``, time ``(N+1,)``.
-* rotor 1 sits at ``+LENGTH`` along the body axis, rotor 2 at ``-LENGTH``, so
-  ``u1 > u2`` turns the robot counter-clockwise (theta grows).
+* state ``z = [x, vx, y, vy, theta, omega]`` (m, m/s, m, m/s, rad, rad/s), controls ``u = [u1, u2]``
+  (N, the thrust of each rotor); a trajectory is ``z (6, N+1)``, ``u (2, N)``, ``t (N+1,)``;
+* rotor 1 sits at ``+LENGTH`` along the body axis, rotor 2 at ``-LENGTH`` (``u1 > u2`` turns the
+  robot counter-clockwise);
+* the dynamics, discretized by one explicit Euler step of ``DELTA_T`` (:func:`euler_terms`, their
+  one source)::
 
-Continuous dynamics, discretized by one explicit Euler step of ``DELTA_T``::
+      m vx'    = -(u1 + u2) sin(theta)
+      m vy'    =  (u1 + u2) cos(theta) - m g          z_{n+1} = z_n + DELTA_T f(z_n, u_n)
+      I omega' =  r (u1 - u2)
 
-    m vx'    = -(u1 + u2) sin(theta)
-    m vy'    =  (u1 + u2) cos(theta) - m g
-    I omega' =  r (u1 - u2)
-
-    z_{n+1} = z_n + DELTA_T f(z_n, u_n)
-
-``get_linearization`` returns the exact Jacobians of that *discrete* step
-(``A = I + DELTA_T df/dz``, ``B = DELTA_T df/du``).  They are used to compute
-LQR gains only; simulations always integrate the nonlinear step (the source
-report rolled its trajectory out through ``A z + B u``, which is a different
-and wrong model away from the linearization point).
+``get_linearization`` gives the exact Jacobians of that discrete step, for the LQR gains;
+simulations always integrate the nonlinear step (the source report rolled its trajectory out
+through ``A z + B u``, a different and wrong model away from the linearization point).
 """
 from __future__ import annotations
 
@@ -52,110 +45,28 @@ U_HOVER = np.full(NUMBER_CONTROLS, MASS * GRAVITY / 2.0)
 STATE_NAMES = ("x", "vx", "y", "vy", "theta", "omega")
 STATE_UNITS = ("m", "m/s", "m", "m/s", "rad", "rad/s")
 
-
-# ---------------------------------------------------------------------------
-# input checking
-# ---------------------------------------------------------------------------
-def as_array(value, name, shape):
-    """Return ``value`` as a finite float array of the given shape.
-
-    ``shape`` holds one entry per axis: an ``int`` (that size), ``None`` (any size) or a
-    label such as ``"N"`` (any size, written so in the message; a label used twice
-    must name equal sizes, e.g. ``("n", "n")`` for a square matrix).  Raises
-    ``ValueError`` naming ``name``, the expected and the found shape.
-    """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
-    sizes = {}  # the size each label stands for
-    fits = arr.ndim == len(shape)
-    for expected, found in zip(shape, arr.shape) if fits else ():
-        if isinstance(expected, str):
-            expected = sizes.setdefault(expected, found)
-        if expected is not None and expected != found:
-            fits = False
-    if not fits:
-        text = ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "")
-        raise ValueError(f"{name} must have shape ({text}), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    return arr
-
-
-def as_count(value, name, minimum=0):
-    """``value`` as an ``int >= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+__all__ = [
+    # the course's module
+    "MASS", "INERTIA", "LENGTH", "GRAVITY", "DELTA_T", "NUMBER_STATES", "NUMBER_CONTROLS", "get_next_state",
+    "simulate", "animate_robot",
+    # the rest of the model
+    "U_HOVER", "STATE_NAMES", "STATE_UNITS", "get_linearization", "euler_terms", "jacobian_terms", "step",
+    "next_states", "second_order_terms", "quadrotor_parameters", "QuadrotorModel", "model", "rollout", "Flight",
+    "flight_setup", "RotorFault", "Simulation", "push_interval", "new_figure", "plot_trajectory",
+    "plot_tracking_errors", "plot_costs", "THRUST_SCALE", "make_animation", "PLAYER_CSS", "player_html",
+    "ANIMATION_FORMATS", "as_array", "as_count", "as_positive",
+]
 
 
 # ---------------------------------------------------------------------------
-# model
+# the course's module: one step, a closed-loop flight, an animation
 # ---------------------------------------------------------------------------
-def step(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
-    """One Euler step without input checking (for inner loops): ``z (6,)``, ``u (2,)`` float arrays.
-
-    The parameters default to the course robot; :func:`model` binds others.
-    """
-    return np.array(_euler(*z.tolist(), *u.tolist(), mass, inertia, length, gravity, dt))
-
-
-def _euler(x, vx, y, vy, theta, omega, u1, u2, mass, inertia, length, gravity, dt):
-    """The explicit Euler step on plain floats: the next ``(x, vx, y, vy, theta, omega)``."""
-    return euler_terms(x, vx, y, vy, theta, omega, u1, u2, math.sin(theta), math.cos(theta), mass, inertia, length,
-                       gravity, dt)
-
-
-def euler_terms(x, vx, y, vy, theta, omega, u1, u2, sin_theta, cos_theta, mass, inertia, length, gravity, dt):
-    """The one source of the dynamics: the next ``(x, vx, y, vy, theta, omega)`` after one Euler step.
-
-    Plain arithmetic, so the same lines serve floats (:func:`step`), rows of arrays
-    (:func:`next_states`) and the package's compiled kernels (Numba compiles this function);
-    ``sin_theta``, ``cos_theta`` are given, so each caller takes them from its own library.
-    """
-    thrust = (u1 + u2) / mass
-    return (x + dt * vx, vx + dt * (-thrust * sin_theta), y + dt * vy, vy + dt * (thrust * cos_theta - gravity),
-            theta + dt * omega, omega + dt * (length * (u1 - u2) / inertia))
-
-
-def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
-    """Euler steps of a whole trajectory at once: ``z (6, N)``, ``u (2, N)`` -> ``(6, N)``, no checks."""
-    return np.array(euler_terms(*z, *u, np.sin(z[4]), np.cos(z[4]), mass, inertia, length, gravity, dt))
-
-
-def _plain_point(z, u):
-    """``z`` and ``u`` as one list of 8 finite floats if they are float arrays ``(6,)`` and ``(2,)``
-    (the common case, checked without building arrays), else None (then the full checks run)."""
-    if (type(z) is np.ndarray and type(u) is np.ndarray and z.shape == _STATE_SHAPE and u.shape == _CONTROL_SHAPE
-            and z.dtype == _FLOAT and u.dtype == _FLOAT):
-        values = z.tolist() + u.tolist()
-        if all(map(math.isfinite, values)):
-            return values
-    return None
-
-
-_STATE_SHAPE, _CONTROL_SHAPE, _FLOAT = (NUMBER_STATES,), (NUMBER_CONTROLS,), np.dtype(float)
-
-
 def get_next_state(z, u):
-    """Next state after one explicit Euler step of ``DELTA_T``.
+    """The state after one explicit Euler step of ``DELTA_T`` from ``z (6,)`` under the thrusts ``u (2,)``.
 
-    Parameters
-    ----------
-    z : array_like, shape (6,)
-        Current state ``[x, vx, y, vy, theta, omega]``.
-    u : array_like, shape (2,)
-        Rotor thrusts ``[u1, u2]`` in newtons.
-
-    Returns
-    -------
-    ndarray, shape (6,)
-
-    Raises
-    ------
-    ValueError
-        ``z`` or ``u`` of the wrong shape, not numbers, or not finite (named).
+    Returns a new ``(6,)`` array; ``ValueError`` names an argument of the wrong shape or a value
+    that is not a finite number.  The step itself is :func:`euler_terms` (below), the one source of
+    the dynamics; :func:`model` makes robots with other parameters.
     """
     values = _plain_point(z, u)
     if values is None:
@@ -163,6 +74,83 @@ def get_next_state(z, u):
     return np.array(_euler(*values, MASS, INERTIA, LENGTH, GRAVITY, DELTA_T))
 
 
+def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant=None, measurement_std=None,
+             delay_steps=0, fault=None, push_every=None):
+    """Fly ``u_i = controller(z_i, i)`` for ``horizon_length`` steps from ``z0``: ``t, z, u = simulate(...)``.
+
+    ``controller`` gets a copy of the state and the step index and returns the two thrusts (or one
+    number that both rotors get, as in the course's module).  ``disturbance=True`` pushes the robot
+    once a second as the course's module does (after ``np.random.seed(k)`` a run is the handout's,
+    bit for bit).  Returns ``t (N+1,)`` in s, ``z (6, N+1)``, ``u (2, N)`` (a :class:`Simulation`,
+    which also holds what the controller was given and what it returned).
+
+    The options of a real robot (``seed``, ``plant``, ``measurement_std``, ``delay_steps``,
+    ``fault``, ``push_every``) are described at :func:`flight_setup`, which checks them.
+    """
+    f = flight_setup(z0, controller, horizon_length, disturbance, seed, plant, measurement_std, delay_steps,
+                     fault, push_every)
+    N, pending, std = f.steps, f.pending, f.std
+    t = np.linspace(0.0, N * f.dt, N + 1)
+    z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
+    u = np.empty((N, NUMBER_CONTROLS))
+    y = np.empty((N, NUMBER_STATES))
+    commanded = u if pending is None else np.empty((N, NUMBER_CONTROLS))
+    z[0] = f.z0
+    for i in range(N):
+        y[i] = z[i] if f.noise is None else z[i] + std * f.noise.standard_normal(NUMBER_STATES)
+        commanded[i] = _control(controller(y[i].copy(), i), i)
+        if pending is not None:
+            pending.append(commanded[i].copy())
+            u[i] = pending.popleft()
+        z[i + 1] = (f.plant_step if i < f.fault_step else f.faulty_step)(z[i], u[i])
+        if f.draw is not None and i % f.push_every == 0:
+            z[i + 1, 1::2] += f.draw(-1.0, 1, (3,))
+    return Simulation(t, z.T.copy(), u.T.copy(), y.T.copy(), commanded.T.copy())
+
+
+def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH, limits=None):
+    """Animate a trajectory ``x (6, N+1)``, ``u (2, N)``: in Jupyter it is shown once, inline (no ffmpeg).
+
+    ``max_frames`` frames at most (None: one per step), played in real time; ``filename`` writes a
+    ``*.gif``, an offline ``*.html`` or an ``*.mp4`` (with ffmpeg) as well; ``limits=(low, high)``
+    fixes both axes in m (default: fit the path); ``length`` is the drawn rotor distance.  Returns
+    None inside Jupyter (so a call on a cell's last line is not shown twice), else the
+    ``FuncAnimation`` (its figure is pyplot's: ``plt.show()`` plays it).  :func:`make_animation`
+    builds it without showing it.
+    """
+    suffix = None if filename is None else Path(filename).suffix.lower()
+    if suffix is not None and suffix not in ANIMATION_FORMATS:
+        raise ValueError(f"filename must end in one of {', '.join(ANIMATION_FORMATS)} (the format written), "
+                         f"got {str(filename)!r}")
+    if suffix == ".mp4":
+        from matplotlib.animation import writers
+
+        if not writers.is_available("ffmpeg"):
+            raise ValueError(f"writing {str(filename)!r} needs ffmpeg, which is not installed: "
+                             "write a .gif or an .html instead")
+    anim = make_animation(x, u, dt, max_frames=max_frames, length=length, limits=limits)
+    if filename is not None:
+        fps = max(1, round(1000.0 / _frame_plan(np.shape(x)[1] - 1, dt, max_frames)[1]))
+        if suffix == ".gif":
+            from matplotlib.animation import PillowWriter
+
+            anim.save(filename, writer=PillowWriter(fps=fps))
+        elif suffix == ".mp4":
+            anim.save(filename, writer="ffmpeg", fps=fps)
+        else:
+            Path(filename).write_text(f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'></head><body>\n"
+                                      f"{player_html(anim, fps)}\n</body></html>\n", encoding="utf-8")
+    if _in_notebook():
+        from IPython.display import HTML, display
+
+        display(HTML(player_html(anim)))
+        return None
+    return anim
+
+
+# ---------------------------------------------------------------------------
+# linearization
+# ---------------------------------------------------------------------------
 def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
     """Exact Jacobians of the discrete step ``z_{n+1} = z_n + DELTA_T f(z_n, u_n)``.
 
@@ -194,13 +182,19 @@ def get_linearization(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=G
     return _jacobians(z, u, mass, inertia, length, gravity, dt)
 
 
-@functools.lru_cache(maxsize=8)
-def _kinematics(dt):
-    """The constant part of ``A``: the identity plus ``dt`` where a position integrates its velocity."""
-    A = np.eye(NUMBER_STATES)
-    A[0, 1] = A[2, 3] = A[4, 5] = dt
-    A.setflags(write=False)
-    return A
+# ---------------------------------------------------------------------------
+# the one source of the dynamics (Numba compiles euler_terms and jacobian_terms for the package)
+# ---------------------------------------------------------------------------
+def euler_terms(x, vx, y, vy, theta, omega, u1, u2, sin_theta, cos_theta, mass, inertia, length, gravity, dt):
+    """The one source of the dynamics: the next ``(x, vx, y, vy, theta, omega)`` after one Euler step.
+
+    Plain arithmetic, so the same lines serve floats (:func:`step`), rows of arrays
+    (:func:`next_states`) and the package's compiled kernels (Numba compiles this function);
+    ``sin_theta``, ``cos_theta`` are given, so each caller takes them from its own library.
+    """
+    thrust = (u1 + u2) / mass
+    return (x + dt * vx, vx + dt * (-thrust * sin_theta), y + dt * vy, vy + dt * (thrust * cos_theta - gravity),
+            theta + dt * omega, omega + dt * (length * (u1 - u2) / inertia))
 
 
 def jacobian_terms(sin_theta, cos_theta, total, mass, inertia, length, dt):
@@ -210,6 +204,48 @@ def jacobian_terms(sin_theta, cos_theta, total, mass, inertia, length, dt):
     thrust = total / mass
     return (-dt * thrust * cos_theta, -dt * thrust * sin_theta, -dt / mass * sin_theta, dt / mass * cos_theta,
             dt * length / inertia)
+
+
+def step(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+    """One Euler step without input checking (for inner loops): ``z (6,)``, ``u (2,)`` float arrays.
+
+    The parameters default to the course robot; :func:`model` binds others.
+    """
+    return np.array(_euler(*z.tolist(), *u.tolist(), mass, inertia, length, gravity, dt))
+
+
+def _euler(x, vx, y, vy, theta, omega, u1, u2, mass, inertia, length, gravity, dt):
+    """The explicit Euler step on plain floats: the next ``(x, vx, y, vy, theta, omega)``."""
+    return euler_terms(x, vx, y, vy, theta, omega, u1, u2, math.sin(theta), math.cos(theta), mass, inertia, length,
+                       gravity, dt)
+
+
+def next_states(z, u, mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T):
+    """Euler steps of a whole trajectory at once: ``z (6, N)``, ``u (2, N)`` -> ``(6, N)``, no checks."""
+    return np.array(euler_terms(*z, *u, np.sin(z[4]), np.cos(z[4]), mass, inertia, length, gravity, dt))
+
+
+def _plain_point(z, u):
+    """``z`` and ``u`` as one list of 8 finite floats if they are float arrays ``(6,)`` and ``(2,)``
+    (the common case, checked without building arrays), else None (then the full checks run)."""
+    if (type(z) is np.ndarray and type(u) is np.ndarray and z.shape == _STATE_SHAPE and u.shape == _CONTROL_SHAPE
+            and z.dtype == _FLOAT and u.dtype == _FLOAT):
+        values = z.tolist() + u.tolist()
+        if all(map(math.isfinite, values)):
+            return values
+    return None
+
+
+_STATE_SHAPE, _CONTROL_SHAPE, _FLOAT = (NUMBER_STATES,), (NUMBER_CONTROLS,), np.dtype(float)
+
+
+@functools.lru_cache(maxsize=8)
+def _kinematics(dt):
+    """The constant part of ``A``: the identity plus ``dt`` where a position integrates its velocity."""
+    A = np.eye(NUMBER_STATES)
+    A[0, 1] = A[2, 3] = A[4, 5] = dt
+    A.setflags(write=False)
+    return A
 
 
 def _jacobian_point(theta, total, mass, inertia, length, dt):
@@ -257,17 +293,9 @@ def second_order_terms(z, u, lam, mass=MASS, inertia=INERTIA, length=LENGTH, gra
     return Fzz, Fuz, np.zeros((n, 2, 2))
 
 
-def as_positive(value, name, allow_zero=False):
-    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``
-    otherwise (bools, strings, None and arrays rejected)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
-    return value
-
-
+# ---------------------------------------------------------------------------
+# robots with other parameters
+# ---------------------------------------------------------------------------
 def quadrotor_parameters(model):
     """``(mass, inertia, length, gravity, dt, (e1, e2))`` that ``model`` declares as a planar quadrotor
     of these dynamics, or None for any other model.
@@ -417,9 +445,6 @@ def model(mass=MASS, inertia=INERTIA, length=LENGTH, gravity=GRAVITY, dt=DELTA_T
     return QuadrotorModel(mass, inertia, length, gravity, dt, efficiency)
 
 
-_COURSE = QuadrotorModel()  # the default plant of simulate: steps exactly like step()
-
-
 def rollout(z0, u):
     """States ``(6, N+1)`` the course robot reaches from ``z0`` under the open-loop controls ``u (2, N)``
     (:func:`simulate` with the controls replayed)."""
@@ -438,56 +463,27 @@ class _Replay:
 
 
 # ---------------------------------------------------------------------------
-# simulation
+# simulation: the options of a real robot
 # ---------------------------------------------------------------------------
-class RotorFault(NamedTuple):
-    """A rotor that loses thrust in flight: from ``time`` (s) on, rotor ``rotor`` (1 or 2) delivers
-    ``efficiency`` (0..1] of its command (a chipped propeller).  Give it to :func:`simulate`
-    (``fault=``); :meth:`apply` is the plant after the fault."""
+class Flight(NamedTuple):
+    """What :func:`flight_setup` makes of :func:`simulate`'s arguments (checked)."""
 
-    rotor: int
-    efficiency: float
-    time: float
-
-    def apply(self, plant):
-        """The :class:`QuadrotorModel` ``plant`` with the fault (its other rotor unchanged)."""
-        declared = quadrotor_parameters(plant)
-        if declared is None:
-            raise TypeError(f"a rotor fault needs a quadrotor.model(...) plant, got {type(plant).__name__}")
-        if self.rotor not in (1, 2):
-            raise ValueError(f"fault.rotor must be 1 or 2, got {self.rotor!r}")
-        *parameters, efficiency = declared
-        efficiency = list(efficiency)
-        efficiency[self.rotor - 1] *= as_positive(self.efficiency, "fault.efficiency")
-        return model(*parameters, efficiency=tuple(efficiency))
+    z0: np.ndarray
+    steps: int
+    dt: float
+    plant_step: object
+    faulty_step: object
+    fault_step: int
+    push_every: int
+    draw: object
+    std: object
+    noise: object
+    pending: object
 
 
-class Simulation(tuple):
-    """What :func:`simulate` returns: the tuple ``(t, z, u)`` (so ``t, z, u = simulate(...)`` works),
-    with the same as attributes and what the controller saw and said:
-
-    * ``t (N+1,)``, ``z (6, N+1)`` the true states, ``u (2, N)`` the controls that acted;
-    * ``measurements (6, N)``: the state the controller was given at each step (``z`` plus the
-      measurement noise);
-    * ``commanded (2, N)``: what the controller returned at each step (``u`` shifted by the delay).
-    """
-
-    def __new__(cls, t, z, u, measurements, commanded):
-        self = super().__new__(cls, (t, z, u))
-        self.t, self.z, self.u = t, z, u
-        self.measurements, self.commanded = measurements, commanded
-        return self
-
-
-def push_interval(dt):
-    """Steps between pushes of :func:`simulate`: one push a second of simulated time, ``round(1 s / dt)``
-    (100 at the course's 0.01 s, as in the course module; 25 at the 2025 edition's 0.04 s)."""
-    return max(1, round(1.0 / as_positive(dt, "dt")))
-
-
-def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant=None, measurement_std=None,
-             delay_steps=0, fault=None, push_every=None):
-    """Simulate the closed loop ``u_i = controller(z_i, i)`` for ``horizon_length`` steps.
+def flight_setup(z0, controller, horizon_length, disturbance=False, seed=None, plant=None, measurement_std=None,
+                 delay_steps=0, fault=None, push_every=None):
+    """:func:`simulate`'s arguments, checked, as a :class:`Flight`.
 
     Parameters
     ----------
@@ -532,38 +528,34 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
         Steps between pushes; default one a second, :func:`push_interval` of the plant's
         ``dt`` (100 steps for the course robot, 25 at ``dt = 0.04``).
 
-    Returns
-    -------
-    Simulation
-        ``t, z, u = simulate(...)``: ``t (N+1,)`` time in seconds, ``t[-1] == N * dt``
-        (``DELTA_T`` by default), ``z (6, N+1)`` the true states, ``u (2, N)`` the controls
-        that acted; also ``.measurements (6, N)`` and ``.commanded (2, N)``.
-
     Raises
     ------
     ValueError
-        Bad ``z0``, ``horizon_length``, ``plant``, ``measurement_std``, ``delay_steps``,
-        ``fault`` or ``push_every``, or a controller output that is not two finite numbers
-        (the message names the step).
+        Bad ``z0``, ``horizon_length``, ``measurement_std``, ``delay_steps``, ``fault``'s numbers
+        or ``push_every`` (named); ``simulate`` also raises it for a controller output that is not
+        two finite numbers (naming the step).
+    TypeError
+        A ``controller`` that is not callable, a ``plant`` without ``step``, a ``fault`` that is
+        not a :class:`RotorFault`.
     """
     z0 = as_array(z0, "z0", (NUMBER_STATES,))
     N = as_count(horizon_length, "horizon_length", 0)
     if not callable(controller):
-        raise ValueError("controller must be callable as controller(z, i)")
+        raise TypeError("controller must be callable as controller(z, i)")
     if plant is None:
         plant = _COURSE
     plant_step, dt = getattr(plant, "step", None), getattr(plant, "dt", None)
     if not callable(plant_step):
-        raise ValueError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
+        raise TypeError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
     dt = as_positive(dt, "plant.dt")
     every = push_interval(dt) if push_every is None else as_count(push_every, "push_every", 1)
     std = _measurement_std(measurement_std)
     delay = as_count(delay_steps, "delay_steps", 0)
-    pending = collections.deque()
+    pending = None
     if delay:
         hover = as_array(getattr(plant, "u_hover", None), "plant.u_hover (the thrust before the first delayed "
                          "control)", (NUMBER_CONTROLS,))
-        pending.extend(hover.copy() for _ in range(delay))
+        pending = collections.deque(hover.copy() for _ in range(delay))
     fault_step, faulty_step = N, None
     if fault is not None:
         if not all(hasattr(fault, name) for name in RotorFault._fields):
@@ -572,22 +564,52 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
         fault_step = math.ceil(as_positive(fault.time, "fault.time", allow_zero=True) / dt - 1e-9)
     draw = _push_source(seed) if disturbance else None
     noise = None if std is None else np.random.default_rng(_noise_seed(seed))
-    t = np.linspace(0.0, N * dt, N + 1)
-    z = np.empty((N + 1, NUMBER_STATES))  # time-major while running: rows are contiguous
-    u = np.empty((N, NUMBER_CONTROLS))
-    y = np.empty((N, NUMBER_STATES))
-    commanded = u if not delay else np.empty((N, NUMBER_CONTROLS))
-    z[0] = z0
-    for i in range(N):
-        y[i] = z[i] if noise is None else z[i] + std * noise.standard_normal(NUMBER_STATES)
-        commanded[i] = _control(controller(y[i].copy(), i), i)
-        if delay:
-            pending.append(commanded[i].copy())
-            u[i] = pending.popleft()
-        z[i + 1] = (plant_step if i < fault_step else faulty_step)(z[i], u[i])
-        if draw is not None and i % every == 0:
-            z[i + 1, 1::2] += draw(-1.0, 1, (3,))
-    return Simulation(t, z.T.copy(), u.T.copy(), y.T.copy(), commanded.T.copy())
+    return Flight(z0, N, dt, plant_step, faulty_step, fault_step, every, draw, std, noise, pending)
+
+
+class RotorFault(NamedTuple):
+    """A rotor that loses thrust in flight: from ``time`` (s) on, rotor ``rotor`` (1 or 2) delivers
+    ``efficiency`` (0..1] of its command (a chipped propeller).  Give it to :func:`simulate`
+    (``fault=``); :meth:`apply` is the plant after the fault."""
+
+    rotor: int
+    efficiency: float
+    time: float
+
+    def apply(self, plant):
+        """The :class:`QuadrotorModel` ``plant`` with the fault (its other rotor unchanged)."""
+        declared = quadrotor_parameters(plant)
+        if declared is None:
+            raise TypeError(f"a rotor fault needs a quadrotor.model(...) plant, got {type(plant).__name__}")
+        if self.rotor not in (1, 2):
+            raise ValueError(f"fault.rotor must be 1 or 2, got {self.rotor!r}")
+        *parameters, efficiency = declared
+        efficiency = list(efficiency)
+        efficiency[self.rotor - 1] *= as_positive(self.efficiency, "fault.efficiency")
+        return model(*parameters, efficiency=tuple(efficiency))
+
+
+class Simulation(tuple):
+    """What :func:`simulate` returns: the tuple ``(t, z, u)`` (so ``t, z, u = simulate(...)`` works),
+    with the same as attributes and what the controller saw and said:
+
+    * ``t (N+1,)``, ``z (6, N+1)`` the true states, ``u (2, N)`` the controls that acted;
+    * ``measurements (6, N)``: the state the controller was given at each step (``z`` plus the
+      measurement noise);
+    * ``commanded (2, N)``: what the controller returned at each step (``u`` shifted by the delay).
+    """
+
+    def __new__(cls, t, z, u, measurements, commanded):
+        self = super().__new__(cls, (t, z, u))
+        self.t, self.z, self.u = t, z, u
+        self.measurements, self.commanded = measurements, commanded
+        return self
+
+
+def push_interval(dt):
+    """Steps between pushes of :func:`simulate`: one push a second of simulated time, ``round(1 s / dt)``
+    (100 at the course's 0.01 s, as in the course module; 25 at the 2025 edition's 0.04 s)."""
+    return max(1, round(1.0 / as_positive(dt, "dt")))
 
 
 def _push_source(seed):
@@ -886,6 +908,8 @@ PLAYER_CSS = """
 .anim-buttons .fa-step-forward::before { content: "\\25B6\\2223"; }
 .anim-buttons .fa-fast-forward::before { content: "\\25B6\\25B6"; letter-spacing: -0.3em; }
 """
+
+
 _REMOTE_ICON_FONT = re.compile(r"<link[^>]*font-awesome[^>]*>", re.IGNORECASE)
 
 
@@ -899,50 +923,52 @@ def player_html(anim, fps=None):
 ANIMATION_FORMATS = (".gif", ".html", ".mp4")
 
 
-def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH, limits=None):
-    """Animate a trajectory: in Jupyter it is shown once, inline, as JavaScript (no ffmpeg needed).
+# ---------------------------------------------------------------------------
+# input checking (here, so that this file works alone; the package takes them from here)
+# ---------------------------------------------------------------------------
+def as_array(value, name, shape):
+    """Return ``value`` as a finite float array of the given shape.
 
-    Parameters
-    ----------
-    x : (6, N+1) states;  u : (2, N) controls;  dt : time step in s.
-    filename : optional path, written as its suffix says: ``*.gif`` with Pillow, ``*.html``
-        as a stand-alone page (the JavaScript player, offline), ``*.mp4`` with ffmpeg (if
-        installed).  Other suffixes raise ``ValueError``.
-    max_frames : upper bound on the number of frames (None: one per step).
-    length : the rotors' distance from the centre in m, as drawn (default the course robot's).
-    limits : None (the axes fit the path) or ``(low, high)`` in m for both axes.
-
-    Returns
-    -------
-    None inside Jupyter (the animation is displayed, so a call on the last
-    line of a cell does not display it twice); the ``FuncAnimation`` elsewhere
-    (its figure is pyplot's: ``plt.show()`` plays it).
+    ``shape`` holds one entry per axis: an ``int`` (that size), ``None`` (any size) or a
+    label such as ``"N"`` (any size, written so in the message; a label used twice
+    must name equal sizes, e.g. ``("n", "n")`` for a square matrix).  Raises ``ValueError``
+    naming ``name``, the expected and the found shape (or the values that are not finite).
     """
-    suffix = None if filename is None else Path(filename).suffix.lower()
-    if suffix is not None and suffix not in ANIMATION_FORMATS:
-        raise ValueError(f"filename must end in one of {', '.join(ANIMATION_FORMATS)} (the format written), "
-                         f"got {str(filename)!r}")
-    if suffix == ".mp4":
-        from matplotlib.animation import writers
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+    sizes = {}  # the size each label stands for
+    fits = arr.ndim == len(shape)
+    for expected, found in zip(shape, arr.shape) if fits else ():
+        if isinstance(expected, str):
+            expected = sizes.setdefault(expected, found)
+        if expected is not None and expected != found:
+            fits = False
+    if not fits:
+        text = ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "")
+        raise ValueError(f"{name} must have shape ({text}), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
 
-        if not writers.is_available("ffmpeg"):
-            raise ValueError(f"writing {str(filename)!r} needs ffmpeg, which is not installed: "
-                             "write a .gif or an .html instead")
-    anim = make_animation(x, u, dt, max_frames=max_frames, length=length, limits=limits)
-    if filename is not None:
-        fps = max(1, round(1000.0 / _frame_plan(np.shape(x)[1] - 1, dt, max_frames)[1]))
-        if suffix == ".gif":
-            from matplotlib.animation import PillowWriter
 
-            anim.save(filename, writer=PillowWriter(fps=fps))
-        elif suffix == ".mp4":
-            anim.save(filename, writer="ffmpeg", fps=fps)
-        else:
-            Path(filename).write_text(f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'></head><body>\n"
-                                      f"{player_html(anim, fps)}\n</body></html>\n", encoding="utf-8")
-    if _in_notebook():
-        from IPython.display import HTML, display
+def as_count(value, name, minimum=0):
+    """``value`` as an ``int >= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
 
-        display(HTML(player_html(anim)))
-        return None
-    return anim
+
+def as_positive(value, name, allow_zero=False):
+    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``
+    otherwise (bools, strings, None and arrays rejected)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
+    return value
+
+
+_COURSE = QuadrotorModel()  # the default plant of simulate: steps exactly like step()

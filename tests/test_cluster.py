@@ -47,14 +47,28 @@ def test_a_study_on_a_local_dask_cluster_equals_the_serial_one_seed_by_seed():
 @pytest.mark.filterwarnings("ignore::ResourceWarning")
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_the_robustness_script_runs_a_row_on_a_dask_scheduler(benchmark_script, tmp_path):
+    # the row run on the scheduler (its two seeds executed by the cluster's workers) reports what the
+    # same row run serially by the script reports, seed by seed (the study's promise: all but timings)
     import json
 
     robustness = benchmark_script("robustness")
-    output = tmp_path / "report.json"
+    row_name, seeds = "real-time MPC, 2025 robot", [0, 1]
+    common = ["--seeds", str(len(seeds)), "--rows", row_name, "--no-bounds"]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        robustness.main(["--seeds", "2", "--rows", "real-time MPC, 2025 robot", "--no-bounds",
-                         "--scheduler", cluster.scheduler_address, "--output", str(output)])
-    report = json.loads(output.read_text(encoding="utf-8"))
-    assert report["scheduler"] == cluster.scheduler_address
-    row = report["controllers"]["real-time MPC, 2025 robot"]
-    assert row["seeds"] == 2 and len(row["per_seed"]["success"]) == 2
+        robustness.main(common + ["--scheduler", cluster.scheduler_address, "--output", str(tmp_path / "dask.json")])
+        with distributed.Client(cluster) as client:
+            executed = client.run(lambda dask_worker: dask_worker.state.executed_count)
+    assert sum(executed.values()) == len(seeds)  # one flight a seed, and on the cluster's workers
+    robustness.main(common + ["--output", str(tmp_path / "serial.json")])
+    report, serial = (json.loads((tmp_path / f"{name}.json").read_text(encoding="utf-8")) for name in ("dask", "serial"))
+    assert report["scheduler"] == cluster.scheduler_address and serial["scheduler"] is None
+    assert list(report["controllers"]) == [row_name] and report["seeds"] == [seeds[0], seeds[-1]]
+    row, expected = report["controllers"][row_name], serial["controllers"][row_name]
+    assert row["seeds"] == len(seeds) and row["constrained"] is True
+    assert row["per_seed"] == expected["per_seed"]  # success, lowest altitude, thrust range, check errors
+    for key in ("success_rate", "checks_rate", "thrust_inside_rate", "above_floor_rate", "failed_seeds"):
+        assert row[key] == expected[key], key
+    success = row["per_seed"]["success"]
+    assert len(success) == len(seeds) and row["success_rate"] == sum(success) / len(seeds)
+    assert row["failed_seeds"] == [s for s, ok in zip(seeds, success) if not ok]
+    assert sum(row["call_ms_histogram"]["counts"]) == sum(expected["call_ms_histogram"]["counts"])  # same calls

@@ -124,13 +124,15 @@ def test_factors_prediction_model_is_the_robot_they_describe_clipped():
     assert isinstance(ekf.disturbance_model, estimator.ModelFactors)
     np.testing.assert_array_equal(ekf.disturbance, [1.0, 1.0, 1.0])
     assert ekf.prediction_model() == model
-    ekf._a[6:] = [1 / 1.1, 1 / 1.2, 0.8]
+    state = ekf.arrays().state  # the filter's live (z, d): set the disturbance estimate d in place
+    state[6:] = [1 / 1.1, 1 / 1.2, 0.8]
+    np.testing.assert_array_equal(ekf.disturbance, [1 / 1.1, 1 / 1.2, 0.8])
     heavy = ekf.prediction_model()
     np.testing.assert_allclose(heavy.parameters + heavy.efficiency, (0.45 * 1.1, 0.09 * 1.2, 0.14, 9.81, 0.04,
                                                                      0.9, 0.8 * 1.1), rtol=1e-15)
     z, u = np.array([0.1, 0.2, 0.3, -0.1, 0.4, 0.5]), np.array([2.0, 1.5])
     np.testing.assert_allclose(heavy.step(z, u), factored_step(z, u, ekf.disturbance, **OTHER_ROBOT), rtol=1e-14)
-    ekf._a[6:] = [0.1, 5.0, -1.0]  # a wild estimate: clipped to 0.5 .. 2
+    state[6:] = [0.1, 5.0, -1.0]  # a wild estimate: clipped to 0.5 .. 2
     wild = ekf.prediction_model()
     assert (wild.mass, wild.inertia, wild.efficiency) == (0.45 / 0.5, 0.09 / 2.0, (0.9, 0.5 * 1.1))
 
@@ -148,7 +150,7 @@ def test_control_offset_of_another_model():
     F_d_fd = np.column_stack([(oracle_step(z, u + d + h * e) - oracle_step(z, u + d - h * e)) / (2 * h)
                               for e in np.eye(2)])
     np.testing.assert_allclose(F_d, F_d_fd, atol=1e-8)
-    ekf._a[6:] = d
+    ekf.arrays().state[6:] = d  # the filter's live (z, d): the disturbance estimate set in place
     shifted = ekf.prediction_model()
     np.testing.assert_array_equal(shifted.step(z, u), quadrotor.step(z, u + d))
     np.testing.assert_array_equal(shifted.linearize(z, u)[1], quadrotor.get_linearization(z, u + d)[1])
@@ -158,7 +160,7 @@ def test_control_offset_of_another_model():
     assert bare.prediction_model().second_order is None and bare.prediction_model().u_hover is None
     ocp.check_model(bare.prediction_model())  # a model the solvers take
     with_hover = estimator.ExtendedKalmanFilter(quadrotor.model(), STD, disturbance="input")
-    with_hover._a[6:] = d
+    with_hover.arrays().state[6:] = d
     np.testing.assert_allclose(with_hover.prediction_model().u_hover, quadrotor.U_HOVER - d)
     assert with_hover.prediction_model().dt == 0.01
 
@@ -527,9 +529,9 @@ def test_bad_filter_arguments_raise_naming_them(kwargs, name):
 
 
 def test_bad_models_and_disturbance_parameters_raise_naming_them():
-    with pytest.raises(ValueError, match=names("model")):
+    with pytest.raises(TypeError, match=names("model")):
         estimator.ExtendedKalmanFilter(object(), STD)
-    with pytest.raises(ValueError, match=names("disturbance")):
+    with pytest.raises(TypeError, match=names("disturbance")):
         estimator.ExtendedKalmanFilter(ocp.Model(quadrotor.step, quadrotor.get_linearization), STD,
                                        disturbance="factors")
     with pytest.raises(ValueError, match=names("walk_std")):
@@ -560,9 +562,9 @@ def test_bad_delay_steps_raise_naming_them(value):
 
 def test_bad_wrapper_arguments_raise_naming_them():
     ekf = estimator.ExtendedKalmanFilter(quadrotor.model(), STD)
-    with pytest.raises(ValueError, match=names("controller")):
+    with pytest.raises(TypeError, match=names("controller")):
         estimator.observed("hover", ekf)
-    with pytest.raises(ValueError, match=names("filter")):
+    with pytest.raises(TypeError, match=names("kalman_filter")):
         estimator.observed(hover_law, object())
     with pytest.raises(ValueError, match=names("u_hover")):
         estimator.observed(hover_law, ekf, u_hover=[1.0])

@@ -12,6 +12,7 @@ module (fixtures ``vertical`` and ``flip``) and only read afterwards.
 from __future__ import annotations
 
 import functools
+import importlib
 import json
 import math
 import re
@@ -117,7 +118,7 @@ def short_task(N=100):
 
 def converged_reasons():
     """The stopping reasons the module docstring marks as converged."""
-    doc = ilqr.__doc__
+    doc = importlib.import_module("planar_quadrotor.ilqr").__doc__  # the code's docstring (ilqr.py is thin)
     items = re.findall(r'^\*\s+``"([^"]+)"``(.*?)(?=^\*|^\S|\Z)', doc, flags=re.M | re.S)
     return {reason for reason, text in items if re.search(r"\bconverged\b", text)}, {r for r, _ in items}
 
@@ -935,7 +936,7 @@ def test_the_callback_sees_every_record_and_can_stop_the_run(method):
         assert stopped.reason == ilqr.STOPPED and not stopped.converged
         assert stopped.history == full.history[:2]
         assert np.isfinite(stopped.cost) and stopped.z.shape == full.z.shape  # a usable result all the same
-    with pytest.raises(ValueError, match="callback"):
+    with pytest.raises(TypeError, match="callback"):
         ilqr.solve(Z0, cost=cost, method=method, callback="print")
 
 
@@ -946,3 +947,138 @@ def test_verbose_is_the_table_callback(capsys):
     loud = ilqr.solve(Z0, cost=cost, verbose=True)
     out = capsys.readouterr().out.splitlines()
     assert out[:-1] == lines and quiet.history == loud.history  # the same table; the summary line besides
+
+
+# ===========================================================================
+# 11. the line search: the step sizes it tries, and only descent accepted
+# ===========================================================================
+#: The module docstring's schedule, written out: alpha = 1, 1/2, ... while alpha >= 0.01.
+SCHEDULE = [1.0, 1 / 2, 1 / 4, 1 / 8, 1 / 16, 1 / 32, 1 / 64]
+
+
+class RecordingProblem(ilqr.Problem):
+    """An ``ilqr.Problem`` that notes the step size of every line-search rollout (those with gains)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.alphas = []
+
+    def rollout(self, u, K=None, k=None, alpha=1.0, z=None):
+        if K is not None:
+            self.alphas.append(alpha)
+        return super().rollout(u, K, k, alpha, z)
+
+
+def line_searches(alphas):
+    """The step sizes tried, split into one list per line search (each starts at alpha = 1)."""
+    searches = []
+    for alpha in alphas:
+        if alpha == 1.0:
+            searches.append([])
+        searches[-1].append(alpha)
+    return searches
+
+
+def scalar_problem(B_model, b_true, r=1e-6, problem=ilqr.Problem):
+    """One step of ``z+ = z + b_true u`` from ``z0 = 1``, ``J = z0^2 + u'R u + z1^2`` (``R = r I``), for a
+    model whose Jacobian ``dz+/du`` claims ``B_model`` (1, m) instead: its Newton step is misled."""
+    b_true, B_model = np.atleast_2d(b_true).astype(float), np.atleast_2d(B_model).astype(float)
+    m = B_model.shape[1]
+
+    def step(z, u):
+        return z + b_true @ u
+
+    def linearize(z, u):
+        N = z.shape[1]
+        return np.ones((N, 1, 1)), np.broadcast_to(B_model, (N, 1, m)).copy()
+
+    cost = ilqr.QuadraticCost(np.zeros(1), np.eye(1), np.zeros(m), r * np.eye(m))
+    return problem(ilqr.Model(step, linearize), cost, np.ones(1), horizon_length=1)
+
+
+@pytest.mark.parametrize("scale, lowering", [(100, [1 / 64]), (1000, [])], ids=["only-1/64-descends", "none-descends"])
+def test_the_line_search_tries_1_to_1_64_and_nothing_below_0_01(scale, lowering):
+    # z+ = z + u, but the model claims dz+/du = 1/scale: its step k is ~scale times too long, and
+    # J(alpha) = 1 + r (alpha k)^2 + (1 + alpha k)^2 falls only for alpha k in (-2, 0), alpha < ~2/scale
+    r = 1e-6
+    problem = scalar_problem(1.0 / scale, 1.0, r, problem=RecordingProblem)
+    k = -(1.0 / scale) / (r + (1.0 / scale) ** 2)  # the model's minimizer of r u^2 + (1 + u/scale)^2
+
+    def J(alpha):
+        return 1.0 + r * (alpha * k) ** 2 + (1.0 + alpha * k) ** 2
+
+    assert [a for a in SCHEDULE if J(a) < J(0.0)] == lowering  # the problem is what the test says
+    assert ilqr.ALPHA_MIN == 0.01
+    result = ilqr.iterative_lqr(problem, np.zeros((1, 1)), max_iterations=1)
+    assert problem.alphas == SCHEDULE  # 1, 1/2, ..., 1/64: halving from 1, nothing under 0.01
+    first = result.history[0]
+    if lowering:  # the first step size of the schedule that lowers J is taken
+        assert first.alpha == 1 / 64
+        assert result.costs == [2.0, pytest.approx(J(1 / 64), rel=1e-12)]
+        np.testing.assert_allclose(result.u, [[k / 64]], rtol=1e-12)
+    else:  # none does: the step is rejected and the controls stay
+        assert first.alpha == 0.0 and result.costs == [2.0] and result.u.tolist() == [[0.0]]
+
+
+def test_every_line_search_of_a_run_is_a_prefix_of_the_schedule():
+    # a model that is NaN above 6 N of thrust: the line searches backtrack, some to the end
+    N = 100
+
+    def step(z, u):
+        return np.full(6, np.nan) if np.abs(u).max() > 6.0 else quadrotor.step(z, u)
+
+    problem = RecordingProblem(ilqr.Model(step, quadrotor.get_linearization), short_task(N), Z0)
+    result = ilqr.iterative_lqr(problem, ilqr.hover_guess(N))
+    searches = line_searches(problem.alphas)
+    assert len(searches) == len(result.history)  # one line search a record
+    assert min(problem.alphas) == 1 / 64
+    for tried, record in zip(searches, result.history):
+        if record.alpha == 0.0:  # rejected: every step size of the schedule was tried
+            assert tried == SCHEDULE
+        else:  # accepted: the schedule up to the step taken
+            assert tried == SCHEDULE[: len(tried)] and tried[-1] == record.alpha
+    alphas = {record.alpha for record in result.history}
+    assert 0.0 in alphas and 1 / 64 in alphas  # both ends of the schedule were reached
+
+
+@pytest.mark.parametrize(
+    "B_model, b_true",
+    [(-1.0, 1.0), ([[0.0, 1.0]], [[1.0, 0.0]])],
+    ids=["wrong-sign", "wrong-input"],  # every step raises J: by ~ the predicted decrease / by r alpha^2 only
+)
+def test_a_step_that_raises_the_cost_is_never_accepted(B_model, b_true):
+    # wrong-sign: the model's descent is the true ascent, J(alpha) = 1 + r a^2 + (1 + a)^2 > 2;
+    # wrong-input: the step moves only the control the state ignores, J rises by its weight r u^2 alone
+    problem = scalar_problem(B_model, b_true)
+    m = problem.m
+    result = ilqr.iterative_lqr(problem, np.zeros((m, 1)))
+    assert result.reason == "regularization above 1e10" and not result.converged
+    assert result.costs == [2.0] and result.cost == 2.0  # J at the guess: z0^2 + z1^2 = 1 + 1
+    np.testing.assert_array_equal(result.u, np.zeros((m, 1)))
+    assert len(result.history) > 1 and all(record.alpha == 0.0 for record in result.history)
+    assert all(record.cost == 2.0 for record in result.history)
+
+
+@pytest.mark.parametrize("case", ["nan-above-6N", "bounded", "free"])
+def test_accepted_costs_decrease_strictly_from_iteration_to_iteration(case):
+    N = 100
+    cost = short_task(N)
+
+    def step(z, u):
+        return np.full(6, np.nan) if np.abs(u).max() > 6.0 else quadrotor.step(z, u)
+
+    kwargs = {"nan-above-6N": dict(model=ilqr.Model(step, quadrotor.get_linearization)),
+              "bounded": dict(u_min=1.0, u_max=4.0), "free": {}}[case]
+    result = solve(Z0, ilqr.hover_guess(N), cost, **kwargs)
+    costs = np.asarray(result.costs)
+    assert len(costs) >= 3 and np.all(np.diff(costs) < 0)  # every accepted step lowered J
+    J = costs[0]
+    for record in result.history:  # J of each iteration: lower after a step, the same after a rejection
+        if record.alpha > 0:
+            assert record.cost < J and record.actual == pytest.approx(J - record.cost, rel=1e-12)
+            assert record.actual > 0 and record.actual >= ilqr.ACCEPT * record.expected
+        else:
+            assert record.cost == J
+        J = record.cost
+    assert J == result.cost == pytest.approx(reference_cost(quadrotor.rollout(Z0, result.u), result.u, cost.z_ref,
+                                                            cost.Q, cost.u_ref, cost.R), rel=1e-12)

@@ -208,7 +208,7 @@ def test_simulate_same_pushes_for_any_plant():
 
 
 def test_simulate_rejects_a_plant_without_step_or_dt():
-    with pytest.raises(ValueError, match="plant"):
+    with pytest.raises(TypeError, match="plant"):
         quadrotor.simulate(np.zeros(6), hover_hold, 3, plant="heavy")
     with pytest.raises(ValueError, match="plant.dt"):
         quadrotor.simulate(np.zeros(6), hover_hold, 3, plant=ilqr.Model(quadrotor.step, quadrotor.get_linearization))

@@ -15,7 +15,7 @@ import sympy as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from matplotlib.animation import FuncAnimation
+from matplotlib.animation import AbstractMovieWriter, FuncAnimation
 from matplotlib.figure import Figure
 from PIL import Image
 
@@ -87,10 +87,48 @@ def straight_climb(n_steps):
     return qr.rollout(np.zeros(6), u), u
 
 
-def draw_frame(anim, n):
-    """Render the animation's frame ``n`` into its artists (also marks it as rendered)."""
-    anim._init_draw()
-    anim._draw_frame(n)
+class FrameRecorder(AbstractMovieWriter):
+    """A movie writer (matplotlib's public interface for one) that writes no file: ``Animation.save``
+    hands it the animation's figure (``fig``) and, after drawing each frame, asks it to grab the frame;
+    it keeps ``look(fig)``, what the frame shows, and stops the saving once it holds ``count`` frames."""
+
+    class Enough(Exception):
+        """Raised by :meth:`grab_frame` to end ``save`` once the frames wanted are drawn."""
+
+    def __init__(self, look, count=None):
+        super().__init__()
+        self.look, self.count, self.shown = look, count, []
+
+    def setup(self, fig, outfile, dpi=None):
+        self.fig, self.outfile, self.dpi = fig, outfile, dpi
+
+    def grab_frame(self, **savefig_kwargs):
+        self.shown.append(self.look(self.fig))
+        if self.count is not None and len(self.shown) >= self.count:
+            raise FrameRecorder.Enough
+
+    def finish(self):
+        pass
+
+
+def shown_frames(anim, look=lambda fig: None, upto=None):
+    """``(figure, {frame index: look(figure)})``: the animation's figure and what each of its frames
+    shows, drawn as ``anim.save`` draws them (every frame, or those up to the frame ``upto``)."""
+    frames = frames_of(anim).tolist()
+    recorder = FrameRecorder(look, None if upto is None else frames.index(upto) + 1)
+    try:
+        anim.save("never-written.frames", writer=recorder)
+    except FrameRecorder.Enough:
+        pass
+    return recorder.fig, dict(zip(frames, recorder.shown))
+
+
+def drawn_robot(fig):
+    """What a frame shows: the title, the path, the body and the two thrust lines (their data)."""
+    ax = fig.axes[0]
+    path, body = ax.lines[:2]
+    return {"title": ax.get_title(), "path": np.array(path.get_data()), "body": np.array(body.get_data()),
+            "u1": np.array(line_by_label(ax, "u1").get_data()), "u2": np.array(line_by_label(ax, "u2").get_data())}
 
 
 def frames_of(anim):
@@ -418,7 +456,7 @@ def test_simulate_rejects_bad_arguments(z0, horizon, name):
 
 
 def test_simulate_rejects_non_callable_controller():
-    with pytest.raises(ValueError, match=names("controller")):
+    with pytest.raises(TypeError, match=names("controller")):
         qr.simulate(np.zeros(6), qr.U_HOVER, 10)
 
 
@@ -612,7 +650,15 @@ def test_number_of_frames_is_bounded(n_steps, max_frames):
     assert np.all(np.diff(frames) > 0)
     if n_steps + 1 <= max_frames:
         np.testing.assert_array_equal(frames, np.arange(n_steps + 1))
-    draw_frame(anim, frames[-1])
+    if len(frames) > 11:  # drawing 80 frames (saving draws each) takes seconds: the short cases draw them all
+        shown_frames(anim, upto=0)  # rendered (an animation deleted unrendered warns)
+        return
+    _, shown = shown_frames(anim, drawn_robot)  # every frame drawn, as saving draws them
+    assert list(shown) == frames.tolist()
+    last = shown[n_steps]  # the last frame shows the last state, its path the whole one
+    np.testing.assert_allclose(last["body"].mean(axis=1), x[[0, 2], n_steps], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(last["path"], x[[0, 2]])
+    assert last["title"] == f"t = {n_steps * DT_:5.2f} s"
 
 
 def test_max_frames_one_is_respected():
@@ -620,8 +666,8 @@ def test_max_frames_one_is_respected():
     x, u = straight_climb(1000)
     anim = qr.make_animation(x, u, max_frames=1)
     frames = frames_of(anim)
-    draw_frame(anim, frames[0])
-    assert list(frames) == [0]
+    _, shown = shown_frames(anim, lambda fig: fig.axes[0].get_title())
+    assert list(frames) == [0] and shown == {0: "t =  0.00 s"}  # saved, too, it is the one frame
 
 
 def test_animation_plays_back_in_real_time():
@@ -630,7 +676,8 @@ def test_animation_plays_back_in_real_time():
     frames = frames_of(anim)
     duration_ms = anim.event_source.interval * (len(frames) - 1)
     assert duration_ms == pytest.approx(1000 * 1000 * DT_, rel=0.02)
-    draw_frame(anim, 0)
+    _, shown = shown_frames(anim, lambda fig: fig.axes[0].get_title(), upto=frames[1])
+    assert shown == {0: "t =  0.00 s", frames[1]: f"t = {frames[1] * DT_:5.2f} s"}  # the time of each frame
 
 
 def test_animation_view_contains_the_whole_path():
@@ -638,12 +685,12 @@ def test_animation_view_contains_the_whole_path():
     x = x.copy()
     x[0] += np.linspace(-3, 4, x.shape[1])
     anim = qr.make_animation(x, u)
-    ax = anim._fig.axes[0]
+    fig, _ = shown_frames(anim, upto=0)  # the figure the animation draws on, as its writer gets it
+    ax = fig.axes[0]
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
     assert x0 < x[0].min() - R_ and x[0].max() + R_ < x1
     assert y0 < x[2].min() - R_ and x[2].max() + R_ < y1
     assert ax.get_aspect() == 1.0
-    draw_frame(anim, 0)
 
 
 def test_to_jshtml_of_a_long_trajectory_embeds_at_most_max_frames():
@@ -672,23 +719,24 @@ def test_animate_robot_writes_an_html_page(tmp_path):
 
 
 def test_animate_robot_in_a_notebook_displays_once_and_returns_none(monkeypatch):
+    import IPython
     import IPython.display
+    import matplotlib.pyplot as plt
+
+    class KernelShell:  # what get_ipython() returns in Jupyter: a shell with a kernel
+        kernel = object()
 
     shown = []
-    monkeypatch.setattr(qr, "_in_notebook", lambda: True)
+    monkeypatch.setattr(IPython, "get_ipython", lambda: KernelShell())
     monkeypatch.setattr(IPython.display, "display", lambda *objs, **kw: shown.append(objs))
+    figures = plt.get_fignums()
     x, u = straight_climb(100)
     assert qr.animate_robot(x, u, max_frames=4) is None
     assert len(shown) == 1
     (obj,) = shown[0]
     assert isinstance(obj, IPython.display.HTML)
     assert "<script" in obj.data
-
-
-def thrust_segment(ax, label):
-    xs, ys = line_by_label(ax, label).get_data()
-    start, tip = np.array([xs[0], ys[0]]), np.array([xs[1], ys[1]])
-    return start, tip
+    assert plt.get_fignums() == figures  # no pyplot figure, which the inline backend would show again
 
 
 @pytest.mark.parametrize("n, u1, u2", [(3, 1.0, 4.0), (6, 5.0, 0.5), (8, 2.0, 2.0)])
@@ -699,15 +747,14 @@ def test_thrust_lines_are_proportional_to_each_rotor_control(n, u1, u2):
     x = np.zeros((6, n_steps + 1))
     x[0], x[2], x[4] = 0.3, -0.2, 0.4  # tilted robot at (0.3, -0.2)
     anim = qr.make_animation(x, u, max_frames=80)
-    ax = anim._fig.axes[0]
-    draw_frame(anim, n)
+    _, shown = shown_frames(anim, drawn_robot, upto=n)
     th = x[4, n]
     body_axis = np.array([math.cos(th), math.sin(th)])
     normal = np.array([-math.sin(th), math.cos(th)])
     centre = np.array([x[0, n], x[2, n]])
     lengths = []
     for label, rotor, thrust in (("u1", centre + R_ * body_axis, u1), ("u2", centre - R_ * body_axis, u2)):
-        start, tip = thrust_segment(ax, label)
+        (start, tip) = shown[n][label].T  # the segment drawn at frame n: from (x0, y0) to (x1, y1)
         np.testing.assert_allclose(start, rotor, atol=1e-12)  # drawn from its own rotor
         np.testing.assert_allclose((tip - start) @ body_axis, 0.0, atol=1e-12)  # along the body normal
         assert (tip - start) @ normal > 0
@@ -719,8 +766,8 @@ def test_thrust_lines_are_proportional_to_each_rotor_control(n, u1, u2):
 def test_animation_title_shows_the_time_of_the_frame():
     x, u = straight_climb(10)
     anim = qr.make_animation(x, u)
-    draw_frame(anim, 7)
-    assert "0.07" in anim._fig.axes[0].get_title()
+    _, shown = shown_frames(anim, lambda fig: fig.axes[0].get_title(), upto=7)
+    assert "0.07" in shown[7] and "0.06" in shown[6]
 
 
 @pytest.mark.parametrize(

@@ -273,7 +273,7 @@ def test_method_selection_and_errors(capsys):
     with pytest.raises(ValueError, match="method 'sqp' needs"):
         ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="sqp", model=plain_model)
     with pytest.raises(ValueError, match="state bounds"):
-        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="ilqr", z_min=-1.0)
+        ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="ilqr", z_min=np.full(6, -1.0))
     with pytest.raises(ValueError, match="method must be"):
         ilqr.solve(Z0, ilqr.hover_guess(50), cost, method="newton")
     with pytest.raises(ValueError, match="z_init"):
@@ -281,7 +281,7 @@ def test_method_selection_and_errors(capsys):
     res = ilqr.solve(Z0, ilqr.hover_guess(50), cost, verbose=True)
     out = capsys.readouterr().out
     header = out.splitlines()[0].split()
-    assert {"inf_pr", "inf_du", "lg(mu)", "alpha"} <= set(header) and res.reason in out
+    assert {"sum|c|", "max|c|", "kkt", "lg(mu)", "alpha"} <= set(header) and res.reason in out
 
 
 def test_a_restoration_whose_factorization_fails_reports_failure(monkeypatch):
@@ -300,17 +300,53 @@ def test_a_restoration_whose_factorization_fails_reports_failure(monkeypatch):
     assert solver.restore(point) is None
 
 
+def unstacked(x, n, m, N):
+    """The trajectory ``(z (n, N+1), u (m, N))`` of the global vector [z_0, u_0, ..., u_{N-1}, z_N]."""
+    W = np.concatenate([x, np.zeros(m)]).reshape(N + 1, n + m)
+    return W[:, :n].T, W[:-1, n:].T
+
+
 def test_each_phase_of_the_interior_point_runs_on_a_started_point():
-    # the iteration's state is built by __init__ and start(): no phase depends on run() having begun
-    cost = ilqr.flip_cost(quadrotor.model(dt=0.04))
-    problem = ilqr.Problem(cost.model, cost, Z0, ilqr.Bounds.of(250, 6, 2, 0.0, 10.0, None, None))
+    # the iteration's state is built by __init__ and start(): no phase depends on run() having begun.
+    # Called by hand on a started point, the phases do what run() does in its first iteration, and
+    # each one's answer is checked against the cost and the dynamics evaluated here
+    model, N, n, m = quadrotor.model(dt=0.04), 250, 6, 2
+    cost = ilqr.flip_cost(model)
+    problem = ilqr.Problem(cost.model, cost, Z0, ilqr.Bounds.of(N, n, m, 0.0, 10.0, None, None))
+    z_guess, u_guess = ilqr.state_guess(cost, Z0, N), ilqr.hover_guess(N, cost.model)
+
+    def values(x):  # J, the defects F(z_n, u_n) - z_{n+1} and their 1-norm, from the trajectory of x
+        z, u = unstacked(x, n, m, N)
+        c = np.array([model.step(z[:, i], u[:, i]) - z[:, i + 1] for i in range(N)])
+        return cost.total(z, u), c, np.abs(c).sum()
+
     ip = sqp.InteriorPoint(problem)
     assert (ip.mu, ip.filter, ip.reg.value) == (sqp.MU_INIT, [], 0.0) and ip.tau == max(0.99, 1 - sqp.MU_INIT)
-    point = ip.start(ilqr.state_guess(cost, Z0, 250), ilqr.hover_guess(250, cost.model))
-    assert 0.0 < ip.theta_min < ip.theta_max < np.inf
+    point = ip.start(z_guess, u_guess)
+    J0, c0, theta0 = values(point.x)
+    assert point.J == pytest.approx(J0, rel=1e-12) and point.theta == pytest.approx(theta0, rel=1e-12)
+    assert 0.0 < ip.theta_min < ip.theta_max < np.inf and theta0 > 1.0  # the waypoint guess is infeasible
     ip.linearize(point)
     d = ip.direction(point, True)
-    assert d is not None and np.isfinite(d.dx).all()
+    assert d is not None and np.isfinite(d.dx).all() and 0.0 < d.alpha_max <= 1.0
+    # the line search: the first iteration of run() from the same guess takes the same step
+    first = sqp.InteriorPoint(problem).run(z_guess, u_guess, 1).history[0]
     found = ip.line_search(point, d)
+    assert found is not None
+    direction, alpha, trial, _ = found
+    assert alpha == first.alpha and trial.J == first.cost
+    np.testing.assert_array_equal(trial.x, point.x + alpha * direction.dx)
+    J, c, theta = values(trial.x)
+    assert trial.J == pytest.approx(J, rel=1e-12) and trial.theta == pytest.approx(theta, rel=1e-12)
+    assert trial.J < point.J and trial.theta < point.theta  # this step lowers both the cost and the violation
+    # the restoration: at most 0.9 of the violation, inside the control bounds, its values those of x
     restored = ip.restore(point)
-    assert found is not None or restored is not None
+    assert restored is not None
+    x, J_r, c_r, theta_r = restored
+    J, c, theta = values(x)
+    assert J_r == pytest.approx(J, rel=1e-12) and theta_r == pytest.approx(theta, rel=1e-12)
+    np.testing.assert_allclose(c_r, c, rtol=0, atol=1e-12 * max(1.0, np.abs(c).max()))
+    assert theta <= 0.9 * theta0
+    u = unstacked(x, n, m, N)[1]
+    assert u.min() > 0.0 and u.max() < 10.0
+    np.testing.assert_array_equal(x[:n], Z0)  # z_0 is given

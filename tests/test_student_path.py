@@ -156,10 +156,27 @@ def test_plt_show_shows_a_helpers_figure_in_a_script(tmp_path):
         import matplotlib.pyplot as plt
         import numpy as np
         import quadrotor
+        from matplotlib.animation import AbstractMovieWriter
+
+        class RecordFigure(AbstractMovieWriter):  # a movie writer that writes nothing, keeps the figure
+            def setup(self, fig, outfile, dpi=None):
+                RecordFigure.figure = fig
+
+            def grab_frame(self, **savefig_kwargs):
+                pass
+
+            def finish(self):
+                pass
+
         t, z, u = quadrotor.simulate(np.zeros(6), lambda z, i: quadrotor.U_HOVER, 10)
         fig = quadrotor.plot_trajectory(t, z, u)
         anim = quadrotor.animate_robot(z, u)
-        assert plt.get_fignums() == [fig.number, anim._fig.number], plt.get_fignums()
+        shown = plt.gcf()  # the figure animate_robot made, pyplot's current one: the animation's
+        labels = [line.get_label() for line in shown.axes[0].lines]
+        assert "u1" in labels and "u2" in labels  # its thrust lines
+        assert shown is not fig and plt.get_fignums() == [fig.number, shown.number], plt.get_fignums()
+        anim.save("unused.gif", writer=RecordFigure())  # matplotlib hands its writer the animation's figure
+        assert RecordFigure.figure is shown
         print("pyplot figures", plt.get_fignums())
     """), encoding="utf-8")
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
@@ -289,12 +306,21 @@ def test_pushes_come_once_a_second_of_the_plants_time():
 @pytest.mark.parametrize("kwargs, name", [
     ({"measurement_std": -0.1}, "measurement_std"), ({"measurement_std": [1.0, 2.0]}, "measurement_std"),
     ({"measurement_std": "x"}, "measurement_std"), ({"delay_steps": -1}, "delay_steps"),
-    ({"delay_steps": 0.5}, "delay_steps"), ({"fault": (2, 0.8, 1.0)}, "fault"),
-    ({"fault": quadrotor.RotorFault(3, 0.8, 1.0)}, "rotor"), ({"push_every": 0}, "push_every"),
+    ({"delay_steps": 0.5}, "delay_steps"), ({"fault": quadrotor.RotorFault(3, 0.8, 1.0)}, "rotor"),
+    ({"push_every": 0}, "push_every"),
 ])
 def test_bad_simulator_arguments_are_named(kwargs, name):
     with pytest.raises(ValueError, match=name):
         quadrotor.simulate(START, HOLD, 5, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"fault": (2, 0.8, 1.0)}, "fault"), ({"plant": "heavy"}, "plant"), ({"controller": "hover"}, "controller"),
+])
+def test_simulator_arguments_of_the_wrong_kind_raise_type_error_naming_them(kwargs, name):
+    arguments = {"z0": START, "controller": HOLD, "horizon_length": 5, **kwargs}
+    with pytest.raises(TypeError, match=name):
+        quadrotor.simulate(**arguments)
 
 
 # ---------------------------------------------------------------------------

@@ -99,7 +99,7 @@ def test_task_checks_of_the_flip():
 def test_robustness_study_rejects_bad_arguments():
     check = [ilqr.SuccessCheck("end", 10, np.zeros(6), 0.1, 0.1)]
     hover = lambda: lqr.hover_controller(0.0, 0.0)  # noqa: E731
-    with pytest.raises(ValueError, match="make_controller"):
+    with pytest.raises(TypeError, match="make_controller"):
         ilqr.robustness_study("hover", [0], check)
     with pytest.raises(ValueError, match="seeds"):
         ilqr.robustness_study(hover, [], check)
