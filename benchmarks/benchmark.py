@@ -6,6 +6,7 @@ Run from the repository root (CasADi is a benchmark-only dependency)::
     python benchmarks/benchmark.py                 # everything (about 15 minutes)
     python benchmarks/benchmark.py --quick         # spec problems only, 3 runs
     python benchmarks/benchmark.py --json docs/benchmark.json
+    python benchmarks/benchmark.py --check docs/benchmark.json   # ours only: the same iterations and J?
 
 Every solver gets the identical problem: the Euler model, the cost of the
 task (no factor 1/2), ``z0 = 0``, and the same constraints (``0 <= u <= 10`` N,
@@ -261,6 +262,25 @@ def course_ilqr_with_limits():
             "reason": res.reason, "interior_point_J": best.cost}
 
 
+def check(stored):
+    """Ours alone on every spec and random problem of a stored report: the iterations and J against
+    the stored ones (a change of behaviour shows here; no peer is run, nothing is timed).  Returns
+    the number of problems whose iterations differ."""
+    problems = [(key, tasks.cost_from_spec(key.split(", ", 1)[0]), key.split(", ", 1)[1]) for key in stored["spec"]]
+    problems += [(task, cost, "0<=u<=10, y>=0") for task, cost in random_tasks(len(stored["random"]))]
+    moved = []
+    print(f"{'problem':30s} {'iters':>5s} {'stored':>6s} {'J':>22s} {'J - stored':>11s} {'relative':>9s}")
+    for key, cost, label in problems:
+        row = stored["spec" if key in stored["spec"] else "random"][key]["rows"]["ours"]
+        J, iterations, _, _ = ours(cost, 1000, CONSTRAINTS[label])()
+        if iterations != row["iterations"]:
+            moved.append(key)
+        print(f"{key:30s} {iterations:5d} {row['iterations']:6d} {J!r:>22s} {J - row['J']:11.2e} "
+              f"{abs(J - row['J']) / abs(row['J']):9.1e}")
+    print(f"iterations differ on {len(moved)} of {len(problems)} problems{': ' + ', '.join(moved) if moved else ''}")
+    return len(moved)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="timed runs per solver (spec problems)")
@@ -268,7 +288,11 @@ def main():
     parser.add_argument("--random", type=int, default=20, help="random waypoint tasks")
     parser.add_argument("--stretched", type=int, nargs="*", default=[2000, 4000, 8000])
     parser.add_argument("--json", type=Path, help="write the results to this file")
+    parser.add_argument("--check", type=Path, metavar="REPORT",
+                        help="only re-solve the problems of this stored report with ours and compare")
     args = parser.parse_args()
+    if args.check:
+        raise SystemExit(1 if check(json.loads(args.check.read_text(encoding="utf-8"))) else 0)
     runs = 3 if args.quick else args.runs
     out = {"machine": {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": platform.python_version(), "numpy": np.__version__,
