@@ -109,7 +109,8 @@ def simulate(z0, controller, horizon_length, disturbance=False, seed=None, plant
 
 
 def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH, limits=None):
-    """Animate a trajectory ``x (6, N+1)``, ``u (2, N)``: in Jupyter it is shown once, inline (no ffmpeg).
+    """Animate a trajectory ``x (6, N+1)``, ``u (2, N)``: in Jupyter it is shown once, inline (no ffmpeg),
+    after the figures of the plots the cell made before it.
 
     ``max_frames`` frames at most (None: one per step), played in real time; ``filename`` writes a
     ``*.gif``, an offline ``*.html`` or an ``*.mp4`` (with ffmpeg) as well; ``limits=(low, high)``
@@ -143,7 +144,9 @@ def animate_robot(x, u, dt=DELTA_T, filename=None, max_frames=80, length=LENGTH,
     if _in_notebook():
         from IPython.display import HTML, display
 
-        display(HTML(player_html(anim)))
+        page = player_html(anim)
+        _show_waiting_figures()  # the figures of the cell's plots before it, in order
+        display(HTML(page))
         return None
     return anim
 
@@ -665,20 +668,69 @@ def _noise_seed(seed):
 # plots
 # ---------------------------------------------------------------------------
 def new_figure(figsize, layout="constrained", dpi=None):
-    """A new matplotlib Figure for a plot helper (``layout``, ``dpi`` as matplotlib's).
+    """A new pyplot Figure for a plot helper (``layout``, ``dpi`` as matplotlib's), shown once.
 
-    Outside Jupyter it is pyplot's (so ``plt.show()`` shows it, and
-    ``plt.savefig`` saves it); inside a notebook it is a plain ``Figure``, not
-    registered with pyplot, which the notebook shows once when a cell returns
-    it (a pyplot figure would be shown a second time by the inline backend).
+    In a script ``plt.show()`` shows it (and ``plt.savefig`` saves it).  In Jupyter (the inline
+    backend) every helper's figure is shown once, in the order the helpers made them: at the end of
+    the cell, as pyplot figures are; or earlier, when the cell displays it (it is the cell's last
+    expression, or ``display(fig)``) or an animation comes after it.  Shown, it is closed from
+    pyplot, so the end of the cell does not show it a second time; ``fig.savefig`` still works.
     """
-    if _in_notebook():
-        from matplotlib.figure import Figure
-
-        return Figure(figsize=figsize, layout=layout, dpi=dpi)
     import matplotlib.pyplot as plt
 
-    return plt.figure(figsize=figsize, layout=layout, dpi=dpi)
+    fig = plt.figure(figsize=figsize, layout=layout, dpi=dpi)
+    if _in_notebook() and _inline_backend():
+        fig._ipython_display_ = functools.partial(_display_in_order, fig)  # IPython's hook for display(fig)
+    return fig
+
+
+def _inline_backend():
+    """Whether pyplot draws with Jupyter's inline backend (which shows the open figures at a cell's end)."""
+    import matplotlib
+
+    return matplotlib.get_backend() in ("inline", "module://matplotlib_inline.backend_inline",
+                                        "module://ipykernel.pylab.backend_inline")
+
+
+def _waiting_figures():
+    """The helpers' figures still open in pyplot (not yet shown), in the order they were made: those
+    with the hook of :func:`new_figure`, whichever copy of this file made them (the package runs it
+    as ``planar_quadrotor.quadrotor`` beside ``import quadrotor``)."""
+    from matplotlib._pylab_helpers import Gcf
+
+    figures = [manager.canvas.figure for manager in Gcf.get_all_fig_managers()]
+    return sorted((f for f in figures if "_ipython_display_" in vars(f)), key=lambda f: f.number)
+
+
+def _display_in_order(fig):
+    """IPython's ``_ipython_display_`` of a helper's figure, called for the cell's value, ``display(fig)``
+    and the inline backend's own showing: show the waiting figures made up to ``fig`` (so the order
+    stays that of the calls), each once, then close them from pyplot.  A figure no longer waiting
+    (shown in an earlier cell) is shown again, as IPython shows any value."""
+    waiting = _waiting_figures()
+    for f in [f for f in waiting if f.number <= fig.number] if fig in waiting else [fig]:
+        _show_figure(f)
+
+
+def _show_waiting_figures():
+    """Show the helpers' figures waiting for the end of the cell now (before an animation)."""
+    if _in_notebook():
+        for f in _waiting_figures():
+            _show_figure(f)
+
+
+def _show_figure(fig):
+    """Display ``fig`` with IPython's formatters (its own hook set aside meanwhile), then close it from pyplot."""
+    import matplotlib.pyplot as plt
+    from IPython.display import display
+
+    hook = vars(fig).pop("_ipython_display_", None)
+    try:
+        display(fig)  # IPython's own formatters (PNG, the alternative text of analysis)
+    finally:
+        if hook is not None:
+            fig._ipython_display_ = hook
+    plt.close(fig)
 
 
 def plot_trajectory(t, z, u, z_ref=None, title=None, fig=None, label="robot", waypoints=None):
@@ -815,6 +867,17 @@ def _frame_plan(n_steps, dt, max_frames):
     return frames, max(interval, 1.0)
 
 
+class _Drawing:
+    """An animation's figure and how its frames differ: ``draw(n)`` sets the ``moving`` artists to
+    step ``n``; ``above`` are the still artists drawn over them (the spines, the legend).  What
+    :func:`player_html` needs to draw only what moves (:func:`_frame_pngs`)."""
+
+    def __init__(self, figure, draw, frames, interval, moving, above):
+        self.figure, self.draw, self.frames, self.interval = figure, draw, frames, interval
+        self.moving, self.above = tuple(moving), tuple(above)
+        self.pngs = None  # the frames once encoded (base64 PNG), as to_jshtml keeps its page
+
+
 def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
     """Build (do not show) a matplotlib animation of a state trajectory.
 
@@ -831,7 +894,8 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
     -------
     matplotlib.animation.FuncAnimation
         Its figure is pyplot's outside Jupyter (``plt.show()`` plays it), a plain one in a
-        notebook (no stray static copy is drawn there).
+        notebook (no stray static copy is drawn there).  :func:`player_html` draws its frames
+        without redrawing what does not move.
     """
     from matplotlib.animation import FuncAnimation
 
@@ -843,7 +907,14 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
     frames, interval = _frame_plan(n_steps, dt, max_frames)
     u_full = np.concatenate([u, u[:, -1:]], axis=1) if n_steps else np.zeros((2, 1))
 
-    fig = new_figure((4.0, 4.0), layout=None, dpi=60)
+    if _in_notebook():
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(4.0, 4.0), dpi=60)
+    else:
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(4.0, 4.0), dpi=60)
     ax = fig.add_subplot()
     fig.subplots_adjust(left=0.16, right=0.97, bottom=0.12, top=0.92)
     if limits is None:
@@ -865,7 +936,7 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
     (body,) = ax.plot([], [], "k-", lw=3, solid_capstyle="round")
     (thrust1,) = ax.plot([], [], "r-", lw=2, label="u1")
     (thrust2,) = ax.plot([], [], "b-", lw=2, label="u2")
-    ax.legend(loc="upper right", fontsize="small")
+    legend = ax.legend(loc="upper right", fontsize="small")
     title = ax.set_title("")
 
     def draw(n):
@@ -882,7 +953,10 @@ def make_animation(x, u, dt=DELTA_T, max_frames=80, length=LENGTH, limits=None):
         title.set_text(f"t = {n * dt:5.2f} s")
         return path, body, thrust1, thrust2, title
 
-    return FuncAnimation(fig, draw, frames=frames, interval=interval, blit=False)
+    anim = FuncAnimation(fig, draw, frames=frames, interval=interval, blit=False)
+    anim._quadrotor_drawing = _Drawing(fig, draw, frames, interval, (path, body, thrust1, thrust2, title),
+                                       (*ax.spines.values(), legend))
+    return anim
 
 
 def _in_notebook():
@@ -914,10 +988,144 @@ _REMOTE_ICON_FONT = re.compile(r"<link[^>]*font-awesome[^>]*>", re.IGNORECASE)
 
 
 def player_html(anim, fps=None):
-    """The animation as matplotlib's JavaScript player (``to_jshtml``), made offline: the remote
-    icon-font link replaced by :data:`PLAYER_CSS`.  Needs no ffmpeg and fetches nothing."""
-    page = anim.to_jshtml(fps=fps)
+    """The animation as matplotlib's JavaScript player (``to_jshtml``'s page), made offline: the
+    remote icon-font link replaced by :data:`PLAYER_CSS`.  Needs no ffmpeg and fetches nothing.
+
+    For an animation of :func:`make_animation` the frames are those ``to_jshtml`` embeds (the same
+    PNG pixels), drawn faster: what does not move is drawn once and restored, and each frame draws
+    only the robot, its path and the time (:func:`_frame_pngs`).  Any other animation goes through
+    ``to_jshtml``.
+    """
+    drawing = getattr(anim, "_quadrotor_drawing", None)
+    try:
+        from matplotlib._animation_data import DISPLAY_TEMPLATE, JS_INCLUDE, STYLE_INCLUDE
+    except ImportError:  # a matplotlib without to_jshtml's templates there
+        drawing = None
+    if drawing is None:
+        page = anim.to_jshtml(fps=fps)
+    else:
+        import uuid
+
+        if drawing.pngs is None:
+            drawing.pngs = _frame_pngs(drawing)
+        anim._draw_was_started = True  # rendered: no "deleted without rendering" warning (as Animation.save)
+        fps = 1000.0 / drawing.interval if fps is None else fps
+        mode = "loop" if getattr(anim, "_repeat", False) else "once"  # as to_jshtml
+        checked = dict(once_checked="", loop_checked="", reflect_checked="")
+        checked[f"{mode}_checked"] = "checked"
+        frames = "\n" + "".join(f'  frames[{i}] = "data:image/png;base64,{png}"\n'
+                                for i, png in enumerate(drawing.pngs))
+        page = JS_INCLUDE + STYLE_INCLUDE + DISPLAY_TEMPLATE.format(
+            id=uuid.uuid4().hex, Nframes=len(drawing.pngs), fill_frames=frames, interval=1000 // fps, **checked)
     return _REMOTE_ICON_FONT.sub("", page) + f'<style type="text/css">{PLAYER_CSS}</style>'
+
+
+def _frame_pngs(drawing):
+    """Every frame of a :class:`_Drawing` as base64 PNG: the pixels ``to_jshtml`` saves (an Agg
+    canvas at the savefig dpi, the face colour on white), but what does not move is drawn once.
+    Two backgrounds are kept, without and with the ``above`` artists: a frame whose moving artists
+    stay clear of them is the full one plus the moving artists; one that comes near them (a path
+    under the legend, at an edge) the bare one plus all of them in matplotlib's drawing order.
+    Frames beyond ``animation.embed_limit`` MB are dropped with a warning, as matplotlib's HTML
+    writer drops them."""
+    import base64
+    import logging
+
+    import matplotlib
+    from matplotlib import colors
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = drawing.figure
+    dpi = matplotlib.rcParams["savefig.dpi"]
+    face = matplotlib.rcParams["savefig.facecolor"]
+    r, g, b, a = colors.to_rgba(fig.get_facecolor() if face == "auto" else face)
+    original = fig.canvas, fig.dpi, fig.get_facecolor()
+    canvas = FigureCanvasAgg(fig)  # the figure drawn off screen; its own canvas is given back below
+    canvas._is_saving = True  # as Animation.save: drawing does not start the animation's timer
+    limit = matplotlib.rcParams["animation.embed_limit"] * 1024 * 1024
+    pngs, total = [], 0
+    try:
+        if dpi != "figure":
+            fig.dpi = dpi
+        fig.set_facecolor((a * r + 1 - a, a * g + 1 - a, a * b + 1 - a))  # pre-composited on white, as saved
+        for artist in drawing.moving + drawing.above:
+            artist.set_visible(False)
+        canvas.draw()
+        renderer = canvas.get_renderer()
+        bare = canvas.copy_from_bbox(fig.bbox)
+        for artist in drawing.above:
+            artist.set_visible(True)
+            artist.draw(renderer)
+        full = canvas.copy_from_bbox(fig.bbox)
+        for artist in drawing.moving:
+            artist.set_visible(True)
+        layers = sorted(drawing.moving + drawing.above, key=lambda artist: artist.get_zorder())  # as Axes.draw
+        # for each moving artist, the boxes of the still artists matplotlib draws over it
+        zones = [(artist.get_zorder(), _reach(artist, renderer)) for artist in drawing.above]
+        over = [(artist, [zone for zorder, zone in zones if zorder > artist.get_zorder()]) for artist in drawing.moving]
+        over = [(artist, tuple(np.concatenate(corner) for corner in zip(*boxes))) for artist, boxes in over if boxes]
+        for n in drawing.frames:
+            drawing.draw(n)
+            clear = not any(_overlaps(_reach(artist, renderer), boxes) for artist, boxes in over)
+            canvas.restore_region(full if clear else bare)
+            for artist in drawing.moving if clear else layers:
+                artist.draw(renderer)
+            png = base64.b64encode(_png(np.asarray(canvas.buffer_rgba())[..., :3])).decode("ascii")
+            total += len(png)
+            if total >= limit:
+                logging.getLogger("matplotlib.animation").warning(
+                    "Animation size has reached %s bytes, exceeding the limit of %s. If you're sure you want a "
+                    "larger animation embedded, set the animation.embed_limit rc parameter to a larger value "
+                    "(in MB). This and further frames will be dropped.", total, limit)
+                break
+            pngs.append(png)
+    finally:
+        for artist in drawing.moving + drawing.above:
+            artist.set_visible(True)
+        fig.dpi = original[1]
+        fig.set_facecolor(original[2])
+        fig.set_canvas(original[0])
+    return pngs
+
+
+def _reach(artist, renderer):
+    """Boxes ``lo, hi`` (``(k, 2)`` corners in pixels) that hold every pixel an artist may colour: a
+    line's segments each in its own box, another artist its extent; padded by half the line width
+    (1 pt if it has none) and two pixels (antialiasing, snapping)."""
+    width = artist.get_linewidth() if hasattr(artist, "get_linewidth") else 1.0
+    pad = 2.0 + width * artist.get_figure().dpi / 144.0
+    if hasattr(artist, "get_xydata"):  # a line
+        xy = artist.get_transform().transform(artist.get_xydata()).reshape(-1, 2)
+        ends = np.stack([xy[:-1], xy[1:]]) if len(xy) > 1 else xy[None]
+    else:
+        ends = artist.get_window_extent(renderer).get_points()[:, None, :]
+    return ends.min(axis=0) - pad, ends.max(axis=0) + pad
+
+
+def _overlaps(a, b):
+    """Whether a box of ``a`` meets a box of ``b`` (both as :func:`_reach` gives them)."""
+    (alo, ahi), (blo, bhi) = a, b
+    return bool(np.any(np.all(alo[:, None] < bhi[None], axis=2) & np.all(ahi[:, None] > blo[None], axis=2)))
+
+
+def _png(rgb):
+    """An ``(h, w, 3)`` uint8 image as PNG bytes, lossless: with a palette when it has at most 256
+    colours (most frames on the handout's +-4 m axes have; about a third of the size), else RGB."""
+    import io
+
+    from PIL import Image
+
+    packed = (rgb[..., 0].astype(np.uint32) << 16) | (rgb[..., 1].astype(np.uint32) << 8) | rgb[..., 2]
+    palette, index = np.unique(packed.ravel(), return_inverse=True)
+    if palette.size <= 256:
+        image = Image.fromarray(index.reshape(rgb.shape[:2]).astype(np.uint8), "P")
+        image.putpalette(np.stack([palette >> 16, (palette >> 8) & 255, palette & 255], axis=1)
+                         .astype(np.uint8).tobytes())
+    else:
+        image = Image.fromarray(np.ascontiguousarray(rgb), "RGB")
+    out = io.BytesIO()
+    image.save(out, format="png")
+    return out.getvalue()
 
 
 ANIMATION_FORMATS = (".gif", ".html", ".mp4")

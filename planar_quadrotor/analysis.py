@@ -722,7 +722,7 @@ def plot_paths(results, ground=0.0, waypoints=((1.5, 3.0), (3.0, 0.0)), title="f
     Returns
     -------
     matplotlib.figure.Figure
-        Not registered with pyplot.
+        Made by ``quadrotor.new_figure`` (pyplot's; shown once in Jupyter).
     """
     fig = quadrotor.new_figure((9, 4.4)) if fig is None else fig
     fig.clear()
@@ -759,7 +759,7 @@ def plot_thrusts(results, dt=quadrotor.DELTA_T, limits=(0.0, 10.0), title="flip:
     Returns
     -------
     matplotlib.figure.Figure
-        One panel per rotor; not registered with pyplot.
+        One panel per rotor; made by ``quadrotor.new_figure`` (pyplot's; shown once in Jupyter).
     """
     fig = quadrotor.new_figure((11, 3.6)) if fig is None else fig
     fig.clear()

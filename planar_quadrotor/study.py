@@ -401,7 +401,7 @@ def plot_study(report, fig=None, realtime=None, period_ms=10.0):
         ``success_rate``, ``constrained``, ``per_seed["lowest_altitude_m"]``,
         ``call_ms_histogram``; ``floor_m``).
     fig : matplotlib.figure.Figure, optional
-        Drawn into (cleared); default a new one, not registered with pyplot.
+        Drawn into (cleared); default a new one (quadrotor.new_figure: pyplot's, shown once in Jupyter).
     realtime : list of str, optional
         Controllers of panel (c); default those whose name starts with ``"real-time"``.
     period_ms : float
