@@ -551,6 +551,13 @@ def flight_setup(z0, controller, horizon_length, disturbance=False, seed=None, p
     if not callable(plant_step):
         raise TypeError(f"plant must have a step(z, u) method (e.g. quadrotor.model(...)), got {plant!r}")
     dt = as_positive(dt, "plant.dt")
+    # a controller made for a model (a plan's policy, an MPC) declares it; one of another time step
+    # would fly the plant on the wrong clock (a 1000-step plan of 0.01 s over 40 s of a 0.04 s robot)
+    made_for = getattr(getattr(controller, "__self__", controller), "model", None)
+    if getattr(made_for, "dt", None) not in (None, dt):
+        raise ValueError(f"the controller was made for a model stepping {made_for.dt:g} s ({made_for!r}), and the "
+                         f"plant steps {dt:g} s ({plant!r}): plan or build the controller for this plant's model "
+                         f"(e.g. with the edition's own cost, quadrotor_2025.looping_cost())")
     every = push_interval(dt) if push_every is None else as_count(push_every, "push_every", 1)
     std = _measurement_std(measurement_std)
     delay = as_count(delay_steps, "delay_steps", 0)

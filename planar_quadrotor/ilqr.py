@@ -176,7 +176,7 @@ def iterative_lqr(problem, u_init, max_iterations=500, tolerance=1e-10, progress
         return found.K, found.k
 
     return ILQRResult(z, u, gains, J, costs, iteration, converged, reason, problem.bounds,
-                      time.perf_counter() - started, history, "ilqr")
+                      time.perf_counter() - started, history, "ilqr", problem.model)
 
 
 def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=1e-10, verbose=False,

@@ -824,7 +824,9 @@ class ILQRResult:
     method: ``"ilqr"`` or ``"sqp"`` (with ``"sqp"`` the iterates are not dynamically
     consistent until convergence, so ``costs`` need not decrease);  bounds: the
     :class:`Bounds` of the problem (``u_min``, ``u_max`` (m, N) are its control bounds);
-    solve_time: seconds;  history: one :class:`IterationRecord` per iteration.
+    solve_time: seconds;  history: one :class:`IterationRecord` per iteration;  model: the
+    model the plan was made with (``quadrotor.simulate`` refuses to fly its ``policy`` on a
+    plant of another time step).
     """
 
     z: np.ndarray
@@ -839,6 +841,7 @@ class ILQRResult:
     solve_time: float = 0.0
     history: list = field(default_factory=list, repr=False)
     method: str = "ilqr"
+    model: object = field(default=None, repr=False)
 
     def __post_init__(self):
         self._zt, self._ut = self.z.T.copy(), self.u.T.copy()  # stage-first rows for the policy

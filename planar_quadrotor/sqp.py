@@ -583,7 +583,7 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, pro
         return found.K, found.k
 
     return ocp.ILQRResult(z, u, gains, J, out.costs, out.iterations, out.converged, out.reason, problem.bounds,
-                          elapsed, out.history, "sqp")
+                          elapsed, out.history, "sqp", problem.model)
 
 
 def _restart(problem, u_init, failed, max_iterations, tolerance, progress):

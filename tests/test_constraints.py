@@ -236,7 +236,7 @@ def test_infeasible_bounds_are_reported_not_nan():
     ({"u_min": np.zeros((2, 7))}, "u_min"),
     ({"z_min": np.zeros(5)}, "z_min"),
     ({"z_max": [np.nan] * 6}, "z_max"),
-    ({"z_min": 1.0}, "z0"),
+    ({"z_min": np.full(6, 1.0)}, "z0"), ({"z_min": 1.0}, "would bound every state"),
     ({"z_min": GROUND, "z_max": GROUND}, "z_min"),
 ])
 def test_bad_bounds_name_the_argument(kwargs, name):

@@ -296,3 +296,30 @@ def test_a_students_first_cells_run_in_a_fresh_kernel_without_ffmpeg(tmp_path, e
     assert len(html) == 1 and "_anim_img" in html[0]["data"]["text/html"]  # the JavaScript player, once
     assert "new Array(101)" in html[0]["data"]["text/html"]  # as the handout: a frame for every step
     assert not any(o.get("name") == "stderr" for c in nb.cells for o in c.outputs)
+
+
+# ---------------------------------------------------------------------------
+# no silent wrong robot: a task's grid and a controller's model are checked against the robot
+# ---------------------------------------------------------------------------
+def test_the_courses_task_refuses_a_robot_of_another_time_step_naming_both_and_the_fix():
+    with pytest.raises(ValueError, match=r"0\.01 s grid \(1000 steps, 10 s; on this model 40 s\).*dt=0\.04.*"
+                                         r"flip_cost\(model\)"):
+        ilqr.solve(np.zeros(6), cost=ilqr.flip_cost(), model=quadrotor_2025.MODEL)
+    plan = ilqr.solve(np.zeros(6), cost=ilqr.flip_cost(quadrotor_2025.MODEL))  # the task built for it
+    assert plan.converged and plan.u.shape == (2, 250)
+
+
+def test_a_cost_without_a_robot_or_a_grid_works_with_any_model():
+    task = ilqr.flip_cost()
+    free = ilqr.QuadraticCost(task.z_ref[:, :251], task.Q[:251], task.u_ref, task.R)
+    assert free.model is None and free.dt is None
+    plan = ilqr.solve(np.zeros(6), cost=free, model=quadrotor_2025.MODEL, max_iterations=3)
+    assert plan.z.shape == (6, 251) and plan.model == quadrotor_2025.MODEL
+
+
+def test_a_plan_flown_on_a_plant_of_another_time_step_raises_naming_both():
+    plan = ilqr.solve(np.zeros(6), cost=ilqr.vertical_pose_cost(), max_iterations=2)
+    with pytest.raises(ValueError, match=r"made for a model stepping 0\.01 s .* plant steps 0\.04 s"):
+        quadrotor_2025.simulate(np.zeros(6), plan.policy, 250)
+    heavier = quadrotor.model(mass=0.7)  # the same clock, another robot: the mismatch studies fly it
+    assert quadrotor.simulate(np.zeros(6), plan.policy, 10, plant=heavier).z.shape == (6, 11)
