@@ -204,7 +204,10 @@ def test_the_editions_plot_and_animate_as_the_handouts(module):
     anims = [module.animate_robot(z, u), module.animate_robot(z, u, max_frames=4),
              module.animate_robot(z, u, limits=None)]
     played = [anim.to_jshtml() for anim in anims]  # renders every frame
-    axes = [anim._fig.axes[0] for anim in anims]
+    import matplotlib.pyplot as plt
+
+    # outside Jupyter each animation's figure is pyplot's: the last three made
+    axes = [plt.figure(number).axes[0] for number in plt.get_fignums()[-3:]]
     assert axes[0].get_xlim() == (-4.0, 4.0) and axes[0].get_ylim() == (-4.0, 4.0)  # the handout's fixed axes
     assert "new Array(11)" in played[0] and "new Array(4)" in played[1]  # every step's frame; or capped
     assert axes[2].get_xlim() != (-4.0, 4.0)
