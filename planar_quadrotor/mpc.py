@@ -48,7 +48,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import estimator, kkt, realtime, sqp
+from . import compilation, estimator, kkt, quadrotor, realtime, sqp
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 
@@ -611,8 +611,10 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
     compiled : ``"auto"``, True or False
         Run each call as one compiled kernel (:class:`realtime.CompiledController`: the same
         algorithm, the same numbers up to rounding, several times faster): ``"auto"`` where it applies (a
-        ``quadrotor.QuadrotorModel``; :func:`realtime.applies`), True requires it, False keeps
-        the Python :class:`RealTimeController`.
+        model that declares itself a planar quadrotor, ``quadrotor.quadrotor_parameters``, with the
+        filter's model factors or no disturbance; :func:`realtime.unsupported` says why not, and a
+        quadrotor model the kernels cannot run is logged), True requires it (``ValueError`` with the
+        reason), False keeps the Python :class:`RealTimeController`.
 
     Returns
     -------
@@ -652,8 +654,12 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
                                     settings=settings)
     if compiled is False:
         return controller
-    if realtime.applies(controller):
+    reason = realtime.unsupported(controller)
+    if reason is None:
         return realtime.CompiledController(controller)
     if compiled is True:
-        raise ValueError("compiled=True needs a quadrotor.QuadrotorModel (realtime.applies); use 'auto' or False")
+        raise ValueError(f"compiled=True cannot be met: {reason}; use 'auto' or False")
+    if quadrotor.quadrotor_parameters(model) is not None:  # a quadrotor flown by the slower Python call: say so
+        compilation.LOG.warning("mpc_controller: the compiled real-time call cannot run this case (%s); the "
+                                "Python controller runs it, about 5x slower a call", reason)
     return controller

@@ -20,11 +20,23 @@ rounding), as Numba kernels over workspaces allocated when it is made.  Each cal
    :func:`sqp.largest_step`), or falls back on the reference's feedback law;
 4. records the estimate, its standard deviation and the disturbance.
 
-It covers the default case of :func:`mpc.mpc_controller`: a :class:`quadrotor.QuadrotorModel`
-(any parameters) with the filter's :class:`estimator.ModelFactors` disturbance or none
+The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians
+are :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms` (the one source, which the
+Python model uses too), compiled by Numba (``_euler_terms``, ``_jacobian_terms``).
+
+The kernels' data are named structures (``NamedTuple`` s of arrays and numbers, read by field
+name in the kernels, so no two arrays can be passed in each other's place): :class:`ModelParameters`,
+:class:`CostArrays`, :class:`PlanArrays`, :class:`CheckArrays`, :class:`BoundArrays` (together a
+:class:`WindowProblem`), :class:`CallSettings`, the filter's :class:`KalmanArrays`, the window's
+:class:`Workspace` and the controller's :class:`Memory` from call to call (its counters one record of :data:`STATE`, its
+records).
+
+It covers the default case of :func:`mpc.mpc_controller`: a model that declares itself a planar
+quadrotor (:func:`quadrotor.quadrotor_parameters`: any parameters, whichever copy of
+``quadrotor.py`` made it) with the filter's :class:`estimator.ModelFactors` disturbance or none
 (``adapt=False``), exact or noisy (NaN: missing) measurements, any delay, control bounds or
 none, state bounds or none, any success checks.  :func:`applies` says whether a controller is
-such a case; anything else keeps the Python controller.
+such a case (:func:`unsupported` says why not); anything else keeps the Python controller.
 
 Layout: every array here is stage-first (``Z (L+1, n)``, ``U (L, m)``), as in :mod:`kkt`.
 The window model is in :mod:`kkt`'s convention: ``1/2 w'H w + g'w``, ``H`` and ``g`` the true
@@ -35,50 +47,321 @@ Differences from the Python controller, by construction:
 * rounding: the kernels sum in index order where the Python filter calls BLAS and LAPACK
   (``phi P phi'``, ``K nu``, ``K H P``, the Cholesky solve of the innovation) and where the
   window's end term is ``H_t @ (z - z_t)``; every kernel agrees with its NumPy method to the
-  last bits.  On most flights the thrusts agree to 1e-12; on flights whose thrust rides a bound
-  to within 1e-6 N (the barrier's curvature ~1e12) the last-bit differences grow over the run,
-  exactly as they do between two BLAS kernels for the Python controller itself
-  (``OPENBLAS_CORETYPE``), see ``benchmarks/realtime.py``;
+  last bits.  On most flights the thrusts agree to 1e-12 N.  In the landing after the last push
+  of some flights (the window holds the final check's stiff box, a second to go, thrusts at or
+  near their limits) the closed loop amplifies any last-bit difference, by 1e6 and more: as far as
+  it amplifies a one-ulp change of the measurements for the compiled controller alone, or a change
+  of BLAS kernels (``OPENBLAS_CORETYPE``) for the Python one; a thrust that switches between its
+  limits a step earlier can differ by newtons (``tests/test_realtime_kernels.py``,
+  ``benchmarks/realtime.py``);
 * the Python step turns any floating-point exception of NumPy (``np.errstate(all="raise")``)
   into the fallback law; the kernels do so for every non-finite number and an overflowing step
   length, not for an underflow;
 * ``filter.gain`` is a live view of the kernel's gain (the Python filter makes a new array).
+
+Numba's cache checks a kernel against its own file only, not the compiled functions it calls
+from other files (``quadrotor.euler_terms``, :mod:`kkt`'s kernels) nor the constants it reads
+from other modules: :func:`_stamp_caches` adds their fingerprint to each kernel's cache stamp,
+so an edit there recompiles the kernels instead of loading stale ones.
 """
 from __future__ import annotations
 
+import hashlib
+import inspect
+import marshal
 import math
 import time
-from pathlib import Path
+import types
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.core.dispatcher import Dispatcher
 
-from . import estimator, kkt, quadrotor
+from . import compilation, estimator, kkt, quadrotor
 from .checks import as_array
+from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-N_STATES, N_CONTROLS = quadrotor.NUMBER_STATES, quadrotor.NUMBER_CONTROLS
+__all__ = ["STATE", "TAU", "applies", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
+           "check_terms", "CompiledController", "constraint_terms", "CostArrays", "cost_arrays",
+           "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
+           "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "PlanArrays", "stage_qp", "step_index",
+           "unsupported", "window_parameters", "window_step", "WindowProblem", "Workspace", "workspace"]
+
 #: Fraction to the boundary (as :class:`mpc.WindowStep`).
 TAU = 0.995
 _FACTOR_LO, _FACTOR_HI = estimator.FACTOR_RANGE
 
-# the integer state of a controller (``CompiledController._state``)
-_START, _LENGTH, _BOOST, _CALLS, _STEPS, _HEAD, _SEEN = range(7)
+#: The controller's counters between calls (:attr:`Memory.state`, one record): the window solution kept
+#: (its first step ``start``, -1: none, and its ``length``), the calls left with boosted Newton steps, the
+#: calls and the planning calls so far, the ring's ``head``, the components of the last measurement,
+#: the calls that fell back on the feedback law and the NIS of the last update.
+STATE = np.dtype([("start", np.int64), ("length", np.int64), ("boost", np.int64), ("calls", np.int64),
+                  ("steps", np.int64), ("head", np.int64), ("seen", np.int64), ("fallbacks", np.int64),
+                  ("nis", np.float64)])
+
+
+# ---------------------------------------------------------------------------
+# the kernels' data
+# ---------------------------------------------------------------------------
+class ModelParameters(NamedTuple):
+    """A planar quadrotor as the kernels take it (:func:`model_parameters`); the rotor efficiencies
+    ``e1``, ``e2`` scale the commands."""
+
+    mass: float
+    inertia: float
+    length: float
+    gravity: float
+    dt: float
+    e1: float
+    e2: float
+
+
+class CostArrays(NamedTuple):
+    """The task's running cost over the horizon, stage-first (:meth:`ocp.QuadraticCost.expanded`):
+    ``z_ref (N+1, n)``, ``Q (N+1, n, n)``, ``u_ref (N, m)``, ``R (N, m, m)``."""
+
+    z_ref: np.ndarray
+    Q: np.ndarray
+    u_ref: np.ndarray
+    R: np.ndarray
+
+
+class PlanArrays(NamedTuple):
+    """The offline reference (:class:`mpc.Reference`) stage-first, ``z (N+1, n)``, ``u (N, m)``,
+    ``K (N, m, n)``, and the end term of a window ending at each step ``(N+1, ...)``: ``end_H``,
+    ``end_z``, ``end_g`` (the reference's cost-to-go; the task's terminal cost at ``N``)."""
+
+    z: np.ndarray
+    u: np.ndarray
+    K: np.ndarray
+    end_H: np.ndarray
+    end_z: np.ndarray
+    end_g: np.ndarray
+
+
+class CheckArrays(NamedTuple):
+    """The success checks' boxes (:class:`mpc.CheckBarrier`), one row each: ``step (c,)`` int,
+    ``target (c, n)``, ``r2 (c,)`` the disc's ``radius**2``, ``tol``, ``tol2`` ``(c, n)`` each
+    side's tolerance and its square (0: no side), ``weight``, ``delta``, ``delta2 (c,)``."""
+
+    step: np.ndarray
+    target: np.ndarray
+    r2: np.ndarray
+    tol: np.ndarray
+    tol2: np.ndarray
+    weight: np.ndarray
+    delta: np.ndarray
+    delta2: np.ndarray
+
+
+class BoundArrays(NamedTuple):
+    """The constraints (:class:`mpc.Constraints`) stage-first: ``u_lo``, ``u_hi (N, m)`` when
+    ``has_u``, ``z_lo``, ``z_hi (N+1, n)`` (inf: none) when ``has_z`` (zeros otherwise), the
+    controls' barrier weight, the states' soft weight, its relaxation and that squared."""
+
+    has_u: bool
+    u_lo: np.ndarray
+    u_hi: np.ndarray
+    has_z: bool
+    z_lo: np.ndarray
+    z_hi: np.ndarray
+    barrier_weight: float
+    soft_weight: float
+    relaxation: float
+    relaxation2: float
+
+
+class WindowProblem(NamedTuple):
+    """What a window step needs besides its iterate and model: the task's cost, the plan (the end
+    terms), the checks and the bounds."""
+
+    cost: CostArrays
+    plan: PlanArrays
+    checks: CheckArrays
+    bounds: BoundArrays
+
+
+class CallSettings(NamedTuple):
+    """The integers of a call (:class:`mpc.RealTimeSettings`, the controller's delay and window)."""
+
+    iterations: int
+    push_iterations: int
+    push_calls: int
+    delay: int
+    horizon: int
+
+
+class KalmanArrays(NamedTuple):
+    """An :class:`estimator.ExtendedKalmanFilter` for the kernels (:func:`kalman_arrays`): its live arrays
+    ``state (q,)``, ``covariance (q, q)`` (changed in place), ``measurement_var (6,)``, ``exact (6,)`` bool,
+    ``noise_var (q,)``, ``threshold (7,)``, ``gate`` (a push gate), ``push_var (3,)``, ``factors`` (the
+    disturbance states are :class:`estimator.ModelFactors`, else there are none); the kernels' scratch
+    ``phi``, ``scratch (q, q)``, ``dv (2, 3)``, ``Sig (6, 6)``, ``rhs``, ``X (6, q+1)``, ``seen (6,)`` int,
+    ``nu (6,)``; and their results ``gain (q, 6)`` (the Kalman gain of the last update, its first ``k``
+    columns) and ``forecast (6,)`` (the state predicted over the delay)."""
+
+    state: np.ndarray
+    covariance: np.ndarray
+    measurement_var: np.ndarray
+    exact: np.ndarray
+    noise_var: np.ndarray
+    threshold: np.ndarray
+    gate: bool
+    push_var: np.ndarray
+    factors: bool
+    phi: np.ndarray
+    scratch: np.ndarray
+    dv: np.ndarray
+    Sig: np.ndarray
+    rhs: np.ndarray
+    X: np.ndarray
+    seen: np.ndarray
+    nu: np.ndarray
+    gain: np.ndarray
+    forecast: np.ndarray
+
+
+class Workspace(NamedTuple):
+    """The window kernels' arrays for windows of up to ``L`` steps (:func:`workspace`), ``s = n + m``:
+    the stage QP ``H (L+1, s, s)``, ``AB (L, n, s)``, ``g (L+1, s)``, ``c (L, n)`` and the barriers'
+    curvature ``D (L+1, s)``; :func:`kkt.factor_into`'s ``riccati_P (L+1, n, n)``, ``riccati_L (L, m, m)``,
+    ``riccati_K (L, m, n)`` and scratch ``factor_PAB (n, s)``, ``factor_Q (s, s)``; :func:`kkt.solve_into`'s
+    scratch ``solve_p (L+1, n)``, ``solve_k (L, m)``, ``solve_v (n,)``, ``solve_q (s,)`` and results
+    ``step (L+1, s)``, ``multipliers (L, n)``; the barriers' terms ``g_u``, ``h_u (L, m)``, ``g_z``,
+    ``h_z (L, n)`` and one check's ``g_check (n,)``, ``H_check (n, n)``."""
+
+    H: np.ndarray
+    AB: np.ndarray
+    g: np.ndarray
+    c: np.ndarray
+    D: np.ndarray
+    riccati_P: np.ndarray
+    riccati_L: np.ndarray
+    riccati_K: np.ndarray
+    factor_PAB: np.ndarray
+    factor_Q: np.ndarray
+    solve_p: np.ndarray
+    solve_k: np.ndarray
+    solve_v: np.ndarray
+    solve_q: np.ndarray
+    step: np.ndarray
+    multipliers: np.ndarray
+    g_u: np.ndarray
+    h_u: np.ndarray
+    g_z: np.ndarray
+    h_z: np.ndarray
+    g_check: np.ndarray
+    H_check: np.ndarray
+
+
+class Memory(NamedTuple):
+    """What a controller keeps from call to call: ``state (1,)`` its counters (:data:`STATE`), ``queue
+    (max(delay, 1), m)`` the commands in flight (a ring from ``state.head``), ``acting (m,)`` the
+    command acting now, ``u (m,)`` the call's command, the window solution ``Z (L+1, n)``, ``U (L, m)``;
+    and the records of each call: ``newton (N,)`` the Newton steps of each planning call, ``estimate``,
+    ``std (N, n)`` the filter's estimate and its standard deviation, ``disturbance (N, p)``."""
+
+    state: np.ndarray
+    queue: np.ndarray
+    acting: np.ndarray
+    u: np.ndarray
+    Z: np.ndarray
+    U: np.ndarray
+    newton: np.ndarray
+    estimate: np.ndarray
+    std: np.ndarray
+    disturbance: np.ndarray
+
+
+def _floats(x):
+    return np.ascontiguousarray(x, dtype=float)
+
+
+def model_parameters(model):
+    """The :class:`ModelParameters` a model declares (:func:`quadrotor.quadrotor_parameters`);
+    ``TypeError`` for a model that does not declare itself a planar quadrotor."""
+    declared = quadrotor.quadrotor_parameters(model)
+    if declared is None:
+        raise TypeError(f"the compiled kernels need a planar quadrotor model, got {type(model).__name__}")
+    mass, inertia, length, gravity, dt, (e1, e2) = declared  # quadrotor_parameters' order
+    return ModelParameters(mass=float(mass), inertia=float(inertia), length=float(length), gravity=float(gravity),
+                           dt=float(dt), e1=float(e1), e2=float(e2))
+
+
+def cost_arrays(cost, N):
+    """The :class:`CostArrays` of the :class:`ocp.QuadraticCost` ``cost`` over ``N`` steps."""
+    z_ref, Q, u_ref, R = (_floats(x) for x in cost.expanded(N))  # expanded's order
+    return CostArrays(z_ref=z_ref, Q=Q, u_ref=u_ref, R=R)
+
+
+def check_arrays(checks, n):
+    """The :class:`CheckArrays` of the :class:`mpc.CheckBarrier` s ``checks``."""
+    tol = np.zeros((len(checks), n))
+    for r, check in enumerate(checks):
+        for j, t in check.sides:
+            tol[r, j] = t
+    tol2 = np.array([[t**2 for t in row] for row in tol.tolist()]).reshape(-1, n)  # Python's powers
+    return CheckArrays(step=np.array([ch.step for ch in checks], dtype=np.int64),
+                  target=_floats(np.reshape([ch.target for ch in checks], (-1, n))),
+                  r2=_floats([ch.radius**2 for ch in checks]), tol=_floats(tol), tol2=_floats(tol2),
+                  weight=_floats([ch.weight for ch in checks]), delta=_floats([ch.delta for ch in checks]),
+                  delta2=_floats([ch.delta**2 for ch in checks]))
+
+
+def bound_arrays(constraints, N, n, m):
+    """The :class:`BoundArrays` of the :class:`mpc.Constraints` ``constraints`` (state-first there)."""
+    c = constraints
+    has_u, has_z = c.u_min is not None, c.z_min is not None
+    return BoundArrays(has_u=has_u, u_lo=_floats(c.u_min.T) if has_u else np.zeros((N, m)),
+                  u_hi=_floats(c.u_max.T) if has_u else np.zeros((N, m)),
+                  has_z=has_z, z_lo=_floats(c.z_min.T) if has_z else np.zeros((N + 1, n)),
+                  z_hi=_floats(c.z_max.T) if has_z else np.zeros((N + 1, n)),
+                  barrier_weight=float(c.barrier_weight), soft_weight=float(c.soft_weight),
+                  relaxation=float(c.relaxation), relaxation2=float(c.relaxation**2))
+
+
+def kalman_arrays(f):
+    """The :class:`KalmanArrays` of the :class:`estimator.ExtendedKalmanFilter` ``f``: its live arrays (the
+    kernels change ``f``'s estimate in place) and new scratch."""
+    fa = f.arrays()
+    q, n = fa.state.size, NUMBER_STATES
+    return KalmanArrays(state=fa.state, covariance=fa.covariance, measurement_var=fa.measurement_var, exact=fa.exact,
+                  noise_var=fa.noise_var, threshold=fa.threshold, gate=fa.push_var is not None,
+                  push_var=np.zeros(3) if fa.push_var is None else _floats(fa.push_var),
+                  factors=isinstance(f.disturbance_model, estimator.ModelFactors), phi=np.zeros((q, q)),
+                  scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((n, n)), rhs=np.zeros((n, q + 1)),
+                  X=np.zeros((n, q + 1)), seen=np.zeros(n, dtype=np.int64), nu=np.zeros(n), gain=np.zeros((q, n)),
+                  forecast=np.zeros(n))
+
+
+def workspace(L, n, m):
+    """A :class:`Workspace` for windows of up to ``L`` steps."""
+    s = n + m
+    return Workspace(H=np.zeros((L + 1, s, s)), AB=np.zeros((L, n, s)), g=np.zeros((L + 1, s)), c=np.zeros((L, n)),
+                     D=np.zeros((L + 1, s)), riccati_P=np.zeros((L + 1, n, n)), riccati_L=np.zeros((L, m, m)),
+                     riccati_K=np.zeros((L, m, n)), factor_PAB=np.zeros((n, s)), factor_Q=np.zeros((s, s)),
+                     solve_p=np.zeros((L + 1, n)), solve_k=np.zeros((L, m)), solve_v=np.zeros(n),
+                     solve_q=np.zeros(s), step=np.zeros((L + 1, s)), multipliers=np.zeros((L, n)),
+                     g_u=np.zeros((L, m)), h_u=np.zeros((L, m)), g_z=np.zeros((L, n)), h_z=np.zeros((L, n)),
+                     g_check=np.zeros(n), H_check=np.zeros((n, n)))
 
 
 # ---------------------------------------------------------------------------
 # kernels: the model
 # ---------------------------------------------------------------------------
+_euler_terms = njit(cache=True)(quadrotor.euler_terms)
+_jacobian_terms = njit(cache=True)(quadrotor.jacobian_terms)
+
+
 @njit(cache=True)
-def _euler(z, u1, u2, mass, inertia, length, gravity, dt, out):
-    """:func:`quadrotor.step` (its ``_euler``, operation for operation) into ``out (6,)``; ``out`` may be ``z``."""
-    x, vx, y, vy, theta, omega = z[0], z[1], z[2], z[3], z[4], z[5]
-    thrust = (u1 + u2) / mass
-    out[0] = x + dt * vx
-    out[1] = vx - dt * thrust * math.sin(theta)
-    out[2] = y + dt * vy
-    out[3] = vy + dt * (thrust * math.cos(theta) - gravity)
-    out[4] = theta + dt * omega
-    out[5] = omega + dt * length * (u1 - u2) / inertia
+def _euler(z, v1, v2, model, out):
+    """:func:`quadrotor.step` of ``z (6,)`` with the rotor thrusts ``v1``, ``v2`` (efficiencies applied)
+    into ``out (6,)``; ``out`` may be ``z``."""
+    theta = z[4]
+    out[0], out[1], out[2], out[3], out[4], out[5] = _euler_terms(
+        z[0], z[1], z[2], z[3], theta, z[5], v1, v2, math.sin(theta), math.cos(theta), model.mass, model.inertia,
+        model.length, model.gravity, model.dt)
 
 
 @njit(cache=True)
@@ -103,48 +386,45 @@ def _clip(x):
 
 
 @njit(cache=True)
-def window_parameters(params, factors, d, out):
-    """The window model's ``(mass, inertia, length, gravity, dt, e1, e2)`` into ``out (7,)``: the
-    model's ``params`` with the disturbance ``d`` applied as :meth:`estimator.ModelFactors.model_with`
-    does (factors clipped to 0.5..2), or the model itself (``factors`` False)."""
-    out[:] = params
+def window_parameters(model, factors, d):
+    """The window model: ``model`` with the disturbance ``d`` applied as
+    :meth:`estimator.ModelFactors.model_with` does (factors clipped to 0.5..2), or ``model`` itself
+    (``factors`` False)."""
     if factors:
-        out[0] = params[0] / _clip(d[0])
-        out[1] = params[1] / _clip(d[1])
-        out[6] = _clip(d[2]) * params[6]
+        return ModelParameters(mass=model.mass / _clip(d[0]), inertia=model.inertia / _clip(d[1]), length=model.length,
+                               gravity=model.gravity, dt=model.dt, e1=model.e1, e2=_clip(d[2]) * model.e2)
+    return model
 
 
 # ---------------------------------------------------------------------------
 # kernels: the filter (estimator.ExtendedKalmanFilter, in place on its arrays)
 # ---------------------------------------------------------------------------
 @njit(cache=True)
-def filter_predict(a, P, u, params, factors, noise_var, phi, scratch, dv):
-    """:meth:`estimator.ExtendedKalmanFilter.predict`: ``a (q,)``, ``P (q, q)`` in place through one
-    step of ``u (2,)``; ``phi``, ``scratch`` ``(q, q)`` and ``dv (2, 3)`` are scratch."""
-    mass, inertia, length, gravity, dt, e1, e2 = params[0], params[1], params[2], params[3], params[4], \
-        params[5], params[6]
+def filter_predict(kalman, u, model):
+    """:meth:`estimator.ExtendedKalmanFilter.predict`: ``kalman.state``, ``kalman.covariance`` in place
+    through one step of the command ``u (2,)``."""
+    a, P, phi, scratch, dv = kalman.state, kalman.covariance, kalman.phi, kalman.scratch, kalman.dv
+    dt = model.dt
     q = a.shape[0]
-    if factors:
-        v1, v2 = _commands(u, a[N_STATES:], e1, e2, dv)
+    if kalman.factors:
+        v1, v2 = _commands(u, a[NUMBER_STATES:], model.e1, model.e2, dv)
     else:
-        v1, v2 = u[0] * e1, u[1] * e2
+        v1, v2 = u[0] * model.e1, u[1] * model.e2
     theta = a[4]
     s, c = math.sin(theta), math.cos(theta)
-    thrust = (v1 + v2) / mass
+    a14, a34, b1, b3, b5 = _jacobian_terms(s, c, v1 + v2, model.mass, model.inertia, model.length, dt)
     phi[:] = 0.0
     for r in range(q):
         phi[r, r] = 1.0
     phi[0, 1] = phi[2, 3] = phi[4, 5] = dt
-    phi[1, 4] = -dt * thrust * c
-    phi[3, 4] = -dt * thrust * s
-    if factors:  # F_d = B dv/dd, B the unit-efficiency control Jacobian at v
-        b1, b3, b5 = -dt / mass * s, dt / mass * c, dt * length / inertia
-        b5m = -dt * length / inertia
+    phi[1, 4] = a14
+    phi[3, 4] = a34
+    if kalman.factors:  # F_d = B dv/dd, B the unit-efficiency control Jacobian at v
         for j in range(3):
-            phi[1, N_STATES + j] = b1 * dv[0, j] + b1 * dv[1, j]
-            phi[3, N_STATES + j] = b3 * dv[0, j] + b3 * dv[1, j]
-            phi[5, N_STATES + j] = b5 * dv[0, j] + b5m * dv[1, j]
-    _euler(a, v1, v2, mass, inertia, length, gravity, dt, a)
+            phi[1, NUMBER_STATES + j] = b1 * dv[0, j] + b1 * dv[1, j]
+            phi[3, NUMBER_STATES + j] = b3 * dv[0, j] + b3 * dv[1, j]
+            phi[5, NUMBER_STATES + j] = b5 * dv[0, j] + -b5 * dv[1, j]
+    _euler(a, v1, v2, model, a)
     for r in range(q):  # P = phi P phi' + diag(noise_var)
         for col in range(q):
             acc = 0.0
@@ -157,7 +437,7 @@ def filter_predict(a, P, u, params, factors, noise_var, phi, scratch, dv):
             for k in range(q):
                 acc += scratch[r, k] * phi[col, k]
             P[r, col] = acc
-        P[r, r] += noise_var[r]
+        P[r, r] += kalman.noise_var[r]
 
 
 @njit(cache=True)
@@ -240,9 +520,11 @@ def _pinv_solve(S, rhs, X, k, width):
 
 
 @njit(cache=True)
-def _innovation_solve(P, seen, k, nu, r_var, Sig, rhs, X):
-    """``H P`` into ``rhs[:k, :q]``, ``nu`` into ``rhs[:k, q]`` and ``Sig^-1 rhs`` into ``X`` (as
-    :meth:`estimator.ExtendedKalmanFilter._solve`); returns the NIS ``nu' Sig^-1 nu``."""
+def _innovation_solve(kalman, k):
+    """``H P`` into ``kalman.rhs[:k, :q]``, ``nu`` into ``kalman.rhs[:k, q]`` and ``Sig^-1 rhs`` into
+    ``kalman.X`` (as :meth:`estimator.ExtendedKalmanFilter._solve`); returns the NIS ``nu' Sig^-1 nu``."""
+    P, r_var, seen, nu = kalman.covariance, kalman.measurement_var, kalman.seen, kalman.nu
+    Sig, rhs, X = kalman.Sig, kalman.rhs, kalman.X
     q = P.shape[0]
     for ii in range(k):
         for col in range(q):
@@ -265,14 +547,15 @@ def _innovation_solve(P, seen, k, nu, r_var, Sig, rhs, X):
 
 
 @njit(cache=True)
-def filter_update(a, P, y, r_var, exact, threshold, gate, push_var, Sig, rhs, X, gain, seen, nu):
+def filter_update(kalman, y):
     """:meth:`estimator.ExtendedKalmanFilter.update` with ``y (6,)`` (NaN: missing), in place on
-    ``a (q,)``, ``P (q, q)``; the gain into ``gain[:, :k]`` (``(q, 6)``).  Scratch: ``Sig (6, 6)``,
-    ``rhs``, ``X`` ``(6, q + 1)``, ``seen (6,)`` int, ``nu (6,)``.  Returns ``(k, nis, pushed)``:
-    the measured components (0: no update), the NIS and whether the push gate fired."""
+    ``kalman.state``, ``kalman.covariance``; the gain into ``kalman.gain[:, :k]``.  Returns ``(k, nis,
+    pushed)``: the measured components (0: no update), the NIS and whether the push gate fired."""
+    a, P, seen, nu = kalman.state, kalman.covariance, kalman.seen, kalman.nu
+    X, rhs, gain = kalman.X, kalman.rhs, kalman.gain
     q = a.shape[0]
     k = 0
-    for i in range(N_STATES):
+    for i in range(NUMBER_STATES):
         if not math.isnan(y[i]):
             seen[k] = i
             k += 1
@@ -282,16 +565,16 @@ def filter_update(a, P, y, r_var, exact, threshold, gate, push_var, Sig, rhs, X,
         nu[ii] = y[seen[ii]] - a[seen[ii]]
     nis, pushed = np.nan, False
     for attempt in range(2):
-        eps = _innovation_solve(P, seen, k, nu, r_var, Sig, rhs, X)
+        eps = _innovation_solve(kalman, k)
         if attempt == 1:
             break
         nis = eps
-        pushed = gate and nis > threshold[k]
+        pushed = kalman.gate and nis > kalman.threshold[k]
         if not pushed:
             break
         for jj in range(3):  # a jump of vx, vy, omega: forget their correlations, widen their variances
             J = 2 * jj + 1
-            var = P[J, J] + push_var[jj]
+            var = P[J, J] + kalman.push_var[jj]
             P[J, :] = 0.0
             P[:, J] = 0.0
             P[J, J] = var
@@ -314,7 +597,7 @@ def filter_update(a, P, y, r_var, exact, threshold, gate, push_var, Sig, rhs, X,
             P[col, row] = s * 0.5
     for ii in range(k):  # components measured exactly: the measurement, no variance left
         i = seen[ii]
-        if exact[i]:
+        if kalman.exact[i]:
             a[i] = y[i]
             P[i, :] = 0.0
             P[:, i] = 0.0
@@ -322,33 +605,32 @@ def filter_update(a, P, y, r_var, exact, threshold, gate, push_var, Sig, rhs, X,
 
 
 @njit(cache=True)
-def filter_forecast(a, queue, delay, head, params, factors, out, dv):
-    """:meth:`estimator.ExtendedKalmanFilter.forecast_through` the ``delay`` controls of ``queue (., 2)``
-    oldest first from row ``head`` (a ring of ``delay`` rows), ``d`` held: the state into ``out (6,)``."""
-    mass, inertia, length, gravity, dt, e1, e2 = params[0], params[1], params[2], params[3], params[4], \
-        params[5], params[6]
-    out[:] = a[:N_STATES]
+def filter_forecast(kalman, queue, delay, head, model):
+    """:meth:`estimator.ExtendedKalmanFilter.forecast_through` the ``delay`` commands of ``queue (., 2)``
+    oldest first from row ``head`` (a ring of ``delay`` rows), ``d`` held: the state into ``kalman.forecast``."""
+    a, out = kalman.state, kalman.forecast
+    out[:] = a[:NUMBER_STATES]
     for r in range(delay):
         u = queue[(head + r) % delay]
-        if factors:
-            v1, v2 = _commands(u, a[N_STATES:], e1, e2, dv)
+        if kalman.factors:
+            v1, v2 = _commands(u, a[NUMBER_STATES:], model.e1, model.e2, kalman.dv)
         else:
-            v1, v2 = u[0] * e1, u[1] * e2
-        _euler(out, v1, v2, mass, inertia, length, gravity, dt, out)
+            v1, v2 = u[0] * model.e1, u[1] * model.e2
+        _euler(out, v1, v2, model, out)
 
 
 # ---------------------------------------------------------------------------
 # kernels: the window problem
 # ---------------------------------------------------------------------------
 @njit(cache=True)
-def stage_qp(Z, U, start, L, zr, Q, ur, R, params, H, AB, g, c):
+def stage_qp(Z, U, start, L, cost, model, work):
     """:meth:`ocp.Problem.stage_qp` of the window ``[start, start + L)`` at ``Z (L+1, n)``, ``U (L, m)``
-    without multipliers, for the model ``params`` (:func:`window_parameters`), into the first
-    ``L + 1`` (``L``) rows of ``H (., s, s)``, ``AB (., n, s)``, ``g (., s)``, ``c (., n)``; the
-    cost's ``zr (N+1, n)``, ``Q (N+1, n, n)``, ``ur (N, m)``, ``R (N, m, m)``.  Returns False
-    (nothing else checked) when the Jacobians are not finite."""
-    mass, inertia, length, gravity, dt, e1, e2 = params[0], params[1], params[2], params[3], params[4], \
-        params[5], params[6]
+    without multipliers, for the window's ``model`` (:func:`window_parameters`), into the first
+    ``L + 1`` (``L``) rows of ``work.H``, ``work.AB``, ``work.g``, ``work.c``; the task's ``cost``
+    (:class:`CostArrays`).  Returns False (nothing else checked) when the Jacobians are not finite."""
+    zr, Q, ur, R = cost.z_ref, cost.Q, cost.u_ref, cost.R
+    H, AB, g, c = work.H, work.AB, work.g, work.c
+    dt = model.dt
     n, m = Z.shape[1], U.shape[1]
     N = ur.shape[0]
     finite = True
@@ -377,31 +659,32 @@ def stage_qp(Z, U, start, L, zr, Q, ur, R, params, H, AB, g, c):
             else:
                 g[k, n + i] = 0.0
     for k in range(L):
-        u1, u2 = U[k, 0] * e1, U[k, 1] * e2
+        u1, u2 = U[k, 0] * model.e1, U[k, 1] * model.e2
         theta = Z[k, 4]
         s, co = np.sin(theta), np.cos(theta)
-        thrust = (u1 + u2) / mass
+        a14, a34, b1, b3, b5 = _jacobian_terms(s, co, u1 + u2, model.mass, model.inertia, model.length, dt)
         for i in range(n):
             for j in range(n + m):
                 AB[k, i, j] = 0.0
             AB[k, i, i] = 1.0
         AB[k, 0, 1] = AB[k, 2, 3] = AB[k, 4, 5] = dt
-        AB[k, 1, 4] = -dt * thrust * co
-        AB[k, 3, 4] = -dt * thrust * s
-        b1, b3 = -dt / mass * s, dt / mass * co
-        AB[k, 1, n], AB[k, 1, n + 1] = b1 * e1, b1 * e2
-        AB[k, 3, n], AB[k, 3, n + 1] = b3 * e1, b3 * e2
-        AB[k, 5, n], AB[k, 5, n + 1] = dt * length / inertia * e1, -dt * length / inertia * e2
-        if not (math.isfinite(AB[k, 1, 4]) and math.isfinite(AB[k, 3, 4]) and math.isfinite(b1 + b3)
+        AB[k, 1, 4] = a14
+        AB[k, 3, 4] = a34
+        AB[k, 1, n], AB[k, 1, n + 1] = b1 * model.e1, b1 * model.e2
+        AB[k, 3, n], AB[k, 3, n + 1] = b3 * model.e1, b3 * model.e2
+        AB[k, 5, n], AB[k, 5, n + 1] = b5 * model.e1, -b5 * model.e2
+        if not (math.isfinite(a14) and math.isfinite(a34) and math.isfinite(b1 + b3)
                 and math.isfinite(AB[k, 5, n] + AB[k, 5, n + 1])):  # the entries that are not constants
             finite = False
-        # the defects F(z_k, u_k) - z_{k+1} (quadrotor.next_states, operation for operation)
-        c[k, 0] = Z[k, 0] + dt * Z[k, 1] - Z[k + 1, 0]
-        c[k, 1] = Z[k, 1] + dt * (-thrust * s) - Z[k + 1, 1]
-        c[k, 2] = Z[k, 2] + dt * Z[k, 3] - Z[k + 1, 2]
-        c[k, 3] = Z[k, 3] + dt * (thrust * co - gravity) - Z[k + 1, 3]
-        c[k, 4] = Z[k, 4] + dt * Z[k, 5] - Z[k + 1, 4]
-        c[k, 5] = Z[k, 5] + dt * (length * (u1 - u2) / inertia) - Z[k + 1, 5]
+        # the defects F(z_k, u_k) - z_{k+1} (quadrotor.next_states: the same euler_terms)
+        x, vx, y, vy, th, om = _euler_terms(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], theta, Z[k, 5], u1, u2, s, co,
+                                            model.mass, model.inertia, model.length, model.gravity, dt)
+        c[k, 0] = x - Z[k + 1, 0]
+        c[k, 1] = vx - Z[k + 1, 1]
+        c[k, 2] = y - Z[k + 1, 2]
+        c[k, 3] = vy - Z[k + 1, 3]
+        c[k, 4] = th - Z[k + 1, 4]
+        c[k, 5] = om - Z[k + 1, 5]
     return finite
 
 
@@ -414,24 +697,25 @@ def _relaxed_log(s, delta, delta2):
 
 
 @njit(cache=True)
-def constraint_terms(start, L, U, Z, u_lo, u_hi, z_lo, z_hi, has_u, has_z, weights, g_u, h_u, g_z, h_z):
+def constraint_terms(start, L, U, Z, bounds, work):
     """:meth:`mpc.Constraints.terms` of the controls ``U[:L]`` of steps ``start..`` and the states
-    ``Z[1:L+1]``: into ``g_u``, ``h_u`` ``(., m)`` and ``g_z``, ``h_z`` ``(., n)`` (rows ``:L``).
-    Bounds stage-first: ``u_lo``, ``u_hi`` ``(N, m)``, ``z_lo``, ``z_hi`` ``(N+1, n)`` (inf: none);
-    ``weights = (barrier_weight, soft_weight, relaxation, relaxation**2)``."""
-    mu, w, delta, delta2 = weights[0], weights[1], weights[2], weights[3]
+    ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``, ``work.h_u`` ``(., m)`` and
+    ``work.g_z``, ``work.h_z`` ``(., n)`` (rows ``:L``)."""
+    mu, w, delta, delta2 = bounds.barrier_weight, bounds.soft_weight, bounds.relaxation, bounds.relaxation2
+    g_u, h_u, g_z, h_z = work.g_u, work.h_u, work.g_z, work.h_z
     m, n = U.shape[1], Z.shape[1]
-    if has_u:
+    if bounds.has_u:
+        u_lo, u_hi = bounds.u_lo, bounds.u_hi
         for k in range(L):
             for i in range(m):
                 s_l, s_u = U[k, i] - u_lo[start + k, i], u_hi[start + k, i] - U[k, i]
                 g_u[k, i] = mu * (1.0 / s_u - 1.0 / s_l)
                 h_u[k, i] = mu * (1.0 / s_l**2 + 1.0 / s_u**2)
-    if has_z:
+    if bounds.has_z:
         g_z[:L] = 0.0
         h_z[:L] = 0.0
         for side in range(2):
-            bound = z_lo if side == 0 else z_hi
+            bound = bounds.z_lo if side == 0 else bounds.z_hi
             sign = 1.0 if side == 0 else -1.0
             for k in range(L):
                 for i in range(n):
@@ -443,14 +727,15 @@ def constraint_terms(start, L, U, Z, u_lo, u_hi, z_lo, z_hi, has_u, has_z, weigh
 
 
 @njit(cache=True)
-def check_terms(z, target, r2, tol, tol2, weight, delta, delta2, g, Hc):
-    """:meth:`mpc.CheckBarrier.terms` at ``z (n,)``: the gradient into ``g (n,)``, the Hessian into
-    ``Hc (n, n)``.  ``r2``: the disc's ``radius**2``; ``tol (n,)``, ``tol2 (n,)``: each side's
-    tolerance and its square (0: no side); ``delta2 = delta**2``."""
+def check_terms(z, checks, r, work):
+    """:meth:`mpc.CheckBarrier.terms` of the check ``r`` of ``checks`` (:class:`CheckArrays`) at ``z (n,)``:
+    the gradient into ``work.g_check (n,)``, the Hessian into ``work.H_check (n, n)``."""
+    target, r2, tol, tol2 = checks.target[r], checks.r2[r], checks.tol[r], checks.tol2[r]
+    w, delta, delta2 = checks.weight[r], checks.delta[r], checks.delta2[r]
+    g, Hc = work.g_check, work.H_check
     n = z.shape[0]
     g[:] = 0.0
     Hc[:] = 0.0
-    w = weight
     e0, e2 = z[0] - target[0], z[2] - target[2]
     two = r2 * 0.0 + 2.0  # an exponent known at run time only: pow(), as NumPy's scalars square, not e * e
     s = 1.0 - (math.pow(e0, two) + math.pow(e2, two)) / r2
@@ -481,10 +766,11 @@ def _largest_step(s, ds, tau):
 
 
 @njit(cache=True)
-def fraction_to_boundary(start, L, U, dU, u_lo, u_hi, tau):
+def fraction_to_boundary(start, L, U, dU, bounds, tau):
     """``min(sqp.largest_step(U - u_lo, dU, tau), sqp.largest_step(u_hi - U, -dU, tau))`` over the
-    window's controls ``U[:L]``, ``dU[:L]`` (stage-first bounds ``(N, m)``); inf when a ratio
-    overflows (NumPy raises there)."""
+    window's controls ``U[:L]``, ``dU[:L]`` (the :class:`BoundArrays` ``bounds.u_lo``, ``bounds.u_hi``);
+    inf when a ratio overflows (NumPy raises there)."""
+    u_lo, u_hi = bounds.u_lo, bounds.u_hi
     lower, upper = 1.0, 1.0
     for k in range(L):
         for i in range(U.shape[1]):
@@ -496,14 +782,14 @@ def fraction_to_boundary(start, L, U, dU, u_lo, u_hi, tau):
 
 
 @njit(cache=True)
-def window_step(start, L, Z, U, stop, N, zr, Q, ur, R, params, term_H, term_z, term_g,
-                check_step, check_target, check_r2, check_tol, check_tol2, check_weight, check_delta, check_delta2,
-                u_lo, u_hi, z_lo, z_hi, has_u, has_z, weights,
-                H, AB, g, c, D, Pf, Lf, Kf, PAB, Qs, p, kff, v, qv, W, lam, g_u, h_u, g_z, h_z, g_k, H_k):
+def window_step(start, L, Z, U, model, problem, work):
     """:meth:`mpc.WindowStep.step` in place on ``Z[:L+1]``, ``U[:L]`` (the window ``[start, stop)``,
-    ``L = stop - start``), with the end term ``term_H[stop]``, ``term_z[stop]``, ``term_g[stop]``.
+    ``stop = start + L``) for the window's ``model``, with the end term of ``stop`` (``problem.plan``).
     Returns False where the Python step raises (non-finite numbers, a factorization that fails)."""
+    cost, plan, checks, bounds = problem.cost, problem.plan, problem.checks, problem.bounds
+    H, g, D = work.H, work.g, work.D
     n, m = Z.shape[1], U.shape[1]
+    stop, N = start + L, cost.u_ref.shape[0]
     for k in range(L + 1):  # get_linearization checks its arguments
         for i in range(n):
             if not math.isfinite(Z[k, i]):
@@ -512,49 +798,51 @@ def window_step(start, L, Z, U, stop, N, zr, Q, ur, R, params, term_H, term_z, t
             for i in range(m):
                 if not math.isfinite(U[k, i]):
                     return False
-    if not stage_qp(Z, U, start, L, zr, Q, ur, R, params, H, AB, g, c):
+    if not stage_qp(Z, U, start, L, cost, model, work):
         return False
     for i in range(n):  # the end term
         acc = 0.0
         for j in range(n):
-            H[L, i, j] = term_H[stop, i, j]
-            acc += term_H[stop, i, j] * (Z[L, j] - term_z[stop, j])
-        g[L, i] = term_g[stop, i] + acc
-    for r in range(check_step.shape[0]):  # the success checks' boxes inside the window
-        k = check_step[r] - start
+            H[L, i, j] = plan.end_H[stop, i, j]
+            acc += plan.end_H[stop, i, j] * (Z[L, j] - plan.end_z[stop, j])
+        g[L, i] = plan.end_g[stop, i] + acc
+    for r in range(checks.step.shape[0]):  # the success checks' boxes inside the window
+        k = checks.step[r] - start
         if 0 < k <= L:
-            check_terms(Z[k], check_target[r], check_r2[r], check_tol[r], check_tol2[r], check_weight[r],
-                        check_delta[r], check_delta2[r], g_k, H_k)
+            check_terms(Z[k], checks, r, work)
             for i in range(n):
-                g[k, i] += g_k[i]
+                g[k, i] += work.g_check[i]
                 for j in range(n):
-                    H[k, i, j] += H_k[i, j]
+                    H[k, i, j] += work.H_check[i, j]
     D[:L + 1] = 0.0
-    constraint_terms(start, L, U, Z, u_lo, u_hi, z_lo, z_hi, has_u, has_z, weights, g_u, h_u, g_z, h_z)
-    if has_u:
+    constraint_terms(start, L, U, Z, bounds, work)
+    if bounds.has_u:
         for k in range(L):
             for i in range(m):
-                g[k, n + i] += g_u[k, i]
-                D[k, n + i] += h_u[k, i]
-    if has_z:
+                g[k, n + i] += work.g_u[k, i]
+                D[k, n + i] += work.h_u[k, i]
+    if bounds.has_z:
         if stop < N:  # the cost-to-go that ends the window already holds the bound at its end
-            g_z[L - 1] = 0.0
-            h_z[L - 1] = 0.0
+            work.g_z[L - 1] = 0.0
+            work.h_z[L - 1] = 0.0
         for k in range(L):
             for i in range(n):
-                g[k + 1, i] += g_z[k, i]
-                D[k + 1, i] += h_z[k, i]
+                g[k + 1, i] += work.g_z[k, i]
+                D[k + 1, i] += work.h_z[k, i]
     for k in range(L + 1):
         for i in range(n + m):
             if not (math.isfinite(g[k, i]) and math.isfinite(D[k, i])):
                 return False
-    if kkt.factor_into(H[:L + 1], AB[:L], D[:L + 1], 0.0, Pf[:L + 1], Lf[:L], Kf[:L], PAB, Qs):
+    w = work
+    if kkt.factor_into(H[:L + 1], w.AB[:L], D[:L + 1], 0.0, w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L],
+                       w.factor_PAB, w.factor_Q):
         return False
-    kkt.solve_into(Pf[:L + 1], Lf[:L], Kf[:L], AB[:L], g[:L + 1], c[:L], p[:L + 1], kff[:L], v, qv, W[:L + 1],
-                   lam[:L])
+    kkt.solve_into(w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L], w.AB[:L], g[:L + 1], w.c[:L],
+                   w.solve_p[:L + 1], w.solve_k[:L], w.solve_v, w.solve_q, w.step[:L + 1], w.multipliers[:L])
+    W = w.step
     alpha = 1.0
-    if has_u:
-        alpha = fraction_to_boundary(start, L, U, W[:L, n:], u_lo, u_hi, TAU)
+    if bounds.has_u:
+        alpha = fraction_to_boundary(start, L, U, W[:L, n:], bounds, TAU)
         if not math.isfinite(alpha):
             return False
     for k in range(L + 1):
@@ -570,65 +858,68 @@ def window_step(start, L, Z, U, stop, N, zr, Q, ur, R, params, term_H, term_z, t
 # kernel: one call of the controller
 # ---------------------------------------------------------------------------
 @njit(cache=True)
-def _controller_call(y, i, first, state, counts, settings, ref_z, ref_u, ref_K, zr, Q, ur, R, params, factors,
-                     term_H, term_z, term_g, check_step, check_target, check_r2, check_tol, check_tol2,
-                     check_weight, check_delta, check_delta2, u_lo, u_hi, z_lo, z_hi, has_u, has_z, weights,
-                     a, P, r_var, exact, noise_var, threshold, gate, push_var,
-                     queue, acting, u_out, z_f, window, Z, U, newton, est, std, dist, nis,
-                     H, AB, g, c, D, Pf, Lf, Kf, PAB, Qs, p, kff, v, qv, W, lam, g_u, h_u, g_z, h_z, g_k, H_k,
-                     phi, scratch, dv, Sig, rhs, X, gain, seen, nu):
+def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, kalman, work, memory):
     """One call of :meth:`mpc.RealTimeController.__call__` after its argument checks (``first``: the
-    filter was just reset to the first measurement).  The thrust into ``u_out``; returns 1 if the push
-    gate fired, else 0."""
-    n = N_STATES
-    N = ur.shape[0]
-    iterations, push_iterations, push_calls, delay, horizon = settings[0], settings[1], settings[2], \
-        settings[3], settings[4]
+    filter was just reset to the first measurement), for the nominal ``model``.  The thrust into
+    ``memory.u``; returns 1 if the push gate fired, else 0.
+
+    The groups come as plain tuples (``tuple(group)``, bound to these parameters by name in
+    :func:`_plain_arguments`) and are named here again by their own classes: Numba's dispatcher types
+    a plain tuple of arrays in C and a named one in Python, which costs ~15 us a call with these ~90
+    arrays and numbers.  (In this kernel, not in a wrapper around it: a wrapper's compilation would
+    optimize this kernel's code once more, ~6 s.)"""
+    model, settings = ModelParameters(*model), CallSettings(*settings)
+    problem = WindowProblem(cost=CostArrays(*cost), plan=PlanArrays(*plan), checks=CheckArrays(*checks),
+                            bounds=BoundArrays(*bounds))
+    plan, bounds, checks = problem.plan, problem.bounds, problem.checks
+    kalman, work, memory = KalmanArrays(*kalman), Workspace(*work), Memory(*memory)
+    st = memory.state[0]
+    queue, acting, u_out, Z, U = memory.queue, memory.acting, memory.u, memory.Z, memory.U
+    a, P = kalman.state, kalman.covariance
+    n = NUMBER_STATES
+    N = problem.cost.u_ref.shape[0]
+    delay = settings.delay
     # 1. estimate
     if not first:
-        filter_predict(a, P, acting, params, factors, noise_var, phi, scratch, dv)
-    k_seen, eps, pushed = filter_update(a, P, y, r_var, exact, threshold, gate, push_var, Sig, rhs, X, gain,
-                                        seen, nu)
-    nis[0] = eps
-    state[_SEEN] = k_seen
+        filter_predict(kalman, acting, model)
+    k_seen, eps, pushed = filter_update(kalman, y)
+    st.nis = eps
+    st.seen = k_seen
     if pushed:
-        state[_BOOST] = push_calls
-    window_parameters(params, factors, a[n:], window)
-    head = state[_HEAD]
-    filter_forecast(a, queue, delay, head, params, factors, z_f, dv)
+        st.boost = settings.push_calls
+    window = window_parameters(model, kalman.factors, a[n:])
+    head = st.head
+    filter_forecast(kalman, queue, delay, head, model)
+    z_f = kalman.forecast
     # 2. plan
     j = i + delay
     if j < N:
-        stop = min(j + horizon, N)
+        stop = min(j + settings.horizon, N)
         L = stop - j
-        start, old = state[_START], state[_LENGTH]
+        start, old = st.start, st.length
         if start < 0 or not start <= j < start + old:  # (re)start from the reference
             for k in range(L + 1):
-                Z[k] = ref_z[j + k]
+                Z[k] = plan.z[j + k]
             for k in range(L):
-                U[k] = ref_u[j + k]
+                U[k] = plan.u[j + k]
         else:  # shift by the elapsed steps; the tail comes from the reference
             shift = j - start
             for k in range(L + 1):
-                Z[k] = Z[k + shift] if k + shift <= old else ref_z[j + k]
+                Z[k] = Z[k + shift] if k + shift <= old else plan.z[j + k]
             for k in range(L):
-                U[k] = U[k + shift] if k + shift < old else ref_u[j + k]
+                U[k] = U[k + shift] if k + shift < old else plan.u[j + k]
         Z[0] = z_f
-        steps = iterations
-        if state[_BOOST]:
-            state[_BOOST] -= 1
-            for r in range(check_step.shape[0]):
-                if j < check_step[r] <= stop:  # a stiff box in this window
-                    steps = max(iterations, push_iterations)
-        newton[state[_STEPS]] = steps
-        state[_STEPS] += 1
+        steps = settings.iterations
+        if st.boost:
+            st.boost -= 1
+            for r in range(checks.step.shape[0]):
+                if j < checks.step[r] <= stop:  # a stiff box in this window
+                    steps = max(settings.iterations, settings.push_iterations)
+        memory.newton[st.steps] = steps
+        st.steps += 1
         ok = True
         for _ in range(steps):
-            ok = window_step(j, L, Z, U, stop, N, zr, Q, ur, R, window, term_H, term_z, term_g,
-                             check_step, check_target, check_r2, check_tol, check_tol2, check_weight, check_delta,
-                             check_delta2,
-                             u_lo, u_hi, z_lo, z_hi, has_u, has_z, weights,
-                             H, AB, g, c, D, Pf, Lf, Kf, PAB, Qs, p, kff, v, qv, W, lam, g_u, h_u, g_z, h_z, g_k, H_k)
+            ok = window_step(j, L, Z, U, window, problem, work)
             if not ok:
                 break
         if ok:
@@ -639,18 +930,18 @@ def _controller_call(y, i, first, state, counts, settings, ref_z, ref_u, ref_K, 
                 for r in range(U.shape[1]):
                     ok = ok and math.isfinite(U[k, r])
         if ok:
-            state[_START], state[_LENGTH] = j, L
+            st.start, st.length = j, L
             u_out[:] = U[0]
         else:  # never crash in flight: the reference's feedback law, inside the thrust limits, and restart
-            counts[1] += 1
-            state[_START] = -1
+            st.fallbacks += 1
+            st.start = -1
             for r in range(U.shape[1]):
                 acc = 0.0
                 for col in range(n):
-                    acc += ref_K[j, r, col] * (z_f[col] - ref_z[j, col])
-                u = ref_u[j, r] + acc
-                if has_u:
-                    lo, hi = u_lo[j, r], u_hi[j, r]
+                    acc += plan.K[j, r, col] * (z_f[col] - plan.z[j, col])
+                u = plan.u[j, r] + acc
+                if bounds.has_u:
+                    lo, hi = bounds.u_lo[j, r], bounds.u_hi[j, r]
                     margin = min(0.05, 0.01 * (hi - lo))
                     if u < lo + margin:
                         u = lo + margin
@@ -666,18 +957,72 @@ def _controller_call(y, i, first, state, counts, settings, ref_z, ref_u, ref_K, 
     if delay:
         acting[:] = queue[head]
         queue[head] = u_out
-        state[_HEAD] = (head + 1) % delay
+        st.head = (head + 1) % delay
     else:
         acting[:] = u_out
     # 3. the records
-    call = state[_CALLS]
+    call = st.calls
     for r in range(n):
-        est[call, r] = a[r]
-        std[call, r] = math.sqrt(max(P[r, r], 0.0))
+        memory.estimate[call, r] = a[r]
+        memory.std[call, r] = math.sqrt(max(P[r, r], 0.0))
     for r in range(a.shape[0] - n):
-        dist[call, r] = a[n + r]
-    state[_CALLS] = call + 1
+        memory.disturbance[call, r] = a[n + r]
+    st.calls = call + 1
     return 1 if pushed else 0
+
+
+# ---------------------------------------------------------------------------
+# Numba's cache and what it does not check
+# ---------------------------------------------------------------------------
+_CONSTANTS = (bool, int, float, complex, str, bytes, type(None))
+
+
+def _fingerprint(kernel):
+    """A hash of what Numba compiles into ``kernel`` from outside its own code: the code of every
+    compiled function it calls (transitively, whichever file defines it) and the values of the
+    number constants it and they read from their modules (``estimator.FACTOR_RANGE``, ...)."""
+    digest, seen, todo = hashlib.sha256(), set(), [kernel]
+    while todo:
+        d = todo.pop()
+        if id(d) in seen:
+            continue
+        seen.add(id(d))
+        code, names = d.py_func.__code__, d.py_func.__code__.co_names
+        digest.update(marshal.dumps((code.co_code, code.co_consts, names)))
+        for name in names:
+            value = d.py_func.__globals__.get(name)
+            if isinstance(value, types.ModuleType):  # module.attribute: any of the names may be one
+                for attribute in names:
+                    found = vars(value).get(attribute)  # (no module __getattr__: it may warn)
+                    if isinstance(found, Dispatcher):
+                        todo.append(found)
+                    elif isinstance(found, _CONSTANTS):
+                        digest.update(repr((name, attribute, found)).encode())
+            elif isinstance(value, Dispatcher):
+                todo.append(value)
+            elif isinstance(value, _CONSTANTS) or isinstance(value, tuple) and all(
+                    isinstance(x, _CONSTANTS) for x in value):
+                digest.update(repr((name, value)).encode())
+    return digest.hexdigest()
+
+
+def _stamp_caches():
+    """Make every cached kernel of this module stale when :func:`_fingerprint` changes.
+
+    Numba keeps a kernel's cache while its own file's stamp (modification time, size) is the same,
+    and then loads it even when a function it calls from another file has changed since (its code
+    is compiled into the kernel): an edit of ``quadrotor.euler_terms`` or of :mod:`kkt` would leave
+    the stale kernels in use.  The fingerprint of those is added to the stamp the cache index is
+    saved with and compared against.  (Numba's private ``_cache_file._source_stamp``: without it
+    the caches stay as Numba keeps them.)"""
+    for value in list(globals().values()):
+        cache_file = getattr(getattr(value, "_cache", None), "_cache_file", None)
+        if isinstance(value, Dispatcher) and hasattr(cache_file, "_source_stamp") and \
+                value.py_func.__module__ == __name__:
+            cache_file._source_stamp = (cache_file._source_stamp, _fingerprint(value))
+
+
+_stamp_caches()
 
 
 # ---------------------------------------------------------------------------
@@ -690,32 +1035,42 @@ def step_index(i, N):
     return int(i)
 
 
+def unsupported(controller):
+    """Why :class:`CompiledController` cannot run this :class:`mpc.RealTimeController`'s case (a
+    sentence), or None when it can: a model that declares itself a planar quadrotor
+    (:func:`quadrotor.quadrotor_parameters`, whatever its class), the filter on that model with the
+    :class:`estimator.ModelFactors` disturbance or none, 6 states and 2 controls."""
+    model, f = controller.model, controller.filter
+    if quadrotor.quadrotor_parameters(model) is None:
+        return f"the model ({type(model).__name__}) does not declare itself a planar quadrotor " \
+               "(quadrotor.quadrotor_parameters)"
+    d = f.disturbance_model
+    # NoDisturbance exactly: its subclasses (ControlOffset) are other disturbance states
+    if not (isinstance(d, estimator.ModelFactors) or type(d) is estimator.NoDisturbance):
+        return f"the filter's disturbance model is {type(d).__name__}, not the model factors or none"
+    if not f.model == controller.model:
+        return "the filter's model is not the controller's"
+    if (controller.cost.n, controller.cost.m) != (NUMBER_STATES, NUMBER_CONTROLS):
+        return f"the cost has {controller.cost.n} states and {controller.cost.m} controls, not 6 and 2"
+    return None
+
+
 def applies(controller):
-    """Whether :class:`CompiledController` runs this :class:`mpc.RealTimeController`'s case: a
-    :class:`quadrotor.QuadrotorModel` whose filter has the :class:`estimator.ModelFactors` disturbance
-    or none, state-first bounds as :func:`mpc._constraints` makes them."""
-    f = controller.filter
-    return (type(controller.model) is quadrotor.QuadrotorModel
-            and type(f.disturbance_model) in (estimator.ModelFactors, estimator.NoDisturbance)
-            and f.model == controller.model and controller.cost.n == N_STATES and controller.cost.m == N_CONTROLS)
+    """Whether :class:`CompiledController` runs this :class:`mpc.RealTimeController`'s case
+    (:func:`unsupported` is None)."""
+    return unsupported(controller) is None
 
 
-_ANNOUNCED = []
 _WARM = []  # the kernels have run in this process
 
 
-def _announce_compilation():
-    """Say so, once, when the kernels are about to be compiled (a cold Numba cache)."""
-    if _ANNOUNCED:
-        return
-    _ANNOUNCED.append(True)
-    try:
-        cached = Path(_controller_call._cache._cache_file._index_path).exists()
-    except AttributeError:
-        return
-    if not cached:
-        print("realtime: compiling the real-time controller with Numba (once after an install, about 20 s; "
-              "then cached)", flush=True)
+def _plain_arguments(**groups):
+    """The groups of :func:`_controller_call` after ``(y, i, first)``, by their parameters' names, as the
+    plain tuples it takes, in its order."""
+    names = list(inspect.signature(_controller_call.py_func).parameters)[3:]
+    if sorted(names) != sorted(groups):
+        raise TypeError(f"_controller_call takes {names}, got {sorted(groups)}")
+    return tuple(tuple(groups[name]) for name in names)
 
 
 class CompiledController:
@@ -731,107 +1086,85 @@ class CompiledController:
     """
 
     def __init__(self, controller):
-        if not applies(controller):
-            raise ValueError("the compiled controller needs a quadrotor.QuadrotorModel and the filter's model "
-                             "factors or no disturbance")
-        _announce_compilation()
+        reason = unsupported(controller)
+        if reason is not None:
+            raise TypeError(f"the compiled controller cannot run this case: {reason}")
         for name in ("cost", "model", "constraints", "reference", "filter", "delay_steps", "settings",
                      "horizon_length", "window_step"):
             setattr(self, name, getattr(controller, name))
         self._python = controller
-        cost, model, ref, f, s = self.cost, self.model, self.reference, self.filter, self.settings
+        cost, ref, f, s = self.cost, self.reference, self.filter, self.settings
         N, n, m = cost.horizon_length, cost.n, cost.m
         Lmax = min(self.horizon_length, N)
-        c = self.constraints
-        floats = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
-        self._ref_z, self._ref_u, self._ref_K = floats(ref.z.T), floats(ref.u.T), floats(ref.K)
-        self._cost = tuple(floats(x) for x in cost.expanded(N))
-        task_H, task_z, task_g = self.window_step.task_terminal()
-        term_H, term_z, term_g = floats(2 * ref.P), floats(ref.z.T), floats(2 * ref.p)
-        term_H[N], term_z[N], term_g[N] = task_H, task_z, task_g
-        self._terminal = (term_H, term_z, term_g)
-        checks = self.window_step.checks
-        tol = np.zeros((len(checks), n))
-        for r, check in enumerate(checks):
-            for j, t in check.sides:
-                tol[r, j] = t
-        tol2 = np.array([[t**2 for t in row] for row in tol.tolist()]).reshape(-1, n)  # Python's powers
-        self._checks = (np.array([ch.step for ch in checks], dtype=np.int64),
-                        floats(np.reshape([ch.target for ch in checks], (-1, n))),
-                        floats([ch.radius**2 for ch in checks]), floats(tol), floats(tol2),
-                        floats([ch.weight for ch in checks]), floats([ch.delta for ch in checks]),
-                        floats([ch.delta**2 for ch in checks]))
-        has_u, has_z = c.u_min is not None, c.z_min is not None
-        self._bounds = (floats(c.u_min.T) if has_u else np.zeros((N, m)), floats(c.u_max.T) if has_u else
-                        np.zeros((N, m)), floats(c.z_min.T) if has_z else np.zeros((N + 1, n)),
-                        floats(c.z_max.T) if has_z else np.zeros((N + 1, n)), has_u, has_z,
-                        floats([c.barrier_weight, c.soft_weight, c.relaxation, c.relaxation**2]))
-        self._params = floats([*model.parameters, *model.efficiency])
-        self._factors = type(f.disturbance_model) is estimator.ModelFactors
-        fa = f.arrays()
-        q = fa.state.size
-        self._filter = (fa.state, fa.covariance, fa.measurement_var, fa.exact, fa.noise_var, fa.threshold,
-                        fa.push_var is not None, np.zeros(3) if fa.push_var is None else floats(fa.push_var))
-        self._settings = np.array([s.iterations, s.push_iterations, s.push_calls, self.delay_steps,
-                                   self.horizon_length], dtype=np.int64)
-        self._hover = floats(model.u_hover)
-        s1 = n + m
-        self._work = (np.zeros((Lmax + 1, s1, s1)), np.zeros((Lmax, n, s1)), np.zeros((Lmax + 1, s1)),
-                      np.zeros((Lmax, n)), np.zeros((Lmax + 1, s1)), np.zeros((Lmax + 1, n, n)),
-                      np.zeros((Lmax, m, m)), np.zeros((Lmax, m, n)), np.zeros((n, s1)), np.zeros((s1, s1)),
-                      np.zeros((Lmax + 1, n)), np.zeros((Lmax, m)), np.zeros(n), np.zeros(s1),
-                      np.zeros((Lmax + 1, s1)), np.zeros((Lmax, n)), np.zeros((Lmax, m)), np.zeros((Lmax, m)),
-                      np.zeros((Lmax, n)), np.zeros((Lmax, n)), np.zeros(n), np.zeros((n, n)),
-                      np.zeros((q, q)), np.zeros((q, q)), np.zeros((2, 3)), np.zeros((n, n)),
-                      np.zeros((n, q + 1)), np.zeros((n, q + 1)), np.zeros((q, n)), np.zeros(n, dtype=np.int64),
-                      np.zeros(n))
-        self._gain = self._work[-3]
-        self._Z, self._U = np.zeros((Lmax + 1, n)), np.zeros((Lmax, m))
-        self._queue = np.zeros((max(self.delay_steps, 1), m))
-        self._acting, self._u, self._z_f, self._window = np.zeros(m), np.zeros(m), np.zeros(n), np.zeros(7)
-        self._state = np.zeros(7, dtype=np.int64)
-        self._counts = np.zeros(2, dtype=np.int64)
-        self._nis = np.full(1, np.nan)
-        self._newton = np.zeros(N, dtype=np.int64)
-        self._est, self._std = np.zeros((N, n)), np.zeros((N, n))
-        self._dist = np.zeros((N, q - n))
+        end_H, end_z, end_g = _floats(2 * ref.P), _floats(ref.z.T), _floats(2 * ref.p)
+        end_H[N], end_z[N], end_g[N] = self.window_step.task_terminal()
+        self._model = model_parameters(self.model)
+        plan = PlanArrays(z=_floats(ref.z.T), u=_floats(ref.u.T), K=_floats(ref.K), end_H=end_H, end_z=end_z,
+                          end_g=end_g)
+        self._problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan,
+                                      checks=check_arrays(self.window_step.checks, n),
+                                      bounds=bound_arrays(self.constraints, N, n, m))
+        self._kernel_settings = CallSettings(iterations=int(s.iterations), push_iterations=int(s.push_iterations),
+                                             push_calls=int(s.push_calls), delay=int(self.delay_steps),
+                                             horizon=int(self.horizon_length))
+        self._kalman = kalman_arrays(f)
+        q = self._kalman.state.size
+        self._work = workspace(Lmax, n, m)
+        hover = self.model.u_hover  # the commands in flight before the first call (as the Python controller's)
+        self._hover = _floats(ref.u[:, 0] if hover is None else hover)
+        self._memory = Memory(state=np.zeros(1, dtype=STATE), queue=np.zeros((max(self.delay_steps, 1), m)),
+                              acting=np.zeros(m), u=np.zeros(m), Z=np.zeros((Lmax + 1, n)), U=np.zeros((Lmax, m)),
+                              newton=np.zeros(N, dtype=np.int64), estimate=np.zeros((N, n)), std=np.zeros((N, n)),
+                              disturbance=np.zeros((N, q - n)))
         self._times, self._cpu = np.zeros(N), np.zeros(N)
+        p = self._problem
+        self._arguments = _plain_arguments(model=self._model, settings=self._kernel_settings, cost=p.cost, plan=p.plan,
+                                           checks=p.checks, bounds=p.bounds, kalman=self._kalman, work=self._work,
+                                           memory=self._memory)
         self.reset()
         if not _WARM:  # load the kernels (from Numba's cache, or compile them) now, not in the first call
             _WARM.append(True)
-            self(self._ref_z[0].copy(), 0)
-            self.reset()
+            self._load_kernels()
+
+    def _load_kernels(self):
+        """One call (then :meth:`reset`): Numba loads the kernels from its cache, or compiles them once
+        after an install, which takes a while and is said (:func:`compilation.first_compilation`)."""
+        with compilation.first_compilation("the real-time controller's kernels", (_controller_call,)):
+            self(self._problem.plan.z[0].copy(), 0)
+        self.reset()
 
     def reset(self):
         """Forget the window solution, the filter's estimates, the commands in flight and the records."""
-        self._state[:] = 0
-        self._state[_START] = -1
+        self._memory.state[:] = 0
+        self._memory.state["start"] = -1
         self._next = None
-        self._queue[:] = self._hover
-        self._acting[:] = 0.0
+        self._memory.queue[:] = self._hover
+        self._memory.acting[:] = 0.0
         self.filter.reset()
-        self._counts[:] = 0
 
     def kernel_data(self):
-        """The kernels' arguments, for tests: ``{"cost": (zr, Q, ur, R), "terminal": (H, z, g) (N+1, ...),
-        "checks": (...), "bounds": (...), "work": the workspaces of :func:`window_step`}`` (live arrays)."""
-        return {"cost": self._cost, "terminal": self._terminal, "checks": self._checks, "bounds": self._bounds,
-                "work": self._work[:22]}
+        """The kernels' arguments, for tests (live arrays): ``{"model": ModelParameters, "settings": CallSettings,
+        "problem": WindowProblem, "kalman": KalmanArrays, "work": Workspace, "memory": Memory}``."""
+        return {"model": self._model, "settings": self._kernel_settings, "problem": self._problem,
+                "kalman": self._kalman, "work": self._work, "memory": self._memory}
 
     def terminal(self, stop):
         """The end term ``(H, z_t, g_t)`` of a window ending at ``stop`` (:meth:`mpc.RealTimeController.terminal`)."""
         return self._python.terminal(stop)
 
     # -- records --
+    def _counter(self, name):
+        return int(self._memory.state[name][0])
+
     @property
     def calls(self):
         """The calls since the last :meth:`reset`."""
-        return int(self._state[_CALLS])
+        return self._counter("calls")
 
     @property
     def fallbacks(self):
         """The calls that fell back on the reference's feedback law."""
-        return int(self._counts[1])
+        return self._counter("fallbacks")
 
     @property
     def call_times(self):
@@ -846,22 +1179,22 @@ class CompiledController:
     @property
     def newton_steps(self):
         """The Newton steps each planning call took (a list)."""
-        return self._newton[:self._state[_STEPS]].tolist()
+        return self._memory.newton[:self._counter("steps")].tolist()
 
     @property
     def estimates(self):
         """The filter's state estimates ``(6, calls)``."""
-        return self._est[:self.calls].T.copy()
+        return self._memory.estimate[:self.calls].T.copy()
 
     @property
     def estimate_std(self):
         """Their standard deviations ``(6, calls)``."""
-        return self._std[:self.calls].T.copy()
+        return self._memory.std[:self.calls].T.copy()
 
     @property
     def disturbances(self):
         """The disturbance estimates ``(p, calls)``."""
-        return self._dist[:self.calls].T.copy()
+        return self._memory.disturbance[:self.calls].T.copy()
 
     @property
     def prediction_model(self):
@@ -877,24 +1210,22 @@ class CompiledController:
         f = self.filter
         first = self._next is None
         if first:  # the filter starts at this measurement (the reference where it is missing)
-            f.reset(np.where(np.isnan(y), self._ref_z[i], y))
+            f.reset(np.where(np.isnan(y), self._problem.plan.z[i], y))
         elif self._next != i:
             raise ValueError(f"i = {i} does not follow the last call ({self._next - 1}): a controller follows one "
                              "run forward in time; call reset() or build a new one")
-        call = self._state[_CALLS]
-        pushed = _controller_call(y, i, first, self._state, self._counts, self._settings, self._ref_z, self._ref_u,
-                                  self._ref_K, *self._cost, self._params, self._factors, *self._terminal,
-                                  *self._checks, *self._bounds, *self._filter, self._queue, self._acting, self._u,
-                                  self._z_f, self._window, self._Z, self._U, self._newton, self._est, self._std,
-                                  self._dist, self._nis, *self._work)
+        call = self.calls
+        pushed = _controller_call(y, i, first, *self._arguments)
         if pushed:
             f.pushes += 1
-        f.nis = float(self._nis[0])
-        k = self._state[_SEEN]
+        state = self._memory.state[0]
+        f.nis = float(state["nis"])
+        k = int(state["seen"])
         if k:
-            f.gain = self._gain if k == N_STATES else self._gain[:, :k].copy()
+            gain = self._kalman.gain
+            f.gain = gain if k == NUMBER_STATES else gain[:, :k].copy()
         self._next = i + 1
-        u = self._u.copy()
+        u = self._memory.u.copy()
         self._cpu[call] = time.thread_time() - cpu
         self._times[call] = time.perf_counter() - started
         return u

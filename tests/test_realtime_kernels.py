@@ -4,8 +4,9 @@ Oracles: every kernel against the NumPy method it stands for (``Problem.stage_qp
 ``Constraints.terms``, ``CheckBarrier.terms``, ``sqp.largest_step``, ``WindowStep.step``, the
 filter's ``predict``, ``update`` and ``forecast_through``, ``kkt.RiccatiKKT``) on random data, to
 1e-12 (relative where the numbers are large); and the compiled controller against the Python
-``mpc.RealTimeController`` on recorded flights, thrust for thrust to 1e-9.  No timing here: that is
-``benchmarks/realtime.py``.
+``mpc.RealTimeController`` on every seed of a range of recorded flights: the same outcome, and
+thrusts, states and estimates to 1e-9 or to the flight's own sensitivity to a last-bit change
+(see the flights' section).  No timing here: that is ``benchmarks/realtime.py``.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ def close(a, b, tol=1e-12):
 
 
 def params_of(model):
-    return np.array([*model.parameters, *model.efficiency])
+    return realtime.model_parameters(model)
 
 
 def random_model(rng):
@@ -67,13 +68,13 @@ def test_stage_qp_is_the_problems(seed):
     Z = rng.normal(size=(L + 1, 6)) * [1, 1, 1, 1, 3, 3]
     U = rng.uniform(0.0, 10.0, size=(L, 2))
     expected = ocp.Problem(COARSE, cost, np.zeros(6)).window(start, start + L, model=model).stage_qp(Z.T, U.T)
-    H, AB, g, c = np.zeros((L + 1, 8, 8)), np.zeros((L, 6, 8)), np.zeros((L + 1, 8)), np.zeros((L, 6))
-    zr, Q, ur, R = (np.ascontiguousarray(x) for x in cost.expanded(N))
-    assert realtime.stage_qp(Z, U, start, L, zr, Q, ur, R, params_of(model), H, AB, g, c)
-    for got, want in ((H, expected.H), (AB, expected.AB), (g, expected.g), (c, expected.c)):
+    work = realtime.workspace(L, 6, 2)
+    costs = realtime.cost_arrays(cost, N)
+    assert realtime.stage_qp(Z, U, start, L, costs, params_of(model), work)
+    for got, want in ((work.H, expected.H), (work.AB, expected.AB), (work.g, expected.g), (work.c, expected.c)):
         close(got, want)
     Z[3, 4] = np.nan  # non-finite Jacobians: the kernel says so (the Python one raises)
-    assert not realtime.stage_qp(Z, U, start, L, zr, Q, ur, R, params_of(model), H, AB, g, c) or L < 3
+    assert not realtime.stage_qp(Z, U, start, L, costs, params_of(model), work) or L < 3
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -88,11 +89,9 @@ def test_constraint_terms_are_the_constraints(seed):
     U = rng.uniform(0.01, 9.99, size=(L, 2))
     Z = rng.normal(size=(L + 1, 6)) * 1.5  # some states outside their bounds: the quadratic continuation
     g_u, h_u, g_z, h_z = c.terms(start, U, Z[1:])
-    out = [np.zeros((L, 2)), np.zeros((L, 2)), np.zeros((L, 6)), np.zeros((L, 6))]
-    weights = np.array([c.barrier_weight, c.soft_weight, c.relaxation, c.relaxation**2])
-    realtime.constraint_terms(start, L, U, Z, np.ascontiguousarray(u_min.T), np.ascontiguousarray(u_max.T),
-                              np.ascontiguousarray(z_min.T), np.ascontiguousarray(z_max.T), True, True, weights, *out)
-    for got, want in zip(out, (g_u, h_u, g_z, h_z)):
+    work = realtime.workspace(L, 6, 2)
+    realtime.constraint_terms(start, L, U, Z, realtime.bound_arrays(c, N, 6, 2), work)
+    for got, want in ((work.g_u, g_u), (work.h_u, h_u), (work.g_z, g_z), (work.h_z, h_z)):
         close(got, want)
 
 
@@ -102,18 +101,14 @@ def test_check_terms_are_the_check_barriers(velocity_tol, scale):
     rng = np.random.default_rng(int(100 * scale) + (velocity_tol is None))
     check = study.SuccessCheck("final", 250, np.array([3.0, 0, 0, 0, 2 * np.pi, 0]), 0.1, 0.1, velocity_tol)
     barrier = mpc.CheckBarrier(check, weight=10.0, margin=0.9, delta=0.05, n=6)
-    tol = np.zeros(6)
-    for j, t in barrier.sides:
-        tol[j] = t
-    tol2 = np.array([t**2 for t in tol.tolist()])
+    other = mpc.CheckBarrier(study.SuccessCheck("waypoint", 125, np.zeros(6), 0.2, 0.3, None), 1.0, 0.5, 0.1, 6)
+    checks, work = realtime.check_arrays([other, barrier], 6), realtime.workspace(1, 6, 2)
     for _ in range(5):
         z = check.target + scale * rng.normal(size=6)
-        g, H = np.zeros(6), np.zeros((6, 6))
-        realtime.check_terms(z, barrier.target, barrier.radius**2, tol, tol2, barrier.weight, barrier.delta,
-                             barrier.delta**2, g, H)
+        realtime.check_terms(z, checks, 1, work)  # the second check's row
         g_want, H_want = barrier.terms(z)
-        close(g, g_want)
-        close(H, H_want)
+        close(work.g_check, g_want)
+        close(work.H_check, H_want)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -126,7 +121,8 @@ def test_fraction_to_boundary_is_two_largest_steps(seed):
     dU = rng.normal(size=(L, 2)) * rng.choice([0.1, 10.0])
     want = min(sqp.largest_step(U - lo[start:start + L], dU, 0.995), sqp.largest_step(hi[start:start + L] - U, -dU,
                                                                                        0.995))
-    assert realtime.fraction_to_boundary(start, L, U, dU, lo, hi, 0.995) == pytest.approx(want, rel=1e-14)
+    bounds = realtime.bound_arrays(mpc.Constraints(lo.T, hi.T, None, None, 1e-2, 0.3, 0.01), N, 6, 2)
+    assert realtime.fraction_to_boundary(start, L, U, dU, bounds, 0.995) == pytest.approx(want, rel=1e-14)
 
 
 @pytest.mark.parametrize("j", [1, 60, 124, 170, 240])
@@ -143,8 +139,7 @@ def test_window_step_is_the_python_step(coarse, j):
     data = ctrl.kernel_data()
     Zw, Uw = np.zeros((101, 6)), np.zeros((100, 2))
     Zw[:L + 1], Uw[:L] = Z, U
-    assert realtime.window_step(j, L, Zw, Uw, stop, N, *data["cost"], params_of(model), *data["terminal"],
-                                *data["checks"], *data["bounds"], *data["work"])
+    assert realtime.window_step(j, L, Zw, Uw, params_of(model), data["problem"], data["work"])
     close(Zw[:L + 1], Z_want, 1e-11)
     close(Uw[:L], U_want, 1e-11)
 
@@ -171,16 +166,6 @@ def test_the_kkt_kernels_into_workspaces_are_the_riccati_solve():
 # ---------------------------------------------------------------------------
 # the filter
 # ---------------------------------------------------------------------------
-def filter_kernel_arrays(f):
-    fa = f.arrays()
-    q = fa.state.size
-    push_var = np.zeros(3) if fa.push_var is None else fa.push_var
-    scratch = dict(phi=np.zeros((q, q)), scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((6, 6)),
-                   rhs=np.zeros((6, q + 1)), X=np.zeros((6, q + 1)), gain=np.zeros((q, 6)),
-                   seen=np.zeros(6, dtype=np.int64), nu=np.zeros(6))
-    return fa, push_var, scratch
-
-
 @pytest.mark.parametrize("adapt", [True, False])
 @pytest.mark.parametrize("std", [0.0, NOISE, np.array([0.0, 0.05, 0.0, 0.05, 0.005, 0.0])])
 def test_the_filter_kernels_are_the_filters_methods(adapt, std):
@@ -189,19 +174,18 @@ def test_the_filter_kernels_are_the_filters_methods(adapt, std):
     disturbance = "auto" if adapt else None
     python = estimator.ExtendedKalmanFilter(model, std, disturbance=disturbance)
     compiled = estimator.ExtendedKalmanFilter(model, std, disturbance=disturbance)
-    factors = adapt
     params = params_of(model)
-    fa, push_var, w = filter_kernel_arrays(compiled)
+    kalman = realtime.kalman_arrays(compiled)
+    assert kalman.factors == adapt and kalman.gate
     z = np.array([0.1, 0.2, 1.0, -0.1, 0.3, 0.5])
     python.reset(z)
     compiled.reset(z)
     for step in range(60):
         u = rng.uniform(1.0, 6.0, size=2)
         python.predict(u)
-        realtime.filter_predict(fa.state, fa.covariance, u, params, factors, fa.noise_var, w["phi"], w["scratch"],
-                                w["dv"])
-        close(fa.state, python.arrays().state)
-        close(fa.covariance, python.covariance)
+        realtime.filter_predict(kalman, u, params)
+        close(kalman.state, python.arrays().state)
+        close(kalman.covariance, python.covariance)
         z = model.step(z, u)
         if step % 20 == 5:
             z[1::2] += rng.uniform(-1, 1, 3)  # a push: the gate fires
@@ -212,22 +196,19 @@ def test_the_filter_kernels_are_the_filters_methods(adapt, std):
             y[:] = np.nan  # a lost frame
         pushes = python.pushes
         python.update(y)
-        k, nis, pushed = realtime.filter_update(fa.state, fa.covariance, y, fa.measurement_var, fa.exact,
-                                                fa.threshold, fa.push_var is not None, push_var, w["Sig"], w["rhs"],
-                                                w["X"], w["gain"], w["seen"], w["nu"])
+        k, nis, pushed = realtime.filter_update(kalman, y)
         assert pushed == (python.pushes > pushes)
         assert k == np.isfinite(y).sum()
         if k:
             close(nis, python.nis, 1e-10)
-            close(w["gain"][:, :k], python.gain, 1e-10)
-        close(fa.state, python.arrays().state, 1e-10)
-        close(fa.covariance, python.covariance, 1e-10)
+            close(kalman.gain[:, :k], python.gain, 1e-10)
+        close(kalman.state, python.arrays().state, 1e-10)
+        close(kalman.covariance, python.covariance, 1e-10)
     # the forecast through commands in flight, a ring read from its head
     queue = rng.uniform(1.0, 6.0, size=(3, 2))
     head = 1
-    out = np.zeros(6)
-    realtime.filter_forecast(fa.state, queue, 3, head, params, factors, out, w["dv"])
-    close(out, python.forecast_through([queue[1], queue[2], queue[0]]))
+    realtime.filter_forecast(kalman, queue, 3, head, params)
+    close(kalman.forecast, python.forecast_through([queue[1], queue[2], queue[0]]))
     assert python.pushes >= 2
 
 
@@ -235,49 +216,87 @@ def test_a_singular_innovation_takes_the_pseudo_inverse():
     # exact measurements right after a reset: the innovation's covariance is zero (the Python filter's pinv)
     model = quadrotor.model()
     python, compiled = (estimator.ExtendedKalmanFilter(model, 0.0) for _ in range(2))
-    fa, push_var, w = filter_kernel_arrays(compiled)
+    kalman = realtime.kalman_arrays(compiled)
     z = np.array([0.0, 0.1, 1.0, 0.0, 0.1, 0.0])
     for f in (python, compiled):
         f.reset(z)
     python.update(z)
-    k, nis, pushed = realtime.filter_update(fa.state, fa.covariance, z, fa.measurement_var, fa.exact, fa.threshold,
-                                            True, push_var, w["Sig"], w["rhs"], w["X"], w["gain"], w["seen"], w["nu"])
+    k, nis, pushed = realtime.filter_update(kalman, z)
     assert (k, nis, pushed) == (6, python.nis, False)
-    np.testing.assert_array_equal(fa.covariance, python.covariance)
+    np.testing.assert_array_equal(kalman.covariance, python.covariance)
 
 
 # ---------------------------------------------------------------------------
 # the controller against the Python one, on recorded flights
 # ---------------------------------------------------------------------------
+# Every seed of a range is flown, and the bound each flight is held to is the flight's own.  Each call of
+# the two controllers agrees to the last bits: the kernels sum in their own order where NumPy calls BLAS
+# and LAPACK (``phi P phi'``, the Cholesky solve of the innovation, ``H_t (z - z_t)``), each kernel agrees
+# with its NumPy method to KERNEL_AGREEMENT (the tests above, relative), and where nothing amplifies those
+# differences the thrusts end up ~1e-13 N apart: AGREEMENT = 1e-9 N (benchmarks/realtime.py's bound).
+# But in the landing after the last push (the window holds the final check's stiff box, a second to go,
+# thrusts at or near their limits: a thrust 1e-6 N from a limit puts the barrier's curvature mu / s**2 at
+# 1e10, and one ulp of it, 2e-15 N, moves that slack by 2e-9 relative) the closed loop amplifies any
+# last-bit difference by orders of magnitude on some seeds (the full flip's seeds 1, 4, 5: from 1e-13 N
+# to 1e-10, 4e-9 and 5.5 N), and not only where a thrust is within 1e-6 N of a limit (its seed 11, not
+# flown here: 1e-4 N from the limit, grown to 2e-5 N).  That is the flight's sensitivity, not a
+# difference between the controllers: the compiled controller itself with every measurement moved by
+# one ulp (``np.nextafter``, a relative change of about 2**-52: the probe) moves as far, on the same
+# seeds.  A difference still small grows in proportion to its size, so
+#     |python - compiled| <= AGREEMENT + KERNEL_AGREEMENT / 2**-52 * max |probe - compiled|
+# for thrusts, states and the filter's records (relative where they exceed 1).  Where the differences
+# saturate (a thrust switching between its limits a step earlier: seed 5 of the full flip, 5.5 N) that
+# bound is no longer tight; what every seed must show is the same outcome: the same pushes detected and
+# Newton steps taken, the same success checks passed, the final states within the checks' tolerances.
+AGREEMENT = 1e-9
+KERNEL_AGREEMENT = 1e-12
+GROWTH = KERNEL_AGREEMENT / np.finfo(float).eps  # 4.5e3
+
+
 def both(cost, model=None, **options):
-    """The Python and the compiled controller of the same case (one reference)."""
-    ref = mpc.reference_plan(cost, model=model, **LIMITS)
-    kw = dict(model=model, reference=ref, checks=study.task_checks(cost), **LIMITS, **options)
+    """The Python and the compiled controller of the same case (one reference), and the task's checks."""
+    ref = options.pop("reference", None) or mpc.reference_plan(cost, model=model, **LIMITS)
+    checks = study.task_checks(cost)
+    kw = dict(model=model, reference=ref, checks=checks, **LIMITS, **options)
     python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
     assert type(python) is mpc.RealTimeController and type(compiled) is realtime.CompiledController
-    return python, compiled
+    return python, compiled, checks
 
 
-# The seeds of these flights are ones where the two agree to 1e-9: the kernels sum in their own order
-# where the Python filter calls BLAS and LAPACK (``phi P phi'``, the Cholesky solve of the innovation,
-# ``H_t (z - z_t)``), and on some flights (seeds 1, 4, 5 of the full flip, whose thrust rides a bound to
-# within 1e-6 N, the barrier's curvature ~1e12) those last-bit differences grow over the run, as they
-# do between two BLAS builds for the Python controller itself.
-def assert_same_flights(python, compiled, steps, seeds, **flight):
+def fly(controller, steps, seed, probe=False, measure=None, **flight):
+    """A flight of ``controller`` (``probe``: every measurement one ulp up; ``measure()``: a fresh
+    ``(y, i) -> y`` applied first) and its records."""
+    controller.reset()
+    change = measure() if measure is not None else None
+
+    def call(y, i):
+        y = y if change is None else change(y, i)
+        return controller(np.nextafter(y, np.inf) if probe else y, i)
+
+    sim = quadrotor.simulate(np.zeros(6), call, steps, disturbance=True, seed=seed, **flight)
+    records = {"thrusts": sim.commanded, "states": sim.z, "estimates": controller.estimates,
+               "estimate_std": controller.estimate_std, "disturbances": controller.disturbances,
+               "model": np.array(params_of(controller.prediction_model))}
+    assert len(controller.call_times) == len(controller.cpu_times) == steps
+    return sim, records, list(controller.newton_steps), controller.filter.pushes
+
+
+def assert_same_flights(python, compiled, checks, steps, seeds, measure=None, **flight):
+    """Both controllers fly every seed of ``seeds``: the same outcome, and each record within the bound above."""
+    final = checks[-1]
+    tolerance = np.array([final.position_tol, final.velocity_tol, final.position_tol, final.velocity_tol,
+                          final.angle_tol, final.velocity_tol])
     for seed in seeds:
-        python.reset()
-        compiled.reset()
-        a = quadrotor.simulate(np.zeros(6), python, steps, disturbance=True, seed=seed, **flight)
-        b = quadrotor.simulate(np.zeros(6), compiled, steps, disturbance=True, seed=seed, **flight)
-        assert np.abs(a.commanded - b.commanded).max() <= 1e-9, seed
-        assert np.abs(a.z - b.z).max() <= 1e-9, seed
-        assert compiled.newton_steps == python.newton_steps
-        assert compiled.filter.pushes == python.filter.pushes
-        close(compiled.estimates, python.estimates, 1e-9)
-        close(compiled.estimate_std, python.estimate_std, 1e-9)
-        close(compiled.disturbances, python.disturbances, 1e-9)
-        close(params_of(compiled.prediction_model), params_of(python.prediction_model), 1e-9)
-        assert len(compiled.call_times) == len(compiled.cpu_times) == steps
+        a, recorded, newton, pushes = fly(python, steps, seed, measure=measure, **flight)
+        b, got, newton_b, pushes_b = fly(compiled, steps, seed, measure=measure, **flight)
+        assert (newton_b, pushes_b) == (newton, pushes), seed
+        assert [c.evaluate(b.z)[1] for c in checks] == [c.evaluate(a.z)[1] for c in checks], seed
+        assert np.all(np.abs(b.z[:, -1] - a.z[:, -1]) <= tolerance), (seed, b.z[:, -1] - a.z[:, -1])
+        probe = fly(compiled, steps, seed, probe=True, measure=measure, **flight)[1]
+        for name, want in recorded.items():
+            bound = AGREEMENT + GROWTH * np.abs(probe[name] - got[name]).max(initial=0.0)
+            np.testing.assert_array_less(np.abs(got[name] - want), bound * np.maximum(1.0, np.abs(want)),
+                                         err_msg=f"seed {seed}: {name} (bound {bound:.1e})")
 
 
 @pytest.fixture(scope="module")
@@ -287,55 +306,47 @@ def flip_pair():
 
 @pytest.mark.slow
 def test_the_compiled_controller_flies_the_python_flights(flip_pair):
-    python, compiled = flip_pair
-    assert_same_flights(python, compiled, 1000, [0, 2, 17])
+    assert_same_flights(*flip_pair, 1000, range(8))
 
 
 @pytest.mark.slow
 def test_noisy_delayed_sensors_give_the_python_flights():
-    cost = ilqr.flip_cost()
-    python, compiled = both(cost, measurement_std=NOISE, delay_steps=2)
-    assert_same_flights(python, compiled, 1000, [3], measurement_std=NOISE, delay_steps=2)
+    pair = both(ilqr.flip_cost(), measurement_std=NOISE, delay_steps=2)
+    assert_same_flights(*pair, 1000, range(2), measurement_std=NOISE, delay_steps=2)
 
 
 @pytest.mark.slow
 def test_a_heavier_plant_gives_the_python_flights(flip_pair):
-    python, compiled = flip_pair
-    assert_same_flights(python, compiled, 1000, [3], plant=HEAVY)
-    assert compiled.prediction_model.mass > 0.63  # it learned the heavier robot
+    assert_same_flights(*flip_pair, 1000, range(2), plant=HEAVY)
+    assert flip_pair[1].prediction_model.mass > 0.63  # it learned the heavier robot
 
 
 def test_the_2025_robot_gives_the_python_flights():
     cost = ilqr.flip_cost(ROBOT_2025)
-    python, compiled = both(cost, measurement_std=NOISE, delay_steps=1)
-    assert_same_flights(python, compiled, 250, [0, 3], plant=ROBOT_2025, measurement_std=NOISE, delay_steps=1)
-    python, compiled = both(cost, settings=mpc.RealTimeSettings(adapt=False))  # no disturbance states
-    assert_same_flights(python, compiled, 250, [2], plant=quadrotor.model(mass=0.5, inertia=0.1, length=0.14, dt=0.04))
+    pair = both(cost, measurement_std=NOISE, delay_steps=1)
+    assert_same_flights(*pair, 250, range(4), plant=ROBOT_2025, measurement_std=NOISE, delay_steps=1)
+    pair = both(cost, settings=mpc.RealTimeSettings(adapt=False))  # no disturbance states
+    assert_same_flights(*pair, 250, range(2), plant=quadrotor.model(mass=0.5, inertia=0.1, length=0.14, dt=0.04))
 
 
 def test_dropped_measurements_and_a_late_end_give_the_python_flights(coarse):
-    cost, ref, _ = coarse
-    kw = dict(model=COARSE, reference=ref, checks=study.task_checks(cost), measurement_std=NOISE, delay_steps=3,
-              **LIMITS)
-    runs = []
-    for compiled in (False, True):
-        ctrl = mpc.mpc_controller(cost, compiled=compiled, **kw)
+    def dropouts():
         rng = np.random.default_rng(0)
 
-        def with_dropouts(y, i, ctrl=ctrl, rng=rng):
+        def change(y, i):
             y = y.copy()
             if 105 <= i < 113:
                 y[:] = np.nan
             elif rng.uniform() < 0.1:
                 y[rng.integers(0, 6)] = np.nan
-            return ctrl(y, i)
+            return y
 
-        runs.append((ctrl, quadrotor.simulate(np.zeros(6), with_dropouts, 250, disturbance=True, seed=3, plant=COARSE,
-                                              measurement_std=NOISE, delay_steps=3)))
-    (python, a), (compiled, b) = runs
-    assert np.abs(a.commanded - b.commanded).max() <= 1e-9
+        return change
+
+    cost, ref, _ = coarse
+    python, compiled, checks = pair = both(cost, model=COARSE, reference=ref, measurement_std=NOISE, delay_steps=3)
+    assert_same_flights(*pair, 250, range(3), measure=dropouts, plant=COARSE, measurement_std=NOISE, delay_steps=3)
     assert len(compiled.newton_steps) == len(python.newton_steps) == 247  # the last three act after the end
-    close(compiled.estimate_std, python.estimate_std, 1e-9)
 
 
 def test_the_fallback_law_is_the_pythons(coarse):
@@ -346,9 +357,10 @@ def test_the_fallback_law_is_the_pythons(coarse):
     kw = dict(model=COARSE, reference=ref, **LIMITS)
     python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
     y = np.array([0.05, 0.3, 0.1, -0.2, 0.05, 0.4])
-    np.testing.assert_array_equal(python(y, 0), compiled(y, 0))
+    # to the last bits only: from the second Newton step on, the end term H_t (z - z_t) is summed in another order
+    np.testing.assert_allclose(compiled(y, 0), python(y, 0), rtol=0, atol=1e-12)
     python._Z[5, 4] = np.nan
-    compiled._Z[5, 4] = np.nan
+    compiled.kernel_data()["memory"].Z[5, 4] = np.nan
     y = COARSE.step(y, ref.u[:, 0].copy())
     u_python, u_compiled = python(y, 1), compiled(y, 1)
     assert python._start is None and compiled.fallbacks == 1
