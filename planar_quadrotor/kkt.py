@@ -270,9 +270,12 @@ def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
     workspaces, :mod:`realtime`)."""
     N, n, s = AB.shape
     m = s - n
-    W[0, :n] = 0.0  # dz_0 = 0
-    W[N, n:] = 0.0  # padding
-    p[N] = G[N, :n]
+    # element by element, not by slices: a slice assignment costs Numba seconds of compilation
+    for i in range(n):
+        W[0, i] = 0.0  # dz_0 = 0
+        p[N, i] = G[N, i]
+    for i in range(n, s):
+        W[N, i] = 0.0  # padding
     for k in range(N - 1, -1, -1):
         for i in range(n):  # v = P_{k+1} c_k + p_{k+1}
             acc = p[k + 1, i]
