@@ -535,8 +535,9 @@ def flight_setup(z0, controller, horizon_length, disturbance=False, seed=None, p
     ------
     ValueError
         Bad ``z0``, ``horizon_length``, ``measurement_std``, ``delay_steps``, ``fault``'s numbers
-        or ``push_every`` (named); ``simulate`` also raises it for a controller output that is not
-        two finite numbers (naming the step).
+        or ``push_every`` (named); a controller made for a model of another time step than the
+        plant's (its ``model``, or its object's for a plan's ``policy``); ``simulate`` also raises it
+        for a controller output that is not two finite numbers (naming the step).
     TypeError
         A ``controller`` that is not callable, a ``plant`` without ``step``, a ``fault`` that is
         not a :class:`RotorFault`.
@@ -715,15 +716,18 @@ def _display_in_order(fig):
     stays that of the calls), each once, then close them from pyplot.  A figure no longer waiting
     (shown in an earlier cell) is shown again, as IPython shows any value."""
     waiting = _waiting_figures()
-    for f in [f for f in waiting if f.number <= fig.number] if fig in waiting else [fig]:
-        _show_figure(f)
+    if fig not in waiting:
+        _show_figure(fig)
+        return
+    for f in waiting:
+        if f.number <= fig.number:
+            _show_figure(f)
 
 
 def _show_waiting_figures():
     """Show the helpers' figures waiting for the end of the cell now (before an animation)."""
-    if _in_notebook():
-        for f in _waiting_figures():
-            _show_figure(f)
+    for f in _waiting_figures():
+        _show_figure(f)
 
 
 def _show_figure(fig):

@@ -122,8 +122,7 @@ from scipy.special import chdtri
 
 from . import ocp, quadrotor
 from .checks import as_array, as_count
-
-from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES  # noqa: E402  (the course's names)
+from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
 __all__ = ["DIFFUSE_STD", "FACTOR_RANGE", "FALSE_ALARM", "PROCESS_STD", "PUSH_STD", "PUSHED", "ControlOffset",
            "ExtendedKalmanFilter", "FilterArrays", "ModelFactors", "NoDisturbance", "observed", "ObservedController",

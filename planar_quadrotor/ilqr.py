@@ -207,7 +207,8 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
         there (``reason == "stopped by the callback"``, ``converged`` False), like scipy's
         ``minimize(callback=)``.
     u_min, u_max : None, scalar, (m,) or (m, N): control bounds at steps 0..N-1.
-    z_min, z_max : None, scalar, (n,) or (n, N+1): state bounds, enforced at steps 1..N
+    z_min, z_max : None, (n,) or (n, N+1): state bounds, enforced at steps 1..N (a scalar is refused:
+        it would bound every state)
         (``z0`` is given and must lie within them).  ``-inf``/``inf`` mean unbounded; the
         ground is ``z_min = [-inf, -inf, 0, -inf, -inf, -inf]``.
     method : ``"ilqr"`` (the course's algorithm, :func:`iterative_lqr`; control bounds by
@@ -231,11 +232,14 @@ def solve(z0, u_init=None, cost=None, model=None, max_iterations=500, tolerance=
     Raises
     ------
     ValueError
-        Bad ``z0``, ``u_init``, ``cost``, ``model`` (or one that is not the cost's), ``z_init``, ``max_iterations``,
-        ``tolerance``, ``method``; bounds of the wrong shape, NaN, ``u_min >= u_max`` or
+        Bad ``z0``, ``u_init``, ``cost``, ``z_init``, ``max_iterations``, ``tolerance``,
+        ``method``; a ``model`` that is not the cost's robot or steps another ``dt`` than the
+        cost's grid; bounds of the wrong shape, a scalar state bound, NaN, ``u_min >= u_max`` or
         ``z_min >= z_max`` anywhere, ``z0`` outside the state bounds, state bounds with
         ``method="ilqr"``; no ``u_init`` for a cost without horizon or a model without
         ``u_hover``.
+    TypeError
+        A ``model`` that is not a model, a ``callback`` that is not callable.
     """
     if cost is None:
         if isinstance(u_init, QuadraticCost):

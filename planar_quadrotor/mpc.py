@@ -391,7 +391,7 @@ def _settings(settings):
 def _constraints(cost, u_min, u_max, z_min, z_max, settings):
     N, n, m = cost.horizon_length, cost.n, cost.m
     lo, hi = box(u_min, u_max, m, N)
-    z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
+    z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"), scalar=False)
     if z_lo is not None:
         z_lo[:, 0], z_hi[:, 0] = -np.inf, np.inf  # the measured state is given
     return Constraints(lo, hi, z_lo, z_hi, settings.barrier_weight, settings.soft_weight, settings.relaxation)
@@ -580,8 +580,8 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
     strictly inside), ``z_min``/``z_max`` soft inside the controller (the
     relaxed barrier of :class:`Constraints`), so a push that makes a bound
     unavoidable never makes the problem infeasible: the controller pulls the
-    robot back as hard as its thrust allows.  Both are scalars, per-component
-    or per-step arrays as in ``ilqr.solve``.
+    robot back as hard as its thrust allows.  Both are per-component or
+    per-step arrays as in ``ilqr.solve`` (the control bounds also scalars).
 
     The offline part (:func:`reference_plan`) runs when the controller is made,
     unless a ``reference`` is given.

@@ -384,22 +384,22 @@ def _weighted(dz, Q, du, R):
 # ---------------------------------------------------------------------------
 # bounds
 # ---------------------------------------------------------------------------
-def box(lower, upper, count, steps, names=("u_min", "u_max")):
+def box(lower, upper, count, steps, names=("u_min", "u_max"), scalar=True):
     """Per-step bounds ``(lo, hi)``, each ``(count, steps)`` (state-first), or ``(None, None)`` if unbounded.
 
-    Each of ``lower``/``upper`` is None (unbounded), a scalar (controls only: the same bound on
-    every rotor), a per-component array ``(count,)`` or a per-step array ``(count, steps)``;
-    ``-inf``/``inf`` mean unbounded.  Raises ``ValueError`` naming the argument for a wrong
-    shape, a scalar state bound (it would bound every state: x, the velocities and theta as
-    well as y), NaN, or ``lower >= upper`` anywhere (an interior point needs room between the
-    bounds).
+    Each of ``lower``/``upper`` is None (unbounded), a scalar (where ``scalar``: the controls, the
+    same bound on every rotor), a per-component array ``(count,)`` or a per-step array
+    ``(count, steps)``; ``-inf``/``inf`` mean unbounded.  Raises ``ValueError`` naming the
+    argument for a wrong shape, a scalar where ``scalar`` is False (the states: one number would
+    bound x, the velocities and theta as well as y), NaN, or ``lower >= upper`` anywhere (an
+    interior point needs room between the bounds).
     """
     if lower is None and upper is None:
         return None, None
     arrays = []
     for value, name, default in ((lower, names[0], -np.inf), (upper, names[1], np.inf)):
         arr = _numbers(default if value is None else value, name)
-        if arr.ndim == 0 and value is not None and name.startswith("z"):
+        if arr.ndim == 0 and value is not None and not scalar:
             raise ValueError(f"{name}={value!r} would bound every state (x, vx, y, vy, theta, omega), not one: give "
                              f"one bound per state, -np.inf/np.inf where there is none; the ground y >= 0 is "
                              f"z_min=[-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]")
@@ -410,7 +410,7 @@ def box(lower, upper, count, steps, names=("u_min", "u_max")):
         elif arr.shape == (count, steps):
             arr = arr.copy()
         else:
-            one = "one number for every control, " if name.startswith("u") else ""
+            one = "one number for every control, " if scalar else ""
             raise ValueError(f"{name} must be {one}one bound per component, shape ({count},), or one per component "
                              f"and step, shape ({count}, {steps}); got shape {arr.shape}")
         if np.isnan(arr).any():
@@ -442,9 +442,9 @@ class Bounds(NamedTuple):
 
     @classmethod
     def of(cls, N, n, m, u_min=None, u_max=None, z_min=None, z_max=None):
-        """Normalized bounds (:func:`box`: scalars, per component or per step)."""
+        """Normalized bounds (:func:`box`: scalars for the controls, per component or per step)."""
         u_lo, u_hi = box(u_min, u_max, m, N)
-        z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"))
+        z_lo, z_hi = box(z_min, z_max, n, N + 1, ("z_min", "z_max"), scalar=False)
         return cls(u_lo, u_hi, z_lo, z_hi)
 
     @property

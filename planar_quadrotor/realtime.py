@@ -326,13 +326,14 @@ def kalman_arrays(f):
     kernels change ``f``'s estimate in place) and new scratch."""
     fa = f.arrays()
     q, n = fa.state.size, NUMBER_STATES
-    return KalmanArrays(state=fa.state, covariance=fa.covariance, measurement_var=fa.measurement_var, exact=fa.exact,
-                  noise_var=fa.noise_var, threshold=fa.threshold, gate=fa.push_var is not None,
-                  push_var=np.zeros(3) if fa.push_var is None else _floats(fa.push_var),
-                  factors=isinstance(f.disturbance_model, estimator.ModelFactors), phi=np.zeros((q, q)),
-                  scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((n, n)), rhs=np.zeros((n, q + 1)),
-                  X=np.zeros((n, q + 1)), seen=np.zeros(n, dtype=np.int64), nu=np.zeros(n), gain=np.zeros((q, n)),
-                  forecast=np.zeros(n))
+    return KalmanArrays(state=fa.state, covariance=fa.covariance, measurement_var=fa.measurement_var,
+                        exact=fa.exact, noise_var=fa.noise_var, threshold=fa.threshold,
+                        gate=fa.push_var is not None,
+                        push_var=np.zeros(3) if fa.push_var is None else _floats(fa.push_var),
+                        factors=isinstance(f.disturbance_model, estimator.ModelFactors), phi=np.zeros((q, q)),
+                        scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((n, n)),
+                        rhs=np.zeros((n, q + 1)), X=np.zeros((n, q + 1)), seen=np.zeros(n, dtype=np.int64),
+                        nu=np.zeros(n), gain=np.zeros((q, n)), forecast=np.zeros(n))
 
 
 def workspace(L, n, m):
