@@ -52,7 +52,7 @@ from planar_quadrotor import mpc
 ground = [-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]
 controller = mpc.mpc_controller(ilqr.flip_cost(), u_min=0.0, u_max=10.0, z_min=ground)
 controller(np.zeros(6), 0)
-assert type(controller).__name__ == "CompiledController", type(controller)
+assert type(controller).__name__ == "RealTimeController", type(controller)
 print(time.perf_counter() - started)
 """
 

@@ -1,4 +1,4 @@
-"""The real-time controller per call: the Python ``mpc.RealTimeController`` beside the compiled one.
+"""The real-time controller per call: the compiled one users get beside its NumPy oracle.
 
 Run from the repository root::
 
@@ -6,8 +6,9 @@ Run from the repository root::
 
 Both controllers are the default real-time MPC of the flip, ``mpc.mpc_controller(cost, u_min=0,
 u_max=10, z_min=ground, checks=study.task_checks(cost))`` on ``ilqr.flip_cost()`` (course robot,
-dt = 0.01 s, window 100 steps), one offline reference shared; ``compiled=False`` gives the Python
-controller, ``compiled=True`` the compiled one (``planar_quadrotor.realtime``).  For each seed
+dt = 0.01 s, window 100 steps), one offline reference shared: the compiled controller
+(``realtime.RealTimeController``, what ``mpc_controller`` returns) and the readable NumPy one the
+tests hold it to (``tests/realtime_oracle.py``, "python" below: the baseline).  For each seed
 ``s = 0..K-1`` both fly ``quadrotor.simulate(np.zeros(6), controller, 1000, disturbance=True,
 seed=s)``, one after the other in this process (construction excluded, Numba's cache warm: one
 compiled controller is made before any timing).  Reported per controller, over all calls:
@@ -47,6 +48,9 @@ import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
 from benchmarks.robustness import git_commit  # noqa: E402  (the study's record of the commit)
 from planar_quadrotor import mpc, realtime, study  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tests"))
+import realtime_oracle  # noqa: E402  (the NumPy controller the tests hold the compiled one to)
 
 GROUND = np.array([-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf])
 LIMITS = {"u_min": 0.0, "u_max": 10.0, "z_min": GROUND}
@@ -171,10 +175,10 @@ def main(argv=None):
     reference = mpc.reference_plan(cost, **LIMITS)
     settings = mpc.DEFAULT_SETTINGS
     options = dict(reference=reference, checks=checks, **LIMITS)
-    make = {"python": lambda: mpc.mpc_controller(cost, compiled=False, **options),
-            "compiled": lambda: mpc.mpc_controller(cost, compiled=True, **options)}
+    make = {"python": lambda: realtime_oracle.controllers(cost, **options)[0],
+            "compiled": lambda: mpc.mpc_controller(cost, **options)}
     warm = make["compiled"]()  # Numba's cache loaded (or the kernels compiled) before any timing
-    assert isinstance(warm, realtime.CompiledController)
+    assert isinstance(warm, realtime.RealTimeController)
     flights = timed_flights(make, seeds, cost, checks, settings)
     differences = [float(np.abs(a - b).max()) for a, b in zip(flights["python"]["commanded"],
                                                              flights["compiled"]["commanded"])]

@@ -610,7 +610,7 @@ def plot_estimation(flight, controller, title="what the controller sees", fig=No
     ----------
     flight : quadrotor.Simulation
         ``quadrotor.simulate(..., measurement_std=...)`` (``z``, ``measurements``, ``t``).
-    controller : mpc.RealTimeController (or anything with ``estimates (6, N)``)
+    controller : realtime.RealTimeController (or anything with ``estimates (6, N)``)
     title : str
     fig : matplotlib.figure.Figure, optional
 
@@ -647,7 +647,7 @@ def plot_estimation_error(flight, controller, title="estimation error and its 3-
     Parameters
     ----------
     flight : quadrotor.Simulation
-    controller : mpc.RealTimeController (``estimates``, ``estimate_std`` ``(6, N)``)
+    controller : realtime.RealTimeController (``estimates``, ``estimate_std`` ``(6, N)``)
 
     Returns
     -------

@@ -1,10 +1,10 @@
-"""The real-time controller of :mod:`mpc` as one compiled call: the same algorithm, no Python in the loop.
+"""The real-time controller of :mod:`mpc`: each call one compiled kernel, no Python in the loop.
 
-:class:`mpc.RealTimeController` is the readable reference; :class:`CompiledController` runs
-the same call, step for step and number for number (the same results seed by seed, up to
-rounding), as Numba kernels over workspaces allocated when it is made.  Each call of
-``controller(y, i)`` checks its arguments in Python and then runs one kernel,
-:func:`_controller_call`, which
+:class:`RealTimeController` is what :func:`mpc.mpc_controller` returns.  Its readable NumPy form, the
+same algorithm step for step, is the oracle the kernels are tested against
+(``tests/realtime_oracle.py``: every kernel to the last bits, the flights seed by seed).  The kernels
+run over workspaces allocated when the controller is made.  Each call of ``controller(y, i)`` checks
+its arguments in Python and then runs one kernel, :func:`_controller_call`, which
 
 1. filters the measurement (:func:`filter_predict`, :func:`filter_update`: the extended
    Kalman filter of :class:`estimator.ExtendedKalmanFilter`, in place on that filter's own
@@ -13,12 +13,14 @@ rounding), as Numba kernels over workspaces allocated when it is made.  Each cal
 2. shifts the previous window solution (the tail from the reference);
 3. takes the settings' Newton steps (:func:`window_step`): the model's linearization and the
    cost's terms over the window (:func:`stage_qp`, as :meth:`ocp.Problem.stage_qp`), the end
-   term, the checks' boxes (:func:`check_terms`, as :meth:`mpc.CheckBarrier.terms`), the
-   controls' and states' barriers (:func:`constraint_terms`, as :meth:`mpc.Constraints.terms`),
-   the Riccati factorization and solve (:func:`kkt.factor_into`, :func:`kkt.solve_into`) and
-   the fraction-to-boundary step (:func:`fraction_to_boundary`, as two
+   term, the checks' boxes (:func:`check_terms`), the controls' and states' barriers
+   (:func:`constraint_terms`), the Riccati factorization and solve (:func:`kkt.factor_into`,
+   :func:`kkt.solve_into`) and the fraction-to-boundary step (:func:`fraction_to_boundary`, as two
    :func:`sqp.largest_step`), or falls back on the reference's feedback law;
 4. records the estimate, its standard deviation and the disturbance.
+
+The offline reference (:func:`mpc.reference_plan`) is polished by the same :func:`window_step` over
+the whole horizon (:func:`polish`).
 
 The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians
 are :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms` (the one source, which the
@@ -31,18 +33,18 @@ name in the kernels, so no two arrays can be passed in each other's place): :cla
 :class:`Workspace` and the controller's :class:`Memory` from call to call (its counters one record of :data:`STATE`, its
 records).
 
-It covers the default case of :func:`mpc.mpc_controller`: a model that declares itself a planar
-quadrotor (:func:`quadrotor.quadrotor_parameters`: any parameters, whichever copy of
-``quadrotor.py`` made it) with the filter's :class:`estimator.ModelFactors` disturbance or none
-(``adapt=False``), exact or noisy (NaN: missing) measurements, any delay, control bounds or
-none, state bounds or none, any success checks.  :func:`applies` says whether a controller is
-such a case (:func:`unsupported` says why not); anything else keeps the Python controller.
+It flies a model that declares itself a planar quadrotor (:func:`quadrotor.quadrotor_parameters`:
+any parameters, whichever copy of ``quadrotor.py`` made it) with the filter's
+:class:`estimator.ModelFactors` disturbance or none (``adapt=False``), exact or noisy (NaN: missing)
+measurements, any delay, control bounds or none, state bounds or none, any success checks;
+:func:`unsupported` says why another case is refused (for any other model:
+``replanning.replanning_controller``).
 
 Layout: every array here is stage-first (``Z (L+1, n)``, ``U (L, m)``), as in :mod:`kkt`.
 The window model is in :mod:`kkt`'s convention: ``1/2 w'H w + g'w``, ``H`` and ``g`` the true
 second and first derivatives.
 
-Differences from the Python controller, by construction:
+Differences from the NumPy oracle, by construction:
 
 * rounding: the kernels sum in index order where the Python filter calls BLAS and LAPACK
   (``phi P phi'``, ``K nu``, ``K H P``, the Cholesky solve of the innovation) and where the
@@ -82,13 +84,13 @@ from . import compilation, estimator, kkt, quadrotor
 from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-__all__ = ["STATE", "TAU", "applies", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
-           "check_terms", "CompiledController", "constraint_terms", "CostArrays", "cost_arrays",
+__all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
+           "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays", "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
            "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "PlanArrays", "stage_qp", "step_index",
            "unsupported", "window_parameters", "window_step", "WindowProblem", "Workspace", "workspace"]
 
-#: Fraction to the boundary (as :class:`mpc.WindowStep`).
+#: Fraction to the boundary of the window's controls.
 TAU = 0.995
 _FACTOR_LO, _FACTOR_HI = estimator.FACTOR_RANGE
 
@@ -274,6 +276,12 @@ class Memory(NamedTuple):
     disturbance: np.ndarray
 
 
+#: The kernels called only from other kernels: compiled without the wrappers that would let Python call
+#: them (each would unbox its tuples of arrays; together about 3 s of the first compilation).  Tests call
+#: them through a compiled caller.
+_kernel = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
+
 def _floats(x):
     return np.ascontiguousarray(x, dtype=float)
 
@@ -351,11 +359,11 @@ def workspace(L, n, m):
 # ---------------------------------------------------------------------------
 # kernels: the model
 # ---------------------------------------------------------------------------
-_euler_terms = njit(cache=True)(quadrotor.euler_terms)
-_jacobian_terms = njit(cache=True)(quadrotor.jacobian_terms)
+_euler_terms = _kernel(quadrotor.euler_terms)
+_jacobian_terms = _kernel(quadrotor.jacobian_terms)
 
 
-@njit(cache=True)
+@_kernel
 def _euler(z, v1, v2, model, out):
     """:func:`quadrotor.step` of ``z (6,)`` with the rotor thrusts ``v1``, ``v2`` (efficiencies applied)
     into ``out (6,)``; ``out`` may be ``z``."""
@@ -365,7 +373,7 @@ def _euler(z, v1, v2, model, out):
         model.length, model.gravity, model.dt)
 
 
-@njit(cache=True)
+@_kernel
 def _commands(u, d, e1, e2, dv):
     """:meth:`estimator.ModelFactors._commands` and ``dv/dd (2, 3)`` into ``dv``: returns ``(v1, v2)``."""
     k_t, k_r, k_2 = d[0], d[1], d[2]
@@ -376,7 +384,7 @@ def _commands(u, d, e1, e2, dv):
     return 0.5 * (k_t * total + k_r * difference), 0.5 * (k_t * total - k_r * difference)
 
 
-@njit(cache=True)
+@_kernel
 def _clip(x):
     """``np.clip(x, *estimator.FACTOR_RANGE)`` (NaN stays NaN)."""
     if x < _FACTOR_LO:
@@ -386,7 +394,15 @@ def _clip(x):
     return x
 
 
-@njit(cache=True)
+@_kernel
+def _copy(source, target):
+    """``target[:] = source`` for two 1-d arrays of the same length, as a loop (an array-to-array slice
+    assignment brings in Numba's shape-mismatch error, about 3 s of compilation the first time)."""
+    for r in range(target.shape[0]):
+        target[r] = source[r]
+
+
+@_kernel
 def window_parameters(model, factors, d):
     """The window model: ``model`` with the disturbance ``d`` applied as
     :meth:`estimator.ModelFactors.model_with` does (factors clipped to 0.5..2), or ``model`` itself
@@ -400,7 +416,7 @@ def window_parameters(model, factors, d):
 # ---------------------------------------------------------------------------
 # kernels: the filter (estimator.ExtendedKalmanFilter, in place on its arrays)
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@_kernel
 def filter_predict(kalman, u, model):
     """:meth:`estimator.ExtendedKalmanFilter.predict`: ``kalman.state``, ``kalman.covariance`` in place
     through one step of the command ``u (2,)``."""
@@ -441,7 +457,7 @@ def filter_predict(kalman, u, model):
         P[r, r] += kalman.noise_var[r]
 
 
-@njit(cache=True)
+@_kernel
 def _spd_solve(Sig, k, rhs, X, width):
     """``X[:k, :width] = Sig^-1 rhs`` by Cholesky of ``Sig[:k, :k]`` (its lower triangle is overwritten by
     the factor); False, ``X`` untouched, when ``Sig`` is not positive definite (LAPACK's ``dpotrf`` test)."""
@@ -470,7 +486,7 @@ def _spd_solve(Sig, k, rhs, X, width):
     return True
 
 
-@njit(cache=True)
+@_kernel
 def _pinv_solve(S, rhs, X, k, width):
     """``X[:k, :width] = pinv(S) rhs`` for the symmetric ``S (k, k)`` (overwritten), as
     ``numpy.linalg.pinv(S, rcond=1e-12, hermitian=True)``: eigenvalues below ``1e-12`` of the largest
@@ -520,7 +536,7 @@ def _pinv_solve(S, rhs, X, k, width):
                         X[i, col] += w * V[j, r] * rhs[j, col]
 
 
-@njit(cache=True)
+@_kernel
 def _innovation_solve(kalman, k):
     """``H P`` into ``kalman.rhs[:k, :q]``, ``nu`` into ``kalman.rhs[:k, q]`` and ``Sig^-1 rhs`` into
     ``kalman.X`` (as :meth:`estimator.ExtendedKalmanFilter._solve`); returns the NIS ``nu' Sig^-1 nu``."""
@@ -547,7 +563,20 @@ def _innovation_solve(kalman, k):
     return nis
 
 
-@njit(cache=True)
+@_kernel
+def _measured(y, seen):
+    """The components of ``y`` that are not NaN into ``seen``; returns how many (in a function of its own so
+    that the count is typed as an integer, not as the literal 0 it starts from: a literal would compile
+    the solves twice)."""
+    k = 0
+    for i in range(NUMBER_STATES):
+        if not math.isnan(y[i]):
+            seen[k] = i
+            k += 1
+    return k
+
+
+@_kernel
 def filter_update(kalman, y):
     """:meth:`estimator.ExtendedKalmanFilter.update` with ``y (6,)`` (NaN: missing), in place on
     ``kalman.state``, ``kalman.covariance``; the gain into ``kalman.gain[:, :k]``.  Returns ``(k, nis,
@@ -555,11 +584,7 @@ def filter_update(kalman, y):
     a, P, seen, nu = kalman.state, kalman.covariance, kalman.seen, kalman.nu
     X, rhs, gain = kalman.X, kalman.rhs, kalman.gain
     q = a.shape[0]
-    k = 0
-    for i in range(NUMBER_STATES):
-        if not math.isnan(y[i]):
-            seen[k] = i
-            k += 1
+    k = _measured(y, seen)
     if k == 0:
         return 0, np.nan, False
     for ii in range(k):
@@ -605,12 +630,13 @@ def filter_update(kalman, y):
     return k, nis, pushed
 
 
-@njit(cache=True)
+@_kernel
 def filter_forecast(kalman, queue, delay, head, model):
     """:meth:`estimator.ExtendedKalmanFilter.forecast_through` the ``delay`` commands of ``queue (., 2)``
     oldest first from row ``head`` (a ring of ``delay`` rows), ``d`` held: the state into ``kalman.forecast``."""
     a, out = kalman.state, kalman.forecast
-    out[:] = a[:NUMBER_STATES]
+    for r in range(NUMBER_STATES):
+        out[r] = a[r]
     for r in range(delay):
         u = queue[(head + r) % delay]
         if kalman.factors:
@@ -623,7 +649,7 @@ def filter_forecast(kalman, queue, delay, head, model):
 # ---------------------------------------------------------------------------
 # kernels: the window problem
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@_kernel
 def stage_qp(Z, U, start, L, cost, model, work):
     """:meth:`ocp.Problem.stage_qp` of the window ``[start, start + L)`` at ``Z (L+1, n)``, ``U (L, m)``
     without multipliers, for the window's ``model`` (:func:`window_parameters`), into the first
@@ -689,18 +715,19 @@ def stage_qp(Z, U, start, L, cost, model, work):
     return finite
 
 
-@njit(cache=True)
+@_kernel
 def _relaxed_log(s, delta, delta2):
-    """:func:`mpc._relaxed_log` of one number: ``(d1, d2)`` (``delta2 = delta**2``)."""
+    """The first and second derivative of the relaxed barrier ``B(s)`` (:class:`mpc.Constraints`) at one
+    number: ``(d1, d2)`` (``delta2 = delta**2``)."""
     if s >= delta:
         return -1.0 / s, 1.0 / s**2
     return (s - 2 * delta) / delta2, 1.0 / delta2
 
 
-@njit(cache=True)
+@_kernel
 def constraint_terms(start, L, U, Z, bounds, work):
-    """:meth:`mpc.Constraints.terms` of the controls ``U[:L]`` of steps ``start..`` and the states
-    ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``, ``work.h_u`` ``(., m)`` and
+    """The gradients and curvatures of the :class:`mpc.Constraints`' barriers at the controls ``U[:L]``
+    of steps ``start..`` and the states ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``, ``work.h_u`` ``(., m)`` and
     ``work.g_z``, ``work.h_z`` ``(., n)`` (rows ``:L``)."""
     mu, w, delta, delta2 = bounds.barrier_weight, bounds.soft_weight, bounds.relaxation, bounds.relaxation2
     g_u, h_u, g_z, h_z = work.g_u, work.h_u, work.g_z, work.h_z
@@ -727,9 +754,9 @@ def constraint_terms(start, L, U, Z, bounds, work):
                         h_z[k, i] += w * d2
 
 
-@njit(cache=True)
+@_kernel
 def check_terms(z, checks, r, work):
-    """:meth:`mpc.CheckBarrier.terms` of the check ``r`` of ``checks`` (:class:`CheckArrays`) at ``z (n,)``:
+    """The barrier of the :class:`mpc.CheckBarrier` ``r`` of ``checks`` (:class:`CheckArrays`) at ``z (n,)``:
     the gradient into ``work.g_check (n,)``, the Hessian into ``work.H_check (n, n)``."""
     target, r2, tol, tol2 = checks.target[r], checks.r2[r], checks.tol[r], checks.tol2[r]
     w, delta, delta2 = checks.weight[r], checks.delta[r], checks.delta2[r]
@@ -758,7 +785,7 @@ def check_terms(z, checks, r, work):
             Hc[j, j] += w * (a2 + b2) / tol2[j]
 
 
-@njit(cache=True)
+@_kernel
 def _largest_step(s, ds, tau):
     """:func:`sqp.largest_step` of one pair; inf where NumPy would overflow."""
     if ds < 0:
@@ -766,7 +793,7 @@ def _largest_step(s, ds, tau):
     return 1.0
 
 
-@njit(cache=True)
+@_kernel
 def fraction_to_boundary(start, L, U, dU, bounds, tau):
     """``min(sqp.largest_step(U - u_lo, dU, tau), sqp.largest_step(u_hi - U, -dU, tau))`` over the
     window's controls ``U[:L]``, ``dU[:L]`` (the :class:`BoundArrays` ``bounds.u_lo``, ``bounds.u_hi``);
@@ -782,11 +809,15 @@ def fraction_to_boundary(start, L, U, dU, bounds, tau):
     return min(lower, upper)
 
 
-@njit(cache=True)
+@_kernel
 def window_step(start, L, Z, U, model, problem, work):
-    """:meth:`mpc.WindowStep.step` in place on ``Z[:L+1]``, ``U[:L]`` (the window ``[start, stop)``,
-    ``stop = start + L``) for the window's ``model``, with the end term of ``stop`` (``problem.plan``).
-    Returns False where the Python step raises (non-finite numbers, a factorization that fails)."""
+    """One Gauss-Newton step of the window's fixed-barrier problem, in place on ``Z[:L+1]``, ``U[:L]``
+    (the window ``[start, stop)``, ``stop = start + L``), for the window's ``model``, with the end term of
+    ``stop`` (``problem.plan``).  Unknowns: the controls and the states after the first (multiple
+    shooting, the measured state fixed); the task's running cost (:func:`stage_qp`), the end term, the
+    checks' boxes and the barriers' diagonal curvature and gradient; one Riccati solve of this positive
+    definite system, taken in full, shortened only by the fraction-to-boundary rule for the controls.
+    Returns False where the NumPy step raises (non-finite numbers, a factorization that fails)."""
     cost, plan, checks, bounds = problem.cost, problem.plan, problem.checks, problem.bounds
     H, g, D = work.H, work.g, work.D
     n, m = Z.shape[1], U.shape[1]
@@ -860,7 +891,7 @@ def window_step(start, L, Z, U, model, problem, work):
 # ---------------------------------------------------------------------------
 @njit(cache=True)
 def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, kalman, work, memory):
-    """One call of :meth:`mpc.RealTimeController.__call__` after its argument checks (``first``: the
+    """One call of :class:`RealTimeController` after its argument checks (``first``: the
     filter was just reset to the first measurement), for the nominal ``model``.  The thrust into
     ``memory.u``; returns 1 if the push gate fired, else 0.
 
@@ -900,16 +931,16 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
         start, old = st.start, st.length
         if start < 0 or not start <= j < start + old:  # (re)start from the reference
             for k in range(L + 1):
-                Z[k] = plan.z[j + k]
+                _copy(plan.z[j + k], Z[k])
             for k in range(L):
-                U[k] = plan.u[j + k]
+                _copy(plan.u[j + k], U[k])
         else:  # shift by the elapsed steps; the tail comes from the reference
             shift = j - start
             for k in range(L + 1):
-                Z[k] = Z[k + shift] if k + shift <= old else plan.z[j + k]
+                _copy(Z[k + shift] if k + shift <= old else plan.z[j + k], Z[k])
             for k in range(L):
-                U[k] = U[k + shift] if k + shift < old else plan.u[j + k]
-        Z[0] = z_f
+                _copy(U[k + shift] if k + shift < old else plan.u[j + k], U[k])
+        _copy(z_f, Z[0])
         steps = settings.iterations
         if st.boost:
             st.boost -= 1
@@ -932,7 +963,7 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
                     ok = ok and math.isfinite(U[k, r])
         if ok:
             st.start, st.length = j, L
-            u_out[:] = U[0]
+            _copy(U[0], u_out)
         else:  # never crash in flight: the reference's feedback law, inside the thrust limits, and restart
             st.fallbacks += 1
             st.start = -1
@@ -950,17 +981,14 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
                         u = hi - margin
                 u_out[r] = u
     else:  # it would act after the task's end: keep the last command
-        if delay:
-            u_out[:] = queue[(head - 1) % delay]
-        else:
-            u_out[:] = acting
+        _copy(queue[(head - 1) % delay] if delay else acting, u_out)
     # the commands in flight: the oldest acts now
     if delay:
-        acting[:] = queue[head]
-        queue[head] = u_out
+        _copy(queue[head], acting)
+        _copy(u_out, queue[head])
         st.head = (head + 1) % delay
     else:
-        acting[:] = u_out
+        _copy(u_out, acting)
     # 3. the records
     call = st.calls
     for r in range(n):
@@ -1036,32 +1064,103 @@ def step_index(i, N):
     return int(i)
 
 
-def unsupported(controller):
-    """Why :class:`CompiledController` cannot run this :class:`mpc.RealTimeController`'s case (a
-    sentence), or None when it can: a model that declares itself a planar quadrotor
-    (:func:`quadrotor.quadrotor_parameters`, whatever its class), the filter on that model with the
-    :class:`estimator.ModelFactors` disturbance or none, 6 states and 2 controls."""
-    model, f = controller.model, controller.filter
+def unsupported(cost, model, kalman_filter):
+    """Why :class:`RealTimeController` cannot fly this case (a sentence), or None when it can: a model
+    that declares itself a planar quadrotor (:func:`quadrotor.quadrotor_parameters`, whatever its
+    class), the filter on that model with the :class:`estimator.ModelFactors` disturbance or none, 6
+    states and 2 controls."""
     if quadrotor.quadrotor_parameters(model) is None:
         return f"the model ({type(model).__name__}) does not declare itself a planar quadrotor " \
                "(quadrotor.quadrotor_parameters)"
-    d = f.disturbance_model
+    d = kalman_filter.disturbance_model
     # NoDisturbance exactly: its subclasses (ControlOffset) are other disturbance states
     if not (isinstance(d, estimator.ModelFactors) or type(d) is estimator.NoDisturbance):
         return f"the filter's disturbance model is {type(d).__name__}, not the model factors or none"
-    if not f.model == controller.model:
+    if not kalman_filter.model == model:
         return "the filter's model is not the controller's"
-    if (controller.cost.n, controller.cost.m) != (NUMBER_STATES, NUMBER_CONTROLS):
-        return f"the cost has {controller.cost.n} states and {controller.cost.m} controls, not 6 and 2"
+    if (cost.n, cost.m) != (NUMBER_STATES, NUMBER_CONTROLS):
+        return f"the cost has {cost.n} states and {cost.m} controls, not 6 and 2"
     return None
 
 
-def applies(controller):
-    """Whether :class:`CompiledController` runs this :class:`mpc.RealTimeController`'s case
-    (:func:`unsupported` is None)."""
-    return unsupported(controller) is None
+def task_terminal(cost):
+    """The window end term at ``N``: the task's own terminal cost, ``(2 Q_N, z_ref_N, 0)``."""
+    N = cost.horizon_length
+    z_ref = cost.z_ref[:, N] if cost.z_ref.ndim == 2 else cost.z_ref
+    return 2 * np.asarray(cost.Q_N, dtype=float), np.asarray(z_ref, dtype=float), np.zeros(cost.n)
 
 
+# ---------------------------------------------------------------------------
+# the offline polish of the reference (mpc.reference_plan)
+# ---------------------------------------------------------------------------
+@njit(cache=True)
+def _polish(start, Z, U, max_steps, model, problem, work):
+    """Up to ``max_steps`` :func:`window_step` s of the window from step ``start`` to the horizon's end
+    ``N = start + U.shape[0]`` from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost at
+    ``N``, ``problem.plan``), until the controls change by less than
+    ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through ``U`` and the barriers' terms
+    there into ``work.g_u``, ``work.h_u``, ``work.g_z``, ``work.h_z`` (:func:`constraint_terms`).  Returns
+    the steps taken, -1 when a step failed, -2 when the rollout overflows.  (``start`` comes from Python,
+    typed as an integer: a literal 0 here would compile the window's kernels a second time.)"""
+    N, m = U.shape[0], U.shape[1]
+    previous = np.empty((N, m))
+    steps = 0
+    for _ in range(max_steps):
+        for k in range(N):
+            for i in range(m):
+                previous[k, i] = U[k, i]
+        if not window_step(start, N, Z, U, model, problem, work):
+            return -1
+        steps += 1
+        change, largest = 0.0, 1.0
+        for k in range(N):
+            for i in range(m):
+                change = max(change, abs(U[k, i] - previous[k, i]))
+                largest = max(largest, abs(U[k, i]))
+        if change < 1e-9 * largest:
+            break
+    for k in range(N):  # the rollout through the model (ocp.Problem.rollout)
+        _euler(Z[k], U[k, 0] * model.e1, U[k, 1] * model.e2, model, Z[k + 1])
+    for k in range(N + 1):
+        for i in range(Z.shape[1]):
+            if not math.isfinite(Z[k, i]):
+                return -2
+    constraint_terms(start, N, U, Z, problem.bounds, work)
+    return steps
+
+
+def polish(cost, model, constraints, z, u, max_steps):
+    """The reference's barrier problem (the one the controller solves on line, over the whole horizon) from
+    the plan ``z (n, N+1)``, ``u (m, N)`` inside its control bounds: up to ``max_steps`` Newton steps
+    (:func:`window_step`), the rollout of the result and the barriers' gradient and curvature there.
+    Returns ``(z, u, G, D)``, ``G``, ``D`` ``(N+1, n+m)`` stage-first as :meth:`ocp.Problem.gains` takes
+    them; ``ValueError`` when a step fails or the rollout overflows."""
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    Z, U = _floats(z.T), _floats(u.T)
+    end_H, end_z, end_g = np.zeros((N + 1, n, n)), np.zeros((N + 1, n)), np.zeros((N + 1, n))
+    end_H[N], end_z[N], end_g[N] = task_terminal(cost)
+    plan = PlanArrays(z=np.zeros((N + 1, n)), u=np.zeros((N, m)), K=np.zeros((N, m, n)), end_H=end_H, end_z=end_z,
+                      end_g=end_g)
+    bounds = bound_arrays(constraints, N, n, m)
+    problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays([], n), bounds=bounds)
+    work = workspace(N, n, m)
+    with compilation.first_compilation("the real-time controller's kernels", (_polish,)):
+        steps = _polish(0, Z, U, int(max_steps), model_parameters(model), problem, work)
+    if steps == -1:
+        raise ValueError("the reference plan's barrier problem failed (a Newton step that is not finite)")
+    if steps == -2:
+        raise ValueError("the reference plan's rollout overflows")
+    G, D = np.zeros((N + 1, n + m)), np.zeros((N + 1, n + m))
+    if bounds.has_u:
+        G[:N, n:], D[:N, n:] = work.g_u, work.h_u
+    if bounds.has_z:
+        G[1:, :n], D[1:, :n] = work.g_z, work.h_z
+    return Z.T.copy(), U.T.copy(), G, D
+
+
+# ---------------------------------------------------------------------------
+# the controller
+# ---------------------------------------------------------------------------
 _WARM = []  # the kernels have run in this process
 
 
@@ -1074,36 +1173,58 @@ def _plain_arguments(**groups):
     return tuple(tuple(groups[name]) for name in names)
 
 
-class CompiledController:
-    """The :class:`mpc.RealTimeController` ``controller`` run as one compiled call (module docstring).
+class RealTimeController:
+    """Real-time iteration MPC ``controller(y, i) -> u`` (built by :func:`mpc.mpc_controller`), each call one
+    compiled kernel (module docstring).
 
-    Made from a Python controller of a case :func:`applies` accepts, whose filter it takes over
-    (``controller.filter`` is this one's filter: do not call ``controller`` any more).  It has the
-    Python controller's attributes (``cost``, ``model``, ``constraints``, ``reference``,
-    ``filter``, ``delay_steps``, ``settings``, ``horizon_length``, ``window_step``,
-    :meth:`terminal`), its records (``call_times``, ``cpu_times``, ``newton_steps`` as lists,
-    ``estimates``, ``estimate_std``, ``disturbances``), ``prediction_model`` and :meth:`reset`;
-    it pickles.  ``fallbacks``: the calls that fell back on the reference's feedback law.
+    Every call does a fixed amount of work:
+
+    1. **estimate**: the extended Kalman filter (:class:`estimator.ExtendedKalmanFilter`, its arrays
+       changed in place) predicts with the control that acted over the last step and updates with the
+       measurement ``y`` of step ``i`` (exact when ``measurement_std`` is None; NaN components are missing
+       otherwise); its disturbance states estimate the model error (the plant's mass, inertia and rotor
+       2's share);
+    2. **delay**: it predicts the estimate forward through the ``delay_steps`` controls already sent, to
+       the step ``j = i + delay_steps`` the new control will act at;
+    3. **plan**: shifts the previous window solution, puts the predicted state in front, takes the
+       settings' ``iterations`` Newton steps (``push_iterations`` in the calls after a push) of the window
+       problem from step ``j`` with the filter's model (:func:`window_step`), and returns the window's
+       first control.
+
+    No call solves to convergence, none waits for a line search or a regularization loop, so every call
+    costs about the same.  A window that fails (a non-finite number) falls back on the reference's
+    feedback law, inside the thrust limits.
+
+    Made from the task's ``cost``, the ``model`` (a planar quadrotor, :func:`unsupported`), the
+    :class:`mpc.Constraints`, the offline :class:`mpc.Reference`, the ``kalman_filter`` (this controller's
+    from now on), ``horizon_length`` steps per window, ``delay_steps``, the ``checks``
+    (:class:`mpc.CheckBarrier` s) and the :class:`mpc.RealTimeSettings`.
+
+    Attributes: those arguments (``filter`` the Kalman filter, ``checks``); ``call_times``, ``cpu_times``
+    (lists of wall and thread CPU seconds of every call), ``newton_steps`` (the Newton steps of each
+    planning call), ``estimates``, ``estimate_std``, ``disturbances`` (``(6, calls)``, ``(6, calls)``,
+    ``(p, calls)``), ``prediction_model`` (the model the windows predict with, the filter's),
+    ``fallbacks``, :meth:`terminal` and :meth:`reset` (forget the window, the filter's estimates, the
+    commands in flight and the records, to start another run).  It pickles.
     """
 
-    def __init__(self, controller):
-        reason = unsupported(controller)
+    def __init__(self, cost, model, constraints, reference, kalman_filter, *, horizon_length, delay_steps=0,
+                 checks=(), settings):
+        reason = unsupported(cost, model, kalman_filter)
         if reason is not None:
-            raise TypeError(f"the compiled controller cannot run this case: {reason}")
-        for name in ("cost", "model", "constraints", "reference", "filter", "delay_steps", "settings",
-                     "horizon_length", "window_step"):
-            setattr(self, name, getattr(controller, name))
-        self._python = controller
-        cost, ref, f, s = self.cost, self.reference, self.filter, self.settings
+            raise ValueError(f"the real-time controller cannot fly this case: {reason}")
+        self.cost, self.model, self.constraints, self.reference = cost, model, constraints, reference
+        self.filter, self.delay_steps, self.settings = kalman_filter, delay_steps, settings
+        self.horizon_length, self.checks = horizon_length, list(checks)
+        ref, f, s = reference, kalman_filter, settings
         N, n, m = cost.horizon_length, cost.n, cost.m
         Lmax = min(self.horizon_length, N)
         end_H, end_z, end_g = _floats(2 * ref.P), _floats(ref.z.T), _floats(2 * ref.p)
-        end_H[N], end_z[N], end_g[N] = self.window_step.task_terminal()
+        end_H[N], end_z[N], end_g[N] = task_terminal(cost)
         self._model = model_parameters(self.model)
         plan = PlanArrays(z=_floats(ref.z.T), u=_floats(ref.u.T), K=_floats(ref.K), end_H=end_H, end_z=end_z,
                           end_g=end_g)
-        self._problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan,
-                                      checks=check_arrays(self.window_step.checks, n),
+        self._problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays(self.checks, n),
                                       bounds=bound_arrays(self.constraints, N, n, m))
         self._kernel_settings = CallSettings(iterations=int(s.iterations), push_iterations=int(s.push_iterations),
                                              push_calls=int(s.push_calls), delay=int(self.delay_steps),
@@ -1111,7 +1232,7 @@ class CompiledController:
         self._kalman = kalman_arrays(f)
         q = self._kalman.state.size
         self._work = workspace(Lmax, n, m)
-        hover = self.model.u_hover  # the commands in flight before the first call (as the Python controller's)
+        hover = self.model.u_hover  # the commands in flight before the first call (as the oracle's)
         self._hover = _floats(ref.u[:, 0] if hover is None else hover)
         self._memory = Memory(state=np.zeros(1, dtype=STATE), queue=np.zeros((max(self.delay_steps, 1), m)),
                               acting=np.zeros(m), u=np.zeros(m), Z=np.zeros((Lmax + 1, n)), U=np.zeros((Lmax, m)),
@@ -1150,8 +1271,10 @@ class CompiledController:
                 "kalman": self._kalman, "work": self._work, "memory": self._memory}
 
     def terminal(self, stop):
-        """The end term ``(H, z_t, g_t)`` of a window ending at ``stop`` (:meth:`mpc.RealTimeController.terminal`)."""
-        return self._python.terminal(stop)
+        """The end term ``(H, z_t, g_t)`` of a window ending at ``stop``: the task's terminal cost at ``N``,
+        else the reference's cost-to-go (copies)."""
+        plan = self._problem.plan
+        return plan.end_H[stop].copy(), plan.end_z[stop].copy(), plan.end_g[stop].copy()
 
     # -- records --
     def _counter(self, name):

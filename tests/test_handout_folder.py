@@ -48,7 +48,7 @@ SCRIPT = textwrap.dedent('''\
     plan = ilqr.solve(np.zeros(6), cost=cost, model=quadrotor.MODEL, u_min=0, u_max=10)
     assert plan.converged, plan.reason
     controller = mpc.mpc_controller(cost, model=quadrotor.MODEL, u_min=0, u_max=10)
-    assert type(controller).__name__ == "CompiledController", type(controller)  # the real-time call users get
+    assert type(controller).__name__ == "RealTimeController", type(controller)  # the real-time call users get
     t, z, u = quadrotor.simulate(np.zeros(6), controller, cost.horizon_length)
     assert abs(z[4, -1] - 2 * np.pi) < 0.1 and u.min() >= 0 and u.max() <= 10, z[:, -1]
     z_next = handout.next_state(np.zeros(6), np.full(2, 2.0))

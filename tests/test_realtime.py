@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import ilqr
-from planar_quadrotor import mpc
 import quadrotor
-from planar_quadrotor import study
+from planar_quadrotor import mpc, ocp, study
+from realtime_oracle import WindowStep, check_terms
 
 INF = np.inf
 GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
@@ -46,13 +46,14 @@ def test_a_window_ending_with_the_cost_to_go_is_solved_by_the_reference():
     cost = ilqr.flip_cost(COARSE)
     ref = mpc.reference_plan(cost, model=COARSE, settings=mpc.RealTimeSettings(reserve=0.0), **LIMITS)
     ctrl = make(cost, ref, horizon_length=20)
+    window = WindowStep(ocp.Problem(COARSE, cost, np.zeros(6)), ctrl.constraints)
     for i in (0, 60, 124, 200, 240):
         stop = min(i + 20, 250)
-        Z, U = ctrl.window_step.step(i, ref.z[:, i:stop + 1].T.copy(), ref.u[:, i:stop].T.copy(), ctrl.terminal(stop))
+        Z, U = window.step(i, ref.z[:, i:stop + 1].T.copy(), ref.u[:, i:stop].T.copy(), ctrl.terminal(stop))
         assert np.abs(U - ref.u[:, i:stop].T).max() < 1e-6, i
         assert np.abs(Z - ref.z[:, i:stop + 1].T).max() < 1e-6, i
     # and the full-horizon step from it: the reference is converged
-    Z, U = ctrl.window_step.step(0, ref.z.T.copy(), ref.u.T.copy(), ctrl.terminal(250))
+    Z, U = window.step(0, ref.z.T.copy(), ref.u.T.copy(), ctrl.terminal(250))
     assert np.abs(U - ref.u.T).max() < 1e-6
 
 
@@ -306,10 +307,11 @@ def test_the_check_barrier_has_the_derivatives_of_its_value(offset):
         return 10.0 * total
 
     z = check.target + np.array(offset)
-    g, H = barrier.terms(z)
+    g, H = check_terms(barrier, z)
     h, eye = 1e-6, np.eye(6)
     np.testing.assert_allclose(g, [(value(z + h * e) - value(z - h * e)) / (2 * h) for e in eye], rtol=1e-5, atol=1e-4)
-    fd = np.array([(barrier.terms(z + h * e)[0] - barrier.terms(z - h * e)[0]) / (2 * h) for e in eye])
+    fd = np.array([(check_terms(barrier, z + h * e)[0] - check_terms(barrier, z - h * e)[0]) / (2 * h)
+                   for e in eye])
     np.testing.assert_allclose(H, fd, rtol=1e-5, atol=1e-3)
     assert np.linalg.eigvalsh(H).min() >= -1e-9  # convex
 

@@ -1,10 +1,11 @@
-"""The compiled real-time controller (``planar_quadrotor.realtime``) against the Python code it replaces.
+"""The compiled real-time controller (``planar_quadrotor.realtime``) against its NumPy oracle.
 
-Oracles: every kernel against the NumPy method it stands for (``Problem.stage_qp`` of a window,
-``Constraints.terms``, ``CheckBarrier.terms``, ``sqp.largest_step``, ``WindowStep.step``, the
-filter's ``predict``, ``update`` and ``forecast_through``, ``kkt.RiccatiKKT``) on random data, to
-1e-12 (relative where the numbers are large); and the compiled controller against the Python
-``mpc.RealTimeController`` on every seed of a range of recorded flights: the same outcome, and
+Oracles: every kernel against the NumPy code it stands for (``Problem.stage_qp`` of a window,
+``realtime_oracle.constraint_terms``, ``check_terms``, ``sqp.largest_step``, ``WindowStep.step``,
+the reference's polish, the filter's ``predict``, ``update`` and ``forecast_through``,
+``kkt.RiccatiKKT``) on random data, to 1e-12 (relative where the numbers are large); and the
+compiled controller against ``realtime_oracle.RealTimeController`` (the readable NumPy controller,
+``tests/realtime_oracle.py``) on every seed of a range of recorded flights: the same outcome, and
 thrusts, states and estimates to 1e-9 or to the flight's own sensitivity to a last-bit change
 (see the flights' section).  No timing here: that is ``benchmarks/realtime.py``.
 """
@@ -18,6 +19,7 @@ import pytest
 import ilqr
 import quadrotor
 from planar_quadrotor import estimator, kkt, mpc, ocp, realtime, sqp, study
+from realtime_oracle import WindowStep, check_terms, constraint_terms, controllers, from_python, polish
 
 INF = np.inf
 GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
@@ -39,6 +41,14 @@ def params_of(model):
     return realtime.model_parameters(model)
 
 
+# the kernels that only kernels call, called from here through a compiled caller
+stage_qp, constraint_kernel, check_kernel, fraction_to_boundary, window_step, filter_predict, filter_update, \
+    filter_forecast = (from_python(k) for k in (realtime.stage_qp, realtime.constraint_terms, realtime.check_terms,
+                                                realtime.fraction_to_boundary, realtime.window_step,
+                                                realtime.filter_predict, realtime.filter_update,
+                                                realtime.filter_forecast))
+
+
 def random_model(rng):
     return quadrotor.model(mass=rng.uniform(0.3, 1.0), inertia=rng.uniform(0.05, 0.3), length=rng.uniform(0.1, 0.3),
                            dt=rng.choice([0.01, 0.04]), efficiency=(rng.uniform(0.7, 1.0), rng.uniform(0.7, 1.0)))
@@ -50,7 +60,7 @@ def coarse():
     cost = ilqr.flip_cost(COARSE)
     ref = mpc.reference_plan(cost, model=COARSE, **LIMITS)
     ctrl = mpc.mpc_controller(cost, model=COARSE, reference=ref, checks=study.task_checks(cost), **LIMITS)
-    assert isinstance(ctrl, realtime.CompiledController)
+    assert isinstance(ctrl, realtime.RealTimeController)
     return cost, ref, ctrl
 
 
@@ -70,11 +80,11 @@ def test_stage_qp_is_the_problems(seed):
     expected = ocp.Problem(COARSE, cost, np.zeros(6)).window(start, start + L, model=model).stage_qp(Z.T, U.T)
     work = realtime.workspace(L, 6, 2)
     costs = realtime.cost_arrays(cost, N)
-    assert realtime.stage_qp(Z, U, start, L, costs, params_of(model), work)
+    assert stage_qp(Z, U, start, L, costs, params_of(model), work)
     for got, want in ((work.H, expected.H), (work.AB, expected.AB), (work.g, expected.g), (work.c, expected.c)):
         close(got, want)
     Z[3, 4] = np.nan  # non-finite Jacobians: the kernel says so (the Python one raises)
-    assert not realtime.stage_qp(Z, U, start, L, costs, params_of(model), work) or L < 3
+    assert not stage_qp(Z, U, start, L, costs, params_of(model), work) or L < 3
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -88,9 +98,9 @@ def test_constraint_terms_are_the_constraints(seed):
     c = mpc.Constraints(u_min, u_max, z_min, z_max, 1e-2, 0.3, 0.01)
     U = rng.uniform(0.01, 9.99, size=(L, 2))
     Z = rng.normal(size=(L + 1, 6)) * 1.5  # some states outside their bounds: the quadratic continuation
-    g_u, h_u, g_z, h_z = c.terms(start, U, Z[1:])
+    g_u, h_u, g_z, h_z = constraint_terms(c, start, U, Z[1:])
     work = realtime.workspace(L, 6, 2)
-    realtime.constraint_terms(start, L, U, Z, realtime.bound_arrays(c, N, 6, 2), work)
+    constraint_kernel(start, L, U, Z, realtime.bound_arrays(c, N, 6, 2), work)
     for got, want in ((work.g_u, g_u), (work.h_u, h_u), (work.g_z, g_z), (work.h_z, h_z)):
         close(got, want)
 
@@ -105,8 +115,8 @@ def test_check_terms_are_the_check_barriers(velocity_tol, scale):
     checks, work = realtime.check_arrays([other, barrier], 6), realtime.workspace(1, 6, 2)
     for _ in range(5):
         z = check.target + scale * rng.normal(size=6)
-        realtime.check_terms(z, checks, 1, work)  # the second check's row
-        g_want, H_want = barrier.terms(z)
+        check_kernel(z, checks, 1, work)  # the second check's row
+        g_want, H_want = check_terms(barrier, z)
         close(work.g_check, g_want)
         close(work.H_check, H_want)
 
@@ -122,7 +132,7 @@ def test_fraction_to_boundary_is_two_largest_steps(seed):
     want = min(sqp.largest_step(U - lo[start:start + L], dU, 0.995), sqp.largest_step(hi[start:start + L] - U, -dU,
                                                                                        0.995))
     bounds = realtime.bound_arrays(mpc.Constraints(lo.T, hi.T, None, None, 1e-2, 0.3, 0.01), N, 6, 2)
-    assert realtime.fraction_to_boundary(start, L, U, dU, bounds, 0.995) == pytest.approx(want, rel=1e-14)
+    assert fraction_to_boundary(start, L, U, dU, bounds, 0.995) == pytest.approx(want, rel=1e-14)
 
 
 @pytest.mark.parametrize("j", [1, 60, 124, 170, 240])
@@ -135,11 +145,12 @@ def test_window_step_is_the_python_step(coarse, j):
     model = quadrotor.model(0.62, 0.14, 0.2, 9.81, 0.04, (1.0, 0.93))
     Z = ref.z[:, j:stop + 1].T + 0.02 * rng.normal(size=(L + 1, 6))
     U = ref.u[:, j:stop].T.copy()
-    Z_want, U_want = ctrl.window_step.step(j, Z.copy(), U.copy(), ctrl.terminal(stop), model)
+    oracle = WindowStep(ocp.Problem(COARSE, cost, np.zeros(6)), ctrl.constraints, checks=ctrl.checks)
+    Z_want, U_want = oracle.step(j, Z.copy(), U.copy(), ctrl.terminal(stop), model)
     data = ctrl.kernel_data()
     Zw, Uw = np.zeros((101, 6)), np.zeros((100, 2))
     Zw[:L + 1], Uw[:L] = Z, U
-    assert realtime.window_step(j, L, Zw, Uw, params_of(model), data["problem"], data["work"])
+    assert window_step(j, L, Zw, Uw, params_of(model), data["problem"], data["work"])
     close(Zw[:L + 1], Z_want, 1e-11)
     close(Uw[:L], U_want, 1e-11)
 
@@ -183,7 +194,7 @@ def test_the_filter_kernels_are_the_filters_methods(adapt, std):
     for step in range(60):
         u = rng.uniform(1.0, 6.0, size=2)
         python.predict(u)
-        realtime.filter_predict(kalman, u, params)
+        filter_predict(kalman, u, params)
         close(kalman.state, python.arrays().state)
         close(kalman.covariance, python.covariance)
         z = model.step(z, u)
@@ -196,7 +207,7 @@ def test_the_filter_kernels_are_the_filters_methods(adapt, std):
             y[:] = np.nan  # a lost frame
         pushes = python.pushes
         python.update(y)
-        k, nis, pushed = realtime.filter_update(kalman, y)
+        k, nis, pushed = filter_update(kalman, y)
         assert pushed == (python.pushes > pushes)
         assert k == np.isfinite(y).sum()
         if k:
@@ -207,7 +218,7 @@ def test_the_filter_kernels_are_the_filters_methods(adapt, std):
     # the forecast through commands in flight, a ring read from its head
     queue = rng.uniform(1.0, 6.0, size=(3, 2))
     head = 1
-    realtime.filter_forecast(kalman, queue, 3, head, params)
+    filter_forecast(kalman, queue, 3, head, params)
     close(kalman.forecast, python.forecast_through([queue[1], queue[2], queue[0]]))
     assert python.pushes >= 2
 
@@ -221,7 +232,7 @@ def test_a_singular_innovation_takes_the_pseudo_inverse():
     for f in (python, compiled):
         f.reset(z)
     python.update(z)
-    k, nis, pushed = realtime.filter_update(kalman, z)
+    k, nis, pushed = filter_update(kalman, z)
     assert (k, nis, pushed) == (6, python.nis, False)
     np.testing.assert_array_equal(kalman.covariance, python.covariance)
 
@@ -258,8 +269,8 @@ def both(cost, model=None, **options):
     ref = options.pop("reference", None) or mpc.reference_plan(cost, model=model, **LIMITS)
     checks = study.task_checks(cost)
     kw = dict(model=model, reference=ref, checks=checks, **LIMITS, **options)
-    python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
-    assert type(python) is mpc.RealTimeController and type(compiled) is realtime.CompiledController
+    python, compiled = controllers(cost, **kw)
+    assert type(compiled) is realtime.RealTimeController
     return python, compiled, checks
 
 
@@ -355,7 +366,7 @@ def test_the_fallback_law_is_the_pythons(coarse):
     # both fall back on the reference's feedback law, inside the thrust limits, and restart from the reference
     cost, ref, _ = coarse
     kw = dict(model=COARSE, reference=ref, **LIMITS)
-    python, compiled = mpc.mpc_controller(cost, compiled=False, **kw), mpc.mpc_controller(cost, compiled=True, **kw)
+    python, compiled = controllers(cost, **kw)
     y = np.array([0.05, 0.3, 0.1, -0.2, 0.05, 0.4])
     # to the last bits only: from the second Newton step on, the end term H_t (z - z_t) is summed in another order
     np.testing.assert_allclose(compiled(y, 0), python(y, 0), rtol=0, atol=1e-12)
@@ -389,16 +400,26 @@ def test_the_compiled_controller_pickles_resets_and_names_bad_calls(coarse):
     ctrl(np.zeros(6), 0)
     with pytest.raises(ValueError, match="does not follow"):
         ctrl(np.zeros(6), 5)
-    with pytest.raises(ValueError, match="compiled"):
-        mpc.mpc_controller(cost, model=COARSE, reference=ref, compiled="yes")
 
 
-def test_other_models_keep_the_python_controller():
+def test_another_model_is_refused_by_name():
     offset = estimator.OffsetModel(COARSE, [0.0, 0.0])  # a generic model: the filter's offset on the controls
     cost = ilqr.flip_cost(COARSE)
     cost = ocp.QuadraticCost(cost.z_ref, cost.Q, cost.u_ref, cost.R, cost.Q_N)
-    ref = mpc.reference_plan(cost, model=offset, u_min=0.0, u_max=10.0)
-    ctrl = mpc.mpc_controller(cost, model=offset, reference=ref, u_min=0.0, u_max=10.0)
-    assert type(ctrl) is mpc.RealTimeController and not realtime.applies(ctrl)
-    with pytest.raises(ValueError, match="compiled=True"):
-        mpc.mpc_controller(cost, model=offset, reference=ref, u_min=0.0, u_max=10.0, compiled=True)
+    for make in (mpc.reference_plan, mpc.mpc_controller):
+        with pytest.raises(ValueError, match="planar quadrotor model.*OffsetModel.*replanning_controller"):
+            make(cost, model=offset, u_min=0.0, u_max=10.0)
+    with pytest.raises(TypeError, match="compiled"):
+        mpc.mpc_controller(cost, model=COARSE, compiled=True)  # one controller: no second path to choose
+
+
+@pytest.mark.parametrize("limits", [LIMITS, {"u_min": 0.0, "u_max": 10.0}, {}])
+def test_the_reference_polish_is_the_numpy_one(limits):
+    cost = ilqr.flip_cost(COARSE)
+    settings = mpc.DEFAULT_SETTINGS
+    constraints = mpc._constraints(cost, limits.get("u_min"), limits.get("u_max"), limits.get("z_min"), None, settings)
+    plan = mpc.reference_plan(cost, model=COARSE, **limits).plan
+    u = constraints.inside(plan.u)
+    for got, want in zip(realtime.polish(cost, COARSE, constraints, plan.z, u, mpc.POLISH_STEPS),
+                         polish(cost, COARSE, constraints, plan.z, u, mpc.POLISH_STEPS)):
+        close(got, want)
