@@ -54,7 +54,7 @@ __all__ = [
     "next_states", "second_order_terms", "quadrotor_parameters", "QuadrotorModel", "model", "rollout", "Flight",
     "flight_setup", "RotorFault", "Simulation", "push_interval", "new_figure", "plot_trajectory",
     "plot_tracking_errors", "plot_costs", "THRUST_SCALE", "make_animation", "PLAYER_CSS", "player_html",
-    "ANIMATION_FORMATS", "as_array", "as_count", "as_positive",
+    "ANIMATION_FORMATS", "ArgumentTypeError", "as_array", "as_count", "as_positive",
 ]
 
 
@@ -313,6 +313,16 @@ def quadrotor_parameters(model):
     return tuple(declared)
 
 
+def _model_class(own):
+    """The class a :class:`QuadrotorModel` is pickled as: ``planar_quadrotor.quadrotor.QuadrotorModel`` (this
+    file, loaded by the package under that name) when the package can be imported, else ``own``."""
+    try:
+        import planar_quadrotor.quadrotor as packaged
+    except ImportError:
+        return own
+    return packaged.QuadrotorModel
+
+
 @dataclass(frozen=True, eq=False)
 class QuadrotorModel:
     """The planar quadrotor with given parameters, as a discrete model for the solvers.
@@ -384,6 +394,12 @@ class QuadrotorModel:
 
     def __hash__(self):
         return hash(self.quadrotor_parameters)
+
+    def __reduce__(self):
+        # pickled as the package's class where the package is installed, so that it loads in any folder (a
+        # handout's own quadrotor.py there would not have this class); as this file's class otherwise
+        return _model_class(type(self)), (self.mass, self.inertia, self.length, self.gravity, self.dt,
+                                          self.efficiency)
 
     @property
     def u_hover(self):
@@ -1145,18 +1161,26 @@ ANIMATION_FORMATS = (".gif", ".html", ".mp4")
 # ---------------------------------------------------------------------------
 # input checking (here, so that this file works alone; the package takes them from here)
 # ---------------------------------------------------------------------------
+class ArgumentTypeError(TypeError, ValueError):
+    """A wrong kind of argument (text where a number belongs, a float where a count does): a
+    ``TypeError``, and a ``ValueError`` as well, so that code written when these checks raised
+    ``ValueError`` for it still catches it (as NumPy's ``AxisError`` is both a ``ValueError`` and an
+    ``IndexError``).  A value of the right kind that is out of range raises ``ValueError``."""
+
+
 def as_array(value, name, shape):
     """Return ``value`` as a finite float array of the given shape.
 
     ``shape`` holds one entry per axis: an ``int`` (that size), ``None`` (any size) or a
     label such as ``"N"`` (any size, written so in the message; a label used twice
     must name equal sizes, e.g. ``("n", "n")`` for a square matrix).  Raises ``ValueError``
-    naming ``name``, the expected and the found shape (or the values that are not finite).
+    naming ``name``, the expected and the found shape (or the values that are not finite), and
+    :class:`ArgumentTypeError` when ``value`` is not numbers at all.
     """
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be an array of numbers: {exc}") from None
+        raise ArgumentTypeError(f"{name} must be an array of numbers: {exc}") from None
     sizes = {}  # the size each label stands for
     fits = arr.ndim == len(shape)
     for expected, found in zip(shape, arr.shape) if fits else ():
@@ -1173,17 +1197,20 @@ def as_array(value, name, shape):
 
 
 def as_count(value, name, minimum=0):
-    """``value`` as an ``int >= minimum``; ``ValueError`` naming ``name`` otherwise (bools rejected)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+    """``value`` as an ``int >= minimum``; :class:`ArgumentTypeError` naming ``name`` for another kind
+    (bools, floats and text rejected), ``ValueError`` for an integer below ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ArgumentTypeError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
 def as_positive(value, name, allow_zero=False):
-    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); ``ValueError`` naming ``name``
-    otherwise (bools, strings, None and arrays rejected)."""
+    """``value`` as a finite float ``> 0`` (``>= 0`` if ``allow_zero``); :class:`ArgumentTypeError` naming
+    ``name`` for another kind (bools, strings, None and arrays), ``ValueError`` for a number out of range."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
+        raise ArgumentTypeError(f"{name} must be a real number, got {value!r}")
     value = float(value)
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")

@@ -1,4 +1,5 @@
-"""The input checks every module of the package uses: each raises ``ValueError`` naming the argument.
+"""The input checks every module of the package uses: each raises ``ValueError`` naming the argument
+(:class:`ArgumentTypeError`, a ``TypeError`` that is a ``ValueError`` too, for a wrong kind of argument).
 
 * :func:`as_array`, :func:`as_count`, :func:`as_positive`: arrays of a given shape, counts and
   positive numbers.  They are written in the course's model file (``quadrotor.py``), which must
@@ -10,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
 
-from .quadrotor import as_array, as_count, as_positive
+from .quadrotor import ArgumentTypeError, as_array, as_count, as_positive
 
-__all__ = ["as_array", "as_count", "as_positive", "check_symmetric", "check_weight"]
+__all__ = ["ArgumentTypeError", "as_array", "as_count", "as_positive", "check_symmetric", "check_weight"]
 
 
 def check_symmetric(M, name):

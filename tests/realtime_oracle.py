@@ -170,7 +170,8 @@ class RealTimeController:
     the filter's state estimate (of step ``i``), its standard deviation and the
     disturbance estimate after every call;  prediction_model : the model the windows
     predict with (the filter's).  ``reset()`` forgets the window, the filter's estimates,
-    the commands in flight and the records (to start another run).
+    the commands in flight and the records (to start another run).  ``window_start``, ``window_Z``,
+    ``window_U``: the window solution kept for the next call (None: none; a test may poison it).
     """
 
     def __init__(self, cost, model, constraints, reference, kalman_filter, *, horizon_length, delay_steps=0,
@@ -187,7 +188,7 @@ class RealTimeController:
 
     def reset(self):
         """Forget the window solution, the filter's estimates, the commands in flight and the records."""
-        self._start, self._Z, self._U = None, None, None
+        self.window_start, self.window_Z, self.window_U = None, None, None
         self._next = None  # the step of the next call, once the first has come
         self._in_flight = collections.deque(self._hover.copy() for _ in range(self.delay_steps))
         self._acting = None  # the control acting at the step of the last call
@@ -271,13 +272,13 @@ class RealTimeController:
         N = self.cost.horizon_length
         stop = min(j + self.horizon_length, N)
         ref_z, ref_u = self._ref_z, self._ref_u
-        if self._start is None or not self._start <= j < self._start + self._U.shape[0]:
+        if self.window_start is None or not self.window_start <= j < self.window_start + self.window_U.shape[0]:
             Z, U = ref_z[j:stop + 1].copy(), ref_u[j:stop].copy()  # (re)start from the reference
         else:
-            k = j - self._start  # shift by the elapsed steps; the tail comes from the reference
-            old_stop = self._start + self._U.shape[0]
-            Z = np.concatenate([self._Z[k:], ref_z[old_stop + 1:stop + 1]])
-            U = np.concatenate([self._U[k:], ref_u[old_stop:stop]])  # the reference is inside the bounds
+            k = j - self.window_start  # shift by the elapsed steps; the tail comes from the reference
+            old_stop = self.window_start + self.window_U.shape[0]
+            Z = np.concatenate([self.window_Z[k:], ref_z[old_stop + 1:stop + 1]])
+            U = np.concatenate([self.window_U[k:], ref_u[old_stop:stop]])  # the reference is inside the bounds
         Z[0] = z
         terminal = self.terminal(stop)
         iterations = self.settings.iterations
@@ -294,11 +295,11 @@ class RealTimeController:
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False
         if ok:
-            self._start, self._Z, self._U = j, Z, U
+            self.window_start, self.window_Z, self.window_U = j, Z, U
             return U[0].copy()
         # never crash in flight: fall back on the reference's feedback law and restart
         fallback = ref_u[j] + self.reference.K[j] @ (z - ref_z[j])
-        self._start = None
+        self.window_start = None
         return self.constraints.inside(fallback[:, None], j)[:, 0]
 
 

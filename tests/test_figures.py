@@ -172,7 +172,8 @@ def test_in_a_script_every_helpers_figure_is_pyplots_so_plt_show_shows_it():
     assert isinstance(anim, FuncAnimation)
     quadrotor.player_html(anim)  # rendered (an animation deleted unrendered warns)
     numbers = set(plt.get_fignums()) - before
-    assert numbers == {f.number for f in figures} | {anim._fig.number}  # plt.show() shows each of them
+    assert {f.number for f in figures} < numbers and len(numbers) == len(figures) + 1  # and the animation's:
+    # plt.show() shows each of them
     assert all(plt.figure(f.number) is f for f in figures)
     assert not any("_ipython_display_" in vars(f) for f in figures)  # the notebook's hook is a notebook's only
     for fig in figures:
@@ -242,7 +243,7 @@ def test_the_player_embeds_to_jshtml_s_frames_pixel_for_pixel(case, monkeypatch)
         new = quadrotor.player_html(anim, fps)
     assert page_without_frames(new) == page_without_frames(old)  # the same player: frame count, interval, mode
     before, after = frames(old), frames(new)
-    assert len(after) == len(before) == len(anim._quadrotor_drawing.frames)
+    assert len(after) == len(before) == len(list(anim.new_frame_seq()))
     assert before[0].shape == after[0].shape == ((120, 120, 3) if rc else (240, 240, 3))
     for k, (a, b) in enumerate(zip(before, after)):
         assert np.array_equal(a, b), f"frame {k}: {np.count_nonzero(np.any(a != b, axis=2))} pixels differ"
@@ -254,7 +255,7 @@ def test_the_player_embeds_to_jshtml_s_frames_pixel_for_pixel(case, monkeypatch)
 def test_the_player_leaves_the_animation_as_it_was_and_rendered():
     x, u = through_the_legend(10)
     anim = quadrotor.make_animation(x, u, dt=0.04, max_frames=None, limits=(-4, 4))
-    fig = anim._fig
+    fig = plt.gcf()  # the animation's (made through pyplot, the current figure)
     ax = fig.axes[0]
     canvas, dpi, face = fig.canvas, fig.dpi, fig.get_facecolor()
     page = quadrotor.player_html(anim)

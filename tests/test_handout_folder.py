@@ -65,3 +65,29 @@ def test_a_handout_quadrotor_py_in_the_folder_shadows_nothing_of_ours(tmp_path):
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "handout folder OK" in out.stdout
+
+
+def test_a_model_pickled_in_the_checkout_loads_in_the_handouts_folder(tmp_path):
+    # made by the checkout's own ``import quadrotor`` (the course file), pickled, then loaded where
+    # ``import quadrotor`` is the handout's file, which has no QuadrotorModel: pickled as the package's class
+    made = subprocess.run([sys.executable, "-c", "import pickle, sys, quadrotor; "
+                           "sys.stdout.buffer.write(pickle.dumps(quadrotor.model(mass=0.5, efficiency=(1.0, 0.9))))"],
+                          cwd=ROOT, capture_output=True, timeout=120, check=True).stdout
+    (tmp_path / "quadrotor.py").write_text(HANDOUT, encoding="utf-8")
+    (tmp_path / "model.pkl").write_bytes(made)
+    load = ("import pickle, quadrotor as handout; assert handout.HANDOUT; "
+            "m = pickle.load(open('model.pkl', 'rb')); print(m.mass, m.efficiency, m.u_hover.round(4).tolist())")
+    out = subprocess.run([sys.executable, "-c", load], cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split() == ["0.5", "(1.0,", "0.9)", "[2.4525,", "2.725]"]
+
+
+def test_quadrotor_py_copied_alone_still_pickles_its_models(tmp_path):
+    (tmp_path / "quadrotor.py").write_text((ROOT / "quadrotor.py").read_text(encoding="utf-8"), encoding="utf-8")
+    code = ("import sys; sys.path.insert(0, ''); import pickle, quadrotor; m = quadrotor.model(mass=0.5); "
+            "assert pickle.loads(pickle.dumps(m)) == m; print('ok')")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]

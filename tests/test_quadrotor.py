@@ -784,3 +784,23 @@ def test_make_animation_rejects_non_positive_dt():
     x, u = straight_climb(10)
     with pytest.raises(ValueError, match=names("dt")):
         qr.make_animation(x, u, dt=0.0)
+
+
+@pytest.mark.parametrize("call, kind", [
+    (lambda: qr.as_count("3", "steps"), TypeError),
+    (lambda: qr.as_count(3.0, "steps"), TypeError),
+    (lambda: qr.as_count(True, "steps"), TypeError),
+    (lambda: qr.as_count(-1, "steps"), ValueError),
+    (lambda: qr.as_positive("1", "mass"), TypeError),
+    (lambda: qr.as_positive(None, "mass"), TypeError),
+    (lambda: qr.as_positive(-1.0, "mass"), ValueError),
+    (lambda: qr.as_array("abc", "z", (6,)), TypeError),
+    (lambda: qr.as_array(np.zeros(5), "z", (6,)), ValueError),
+    (lambda: qr.simulate(np.zeros(6), lambda z, i: qr.U_HOVER, "10"), TypeError),
+    (lambda: qr.model(mass="heavy"), TypeError),
+])
+def test_a_wrong_kind_of_argument_is_a_type_error_and_a_bad_value_a_value_error(call, kind):
+    with pytest.raises(kind) as raised:
+        call()
+    assert isinstance(raised.value, ValueError)  # a wrong kind is a ValueError too: earlier code catches it
+    assert (type(raised.value) is qr.ArgumentTypeError) == (kind is TypeError)

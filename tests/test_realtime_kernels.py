@@ -370,11 +370,11 @@ def test_the_fallback_law_is_the_pythons(coarse):
     y = np.array([0.05, 0.3, 0.1, -0.2, 0.05, 0.4])
     # to the last bits only: from the second Newton step on, the end term H_t (z - z_t) is summed in another order
     np.testing.assert_allclose(compiled(y, 0), python(y, 0), rtol=0, atol=1e-12)
-    python._Z[5, 4] = np.nan
+    python.window_Z[5, 4] = np.nan
     compiled.kernel_data()["memory"].Z[5, 4] = np.nan
     y = COARSE.step(y, ref.u[:, 0].copy())
     u_python, u_compiled = python(y, 1), compiled(y, 1)
-    assert python._start is None and compiled.fallbacks == 1
+    assert python.window_start is None and compiled.fallbacks == 1
     np.testing.assert_allclose(u_compiled, u_python, rtol=0, atol=1e-12)
     assert 0.0 < u_compiled.min() and u_compiled.max() < 10.0
     np.testing.assert_allclose(compiled(y, 2), python(y, 2), rtol=0, atol=1e-12)  # restarted from the reference
@@ -416,9 +416,9 @@ def test_another_model_is_refused_by_name():
 @pytest.mark.parametrize("limits", [LIMITS, {"u_min": 0.0, "u_max": 10.0}, {}])
 def test_the_reference_polish_is_the_numpy_one(limits):
     cost = ilqr.flip_cost(COARSE)
-    settings = mpc.DEFAULT_SETTINGS
-    constraints = mpc._constraints(cost, limits.get("u_min"), limits.get("u_max"), limits.get("z_min"), None, settings)
-    plan = mpc.reference_plan(cost, model=COARSE, **limits).plan
+    reference = mpc.reference_plan(cost, model=COARSE, **limits)
+    constraints = mpc.mpc_controller(cost, model=COARSE, reference=reference, **limits).constraints
+    plan = reference.plan
     u = constraints.inside(plan.u)
     for got, want in zip(realtime.polish(cost, COARSE, constraints, plan.z, u, mpc.POLISH_STEPS),
                          polish(cost, COARSE, constraints, plan.z, u, mpc.POLISH_STEPS)):
