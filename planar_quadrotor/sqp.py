@@ -29,9 +29,12 @@ iteration is one factorization of the same banded KKT system as without
 bounds, by the Riccati recursion (:class:`kkt.RiccatiKKT`); a failed
 factorization means the curvature is not positive on the null space of ``C``
 and raises the regularization ``delta`` (by decades from 1e-4, at most 1e10).
-State bounds are relaxed by 1e-8 (IPOPT's ``bound_relax_factor``): the dynamics
-fix the parts of ``z_1`` that ``u_0`` does not move, so a bound touching them
-leaves no interior (``z0`` on the ground: ``y_1 = 0``).
+State bounds are moved by 1e-8 (``BOUND_RELAX``, as IPOPT's ``bound_relax_factor``):
+outward where the controls cannot move the state (the dynamics fix the parts of
+``z_1`` that ``u_0`` does not act on, so a bound touching them would leave no
+interior: ``z0`` on the ground, ``y_1 = 0``), inward everywhere else, so that
+the returned rollout honours the bounds as given (IPOPT relaxes all of them
+outward, and its solution may lie 1e-8 outside).
 
 Step size: the fraction-to-boundary rule keeps every iterate strictly inside
 the bounds (``tau = max(0.99, 1 - mu)``), for ``x`` and for ``zl, zu``
@@ -95,7 +98,7 @@ CURVATURE_MAX = 1e20  # a bound's curvature beyond this fixes the variable anywa
 FEASIBLE = 1e-9  # largest defect |F(z_n, u_n) - z_{n+1}| of a converged iterate
 TOLERANCE_KKT = 1e-8  # scaled optimality error at which the interior point stops (IPOPT's default tol)
 MU_INIT, KAPPA_MU, THETA_MU, KAPPA_EPS = 0.1, 0.2, 1.5, 10.0
-BOUND_RELAX = 1e-8  # state bounds are relaxed by this (relative; IPOPT's bound_relax_factor)
+BOUND_RELAX = 1e-8  # state bounds are moved by this, inward or outward (relative; IPOPT's bound_relax_factor)
 BOUND_PUSH = 1e-2  # the start is moved at least this far inside the bounds (relative, IPOPT's bound_push)
 MIN_STEP_FRACTION = 1e-2  # line search: the smallest step, relative to the fraction-to-boundary step
 # filter constants (Waechter & Biegler 2006, section 3.1)
@@ -206,21 +209,45 @@ class InteriorPoint:
 
     # -- layout --
     def _stacked_bounds(self):
-        """The bounds of ``x``: state bounds relaxed by ``BOUND_RELAX`` (IPOPT's bound_relax_factor:
-        the dynamics fix the parts of ``z_1`` that ``u_0`` does not move, so a state bound can leave
-        no interior at all; relaxed by 1e-8, relative and at least absolute, it does, and the
-        barrier's curvature stays finite); ``z_0`` is given; the controls' bounds stay exact."""
+        """The bounds of ``x``: each state bound moved by ``BOUND_RELAX`` (relative, at least absolute;
+        IPOPT's bound_relax_factor), inward where the controls move that state, outward where they
+        cannot (:meth:`_moved_by_controls`: the parts of ``z_1`` that ``u_0`` does not act on, fixed by
+        ``z_0``, would leave a bound they touch no interior at all; relaxed, they do, and the barrier's
+        curvature stays finite).  Inward, the solution's rollout (which differs from the iterate by its
+        defects) lies inside the bounds as given, as a student checks them.  ``z_0`` is given; the
+        controls' bounds stay exact."""
         b, N, n = self.problem.bounds, self.N, self.n
         inf = np.inf
         z_lo = np.full((N + 1, n), -inf) if b.z_min is None else b.z_min.T.copy()
         z_hi = np.full((N + 1, n), inf) if b.z_max is None else b.z_max.T.copy()
         z_lo[0], z_hi[0] = -inf, inf
-        for bound, sign in ((z_lo, -1.0), (z_hi, 1.0)):
-            finite = np.isfinite(bound)
-            bound[finite] += sign * BOUND_RELAX * np.maximum(1.0, np.abs(bound[finite]))
+        if b.on_states:
+            inward = self._moved_by_controls()
+            gap = BOUND_RELAX * np.maximum(1.0, np.maximum(np.abs(np.where(np.isfinite(z_lo), z_lo, 0.0)),
+                                                             np.abs(np.where(np.isfinite(z_hi), z_hi, 0.0))))
+            inward &= z_hi - z_lo > 4 * gap  # (a bound pair this narrow keeps its relaxation)
+            z_lo = z_lo + np.where(inward, gap, -gap)
+            z_hi = z_hi - np.where(inward, gap, -gap)
         lower = self._stack(z_lo, -inf if b.u_min is None else b.u_min.T)
         upper = self._stack(z_hi, inf if b.u_max is None else b.u_max.T)
         return lower, upper
+
+    def _moved_by_controls(self):
+        """``(N+1, n)`` bool: which states the controls move (``z_k[i]`` depends on ``u_0..u_{k-1}``), from the
+        pattern of the Jacobians along the rollout of the hover guess (the controls' zero guess for a model
+        without ``u_hover``)."""
+        p, N, n = self.problem, self.N, self.n
+        u = np.zeros((self.m, N)) if p.model.u_hover is None else ocp.hover_guess(N, p.model)
+        z, _ = p.rollout(u)
+        moved = np.zeros((N + 1, n), dtype=bool)
+        if z is None:
+            return moved
+        A, B = p.model.linearize(z[:, :-1], u)
+        reached = np.zeros(n)
+        for k in range(N):
+            reached = ((np.abs(A[k]) @ reached + np.abs(B[k]).sum(axis=1)) > 0).astype(float)
+            moved[k + 1] = reached > 0
+        return moved
 
     def _stack(self, z_part, u_part):
         """The stacked vector of ``z_part (N+1, n)`` and ``u_part (N, m)`` (either may be a scalar)."""
@@ -554,8 +581,11 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, pro
 
     ``z_init (n, N+1)``: the state guess (default :func:`ocp.state_guess`, through the cost's
     waypoints).  The returned ``u`` lies inside its bounds and ``z`` is its rollout; the gains
-    come from :meth:`ocp.Problem.gains` with the bounds' barrier at the last iterate.  With state
-    bounds, a failed first attempt is restarted once from the solution with the control bounds
+    come from :meth:`ocp.Problem.gains` with the bounds' barrier at the last iterate.  The state
+    bounds hold as given, as a student checks them (``(z[2] >= 0).all()``): the interior point keeps
+    its iterates ``BOUND_RELAX`` inside them wherever the controls move the state
+    (:meth:`InteriorPoint._stacked_bounds`), so the rollout, within its defects of the iterate, is
+    inside too; ``J`` is the cost of what is returned.  With state bounds, a failed first attempt is restarted once from the solution with the control bounds
     alone (which the interior point's bound push lifts inside the state bounds; the attempts share
     ``max_iterations``, the reason and ``history`` show both).  The model must declare
     ``second_order``.  ``progress``: an :class:`ocp.Progress` (the callback and the printed table).

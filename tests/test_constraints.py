@@ -102,10 +102,12 @@ def test_state_bounded_lq_matches_a_dense_qp(seed):
     assert res.converged, res.reason
     np.testing.assert_allclose(res.u.T.ravel(), qp.x, atol=1e-4)
     f = lambda v: np.sum((M @ v - b) ** 2)  # noqa: E731
-    assert f(res.u.T.ravel()) <= f(qp.x) * (1 + 1e-8)
-    # inside the bounds up to their relaxation (sqp.BOUND_RELAX, IPOPT's bound_relax_factor)
-    slack = 1e-8 * max(1.0, abs(zr[1, 0])) + 1e-12
-    assert np.all(res.z[0, 1:] <= z_max[0] + slack) and np.all(res.z[0, 1:] >= z_min[0] - slack)
+    # the interior point holds the bound BOUND_RELAX (1e-8, relative) inside: the cost is at most the
+    # multipliers' price of that margin above the QP's (SLSQP's multipliers), never below
+    gap = 1e-8 * max(1.0, abs(zr[1, 0]))
+    assert f(qp.x) * (1 - 1e-10) <= f(res.u.T.ravel()) <= f(qp.x) + 2 * gap * np.abs(qp.multipliers).sum() + 1e-12
+    # inside the bounds exactly, as given
+    assert np.all(res.z[0, 1:] <= z_max[0]) and np.all(res.z[0, 1:] >= z_min[0])
 
 
 def sensitivities(model, z, u):
@@ -134,9 +136,9 @@ def test_kkt_conditions_of_a_constrained_optimum_from_outside(course_2025_flip):
     assert res.converged, res.reason
     z, u = res.z, res.u
     N = u.shape[1]
-    # bounds hold: controls exactly, the rollout to 1e-6
+    # bounds hold exactly, as a student checks them (sqp.inside_state_bounds)
     assert u.min() >= 0.0 and u.max() <= 6.0
-    assert z[2, 1:].min() >= -1e-6
+    assert (z[2] >= 0).all()
     # gradient of the rollout cost by forward sensitivities (independent of the solver's adjoint)
     S = sensitivities(model, z, u)
     approx = cost.quadratic_approximation(z, u)
@@ -261,7 +263,25 @@ def test_a_state_the_dynamics_pin_to_its_bound_keeps_an_interior(relax, monkeypa
     res = ilqr.solve(Z0, ilqr.hover_guess(N), cost, u_min=0.0, u_max=10.0, z_min=GROUND, max_iterations=100)
     assert res.converged == relax, res.reason
     if relax:
-        assert res.z[2].min() >= -1e-8 and np.abs(res.z[2]).max() < 1e-6
+        assert (res.z[2] >= 0).all() and np.abs(res.z[2]).max() < 1e-6
+
+
+@pytest.mark.parametrize("task", ["flip", "looping 2025"])
+def test_the_plan_honours_its_state_bounds_exactly(task):
+    # with the state bounds relaxed by sqp.BOUND_RELAX (1e-8) the plan touched the ground at -9.6e-9 m (the
+    # 2025 looping, 3 steps) and -1e-8 m (the flip, 12 steps); kept that far inside where the controls move
+    # the state, what is returned is inside, as a student checks it, and J is the cost of what is returned
+    import quadrotor_2025
+    from planar_quadrotor import ocp
+
+    cost = ilqr.flip_cost() if task == "flip" else quadrotor_2025.looping_cost()
+    res = ilqr.solve(Z0, cost=cost, u_min=0.0, u_max=10.0, z_min=GROUND)
+    assert res.converged, res.reason
+    assert (res.z[2] >= 0).all() and 0.0 <= res.u.min() and res.u.max() <= 10.0
+    problem = ocp.Problem(res.model, cost, Z0)
+    np.testing.assert_array_equal(res.z, problem.rollout(res.u)[0])
+    assert res.cost == problem.total(res.z, res.u)
+    assert (res.z[2] < 1e-6).sum() > 20  # the bound is active: the plan rests on the ground
 
 
 def test_per_step_bounds_are_honoured_step_by_step():
@@ -292,7 +312,7 @@ def test_bounds_hold_on_random_point_to_point_tasks(x, y, theta, top, floor):
     assert np.isfinite(res.u).all() and np.isfinite(res.cost)
     assert res.u.min() >= floor and res.u.max() <= top  # exactly, converged or not
     if res.converged:
-        assert res.z[2, 1:].min() >= -1e-6
+        assert (res.z[2] >= 0).all()
     else:
         assert res.reason
 
@@ -330,7 +350,7 @@ def test_constrained_stretched_flip_8000_converges_after_a_restart():
     assert "restarted" in res.reason and res.iterations == len(res.history) <= 500
     assert [h.iteration for h in res.history] == list(range(1, res.iterations + 1))
     assert res.cost <= 26277.793284 * (1 + 1e-6)  # IPOPT from the state guess (273-812 iterations)
-    assert res.z[2, 1:].min() >= -1e-6 and 0.0 <= res.u.min() and res.u.max() <= 10.0  # the spec: 1e-6
+    assert (res.z[2] >= 0).all() and 0.0 <= res.u.min() and res.u.max() <= 10.0
 
 
 def test_benchmark_peer_is_the_fastest_variant_at_the_best_optimum(benchmark_script):
