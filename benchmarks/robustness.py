@@ -17,7 +17,8 @@ workers, so the per-call times are the workers')::
 
     python benchmarks/robustness.py --scheduler tcp://HOST:8786
 
-For seeds 0..S-1, ``quadrotor.simulate(0, controller, N, disturbance=True,
+For seeds 0..S-1 (``--first-seed F``: F..F+S-1, say seeds the study does not use),
+``quadrotor.simulate(0, controller, N, disturbance=True,
 seed=s, plant=..., measurement_std=..., delay_steps=..., fault=...)`` (pushes
 uniform(-1, 1) on vx, vy, omega once a second: after every step i % 100 == 0
 at the course's dt, i % 25 == 0 on the 2024 and 2025 robots) and the flip's checks
@@ -347,6 +348,8 @@ def merge(paths):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=100, help="seeds 0..S-1 (default 100)")
+    parser.add_argument("--first-seed", type=int, default=0, metavar="F",
+                        help="seeds F..F+S-1 instead (say 100: seeds the study does not use)")
     parser.add_argument("--workers", type=int, default=2, help="processes for the non-real-time studies")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "robustness.json")
     parser.add_argument("--rows", nargs="*", help="only these real-time rows (default all); no pooled rows then")
@@ -363,7 +366,9 @@ def main(argv=None):
         print(f"wrote {args.output} from {len(args.merge)} parts: {list(report['controllers'])}")
         return
     commit = git_commit()  # the code this run uses, read before anyone can commit during it
-    seeds = list(range(args.seeds))
+    if args.first_seed < 0:
+        parser.error("--first-seed must be >= 0")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     cost = ilqr.flip_cost()
     checks = study.task_checks(cost)
     constrained = dict(LIMITS, z_min=GROUND)
