@@ -25,6 +25,7 @@ import collections
 import functools
 import math
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -315,12 +316,10 @@ def quadrotor_parameters(model):
 
 def _model_class(own):
     """The class a :class:`QuadrotorModel` is pickled as: ``planar_quadrotor.quadrotor.QuadrotorModel`` (this
-    file, loaded by the package under that name) when the package can be imported, else ``own``."""
-    try:
-        import planar_quadrotor.quadrotor as packaged
-    except ImportError:
-        return own
-    return packaged.QuadrotorModel
+    file, loaded by the package under that name) when the package is loaded in this process, else ``own``
+    (this file works alone: it imports nothing of the package)."""
+    packaged = sys.modules.get("planar_quadrotor.quadrotor")
+    return own if packaged is None else packaged.QuadrotorModel
 
 
 @dataclass(frozen=True, eq=False)
@@ -396,7 +395,7 @@ class QuadrotorModel:
         return hash(self.quadrotor_parameters)
 
     def __reduce__(self):
-        # pickled as the package's class where the package is installed, so that it loads in any folder (a
+        # pickled as the package's class when the package is loaded, so that it loads in any folder (a
         # handout's own quadrotor.py there would not have this class); as this file's class otherwise
         return _model_class(type(self)), (self.mass, self.inertia, self.length, self.gravity, self.dt,
                                           self.efficiency)

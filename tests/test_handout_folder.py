@@ -68,9 +68,9 @@ def test_a_handout_quadrotor_py_in_the_folder_shadows_nothing_of_ours(tmp_path):
 
 
 def test_a_model_pickled_in_the_checkout_loads_in_the_handouts_folder(tmp_path):
-    # made by the checkout's own ``import quadrotor`` (the course file), pickled, then loaded where
-    # ``import quadrotor`` is the handout's file, which has no QuadrotorModel: pickled as the package's class
-    made = subprocess.run([sys.executable, "-c", "import pickle, sys, quadrotor; "
+    # made by the checkout's own ``import quadrotor`` (the course file) beside the package, pickled, then loaded
+    # where ``import quadrotor`` is the handout's file, which has no QuadrotorModel: pickled as the package's class
+    made = subprocess.run([sys.executable, "-c", "import pickle, sys, quadrotor, ilqr; "
                            "sys.stdout.buffer.write(pickle.dumps(quadrotor.model(mass=0.5, efficiency=(1.0, 0.9))))"],
                           cwd=ROOT, capture_output=True, timeout=120, check=True).stdout
     (tmp_path / "quadrotor.py").write_text(HANDOUT, encoding="utf-8")
