@@ -1095,37 +1095,36 @@ def task_terminal(cost):
 # ---------------------------------------------------------------------------
 @njit(cache=True)
 def _polish(start, Z, U, max_steps, model, problem, work):
-    """Up to ``max_steps`` :func:`window_step` s of the window from step ``start`` to the horizon's end
-    ``N = start + U.shape[0]`` from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost at
-    ``N``, ``problem.plan``), until the controls change by less than
-    ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through ``U`` and the barriers' terms
+    """Up to ``max_steps`` :func:`window_step` s of the window of ``L = U.shape[0]`` steps from ``start`` to
+    the horizon's end from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost there,
+    ``problem.plan``), until the controls change by less than ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through ``U`` and the barriers' terms
     there into ``work.g_u``, ``work.h_u``, ``work.g_z``, ``work.h_z`` (:func:`constraint_terms`).  Returns
     the steps taken, -1 when a step failed, -2 when the rollout overflows.  (``start`` comes from Python,
     typed as an integer: a literal 0 here would compile the window's kernels a second time.)"""
-    N, m = U.shape[0], U.shape[1]
-    previous = np.empty((N, m))
+    L, m = U.shape[0], U.shape[1]
+    previous = np.empty((L, m))
     steps = 0
     for _ in range(max_steps):
-        for k in range(N):
+        for k in range(L):
             for i in range(m):
                 previous[k, i] = U[k, i]
-        if not window_step(start, N, Z, U, model, problem, work):
+        if not window_step(start, L, Z, U, model, problem, work):
             return -1
         steps += 1
         change, largest = 0.0, 1.0
-        for k in range(N):
+        for k in range(L):
             for i in range(m):
                 change = max(change, abs(U[k, i] - previous[k, i]))
                 largest = max(largest, abs(U[k, i]))
         if change < 1e-9 * largest:
             break
-    for k in range(N):  # the rollout through the model (ocp.Problem.rollout)
+    for k in range(L):  # the rollout through the model (ocp.Problem.rollout)
         _euler(Z[k], U[k, 0] * model.e1, U[k, 1] * model.e2, model, Z[k + 1])
-    for k in range(N + 1):
+    for k in range(L + 1):
         for i in range(Z.shape[1]):
             if not math.isfinite(Z[k, i]):
                 return -2
-    constraint_terms(start, N, U, Z, problem.bounds, work)
+    constraint_terms(start, L, U, Z, problem.bounds, work)
     return steps
 
 
@@ -1144,7 +1143,7 @@ def polish(cost, model, constraints, z, u, max_steps):
     bounds = bound_arrays(constraints, N, n, m)
     problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays([], n), bounds=bounds)
     work = workspace(N, n, m)
-    with compilation.first_compilation("the real-time controller's kernels", (_polish,)):
+    with compilation.first_compilation("the real-time window step (the reference's polish)", (_polish,)):
         steps = _polish(0, Z, U, int(max_steps), model_parameters(model), problem, work)
     if steps == -1:
         raise ValueError("the reference plan's barrier problem failed (a Newton step that is not finite)")
