@@ -31,9 +31,10 @@ disturbance.  The step is one Riccati solve of the Gauss-Newton KKT system
 (the window's :meth:`ocp.Problem.stage_qp`, :func:`kkt.factor_into`),
 shortened only by the fraction-to-boundary rule, so every call costs about
 the same.  Each call is one compiled kernel (:class:`realtime.RealTimeController`;
-its readable NumPy form is the tests' oracle, ``tests/realtime_oracle.py``).  The offline part, :func:`reference_plan`, solves the task with the
-bounds as hard constraints (:func:`sqp.solve`, keeping a reserve of thrust)
-and then the same barrier problem over the whole horizon.
+its readable NumPy form is the tests' oracle, ``tests/realtime_oracle.py``).
+The offline part, :func:`reference_plan`, solves the task with the bounds as
+hard constraints (:func:`sqp.solve`, keeping a reserve of thrust) and then the
+same barrier problem over the whole horizon.
 
 The previous, re-planning iLQR controller (not real-time) is
 ``replanning.replanning_controller``.
@@ -218,8 +219,9 @@ def reference_plan(cost, z0=None, model=None, u_min=None, u_max=None, z_min=None
     3. one Riccati pass around it with the barriers' curvature: ``P, p, K``.
 
     The model (default the cost's, :func:`ocp.model_for`) must be a planar quadrotor
-    (:func:`quadrotor.quadrotor_parameters`; ``ValueError`` otherwise).  Returns a :class:`Reference`; it pickles, so one plan can serve many
-    controllers (``functools.partial(mpc_controller, cost, reference=ref)``).
+    (:func:`quadrotor.quadrotor_parameters`; ``ValueError`` otherwise).  Returns a
+    :class:`Reference`; it pickles, so one plan can serve many controllers
+    (``functools.partial(mpc_controller, cost, reference=ref)``).
     """
     started = time.perf_counter()
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:

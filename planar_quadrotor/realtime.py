@@ -85,7 +85,8 @@ from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
 __all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
-           "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays", "cost_arrays",
+           "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays",
+           "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
            "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "PlanArrays", "stage_qp", "step_index",
            "unsupported", "window_parameters", "window_step", "WindowProblem", "Workspace", "workspace"]
@@ -726,9 +727,9 @@ def _relaxed_log(s, delta, delta2):
 
 @_kernel
 def constraint_terms(start, L, U, Z, bounds, work):
-    """The gradients and curvatures of the :class:`mpc.Constraints`' barriers at the controls ``U[:L]``
-    of steps ``start..`` and the states ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``, ``work.h_u`` ``(., m)`` and
-    ``work.g_z``, ``work.h_z`` ``(., n)`` (rows ``:L``)."""
+    """The gradients and curvatures of the :class:`mpc.Constraints`' barriers at the controls ``U[:L]`` of steps
+    ``start..`` and the states ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``,
+    ``work.h_u`` ``(., m)`` and ``work.g_z``, ``work.h_z`` ``(., n)`` (rows ``:L``)."""
     mu, w, delta, delta2 = bounds.barrier_weight, bounds.soft_weight, bounds.relaxation, bounds.relaxation2
     g_u, h_u, g_z, h_z = work.g_u, work.h_u, work.g_z, work.h_z
     m, n = U.shape[1], Z.shape[1]
@@ -1095,12 +1096,13 @@ def task_terminal(cost):
 # ---------------------------------------------------------------------------
 @njit(cache=True)
 def _polish(start, Z, U, max_steps, model, problem, work):
-    """Up to ``max_steps`` :func:`window_step` s of the window of ``L = U.shape[0]`` steps from ``start`` to
-    the horizon's end from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost there,
-    ``problem.plan``), until the controls change by less than ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through ``U`` and the barriers' terms
-    there into ``work.g_u``, ``work.h_u``, ``work.g_z``, ``work.h_z`` (:func:`constraint_terms`).  Returns
-    the steps taken, -1 when a step failed, -2 when the rollout overflows.  (``start`` comes from Python,
-    typed as an integer: a literal 0 here would compile the window's kernels a second time.)"""
+    """Up to ``max_steps`` :func:`window_step` s of the window of ``L = U.shape[0]`` steps from ``start`` to the
+    horizon's end from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost there, ``problem.plan``),
+    until the controls change by less than ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through
+    ``U`` and the barriers' terms there into ``work.g_u``, ``work.h_u``, ``work.g_z``, ``work.h_z``
+    (:func:`constraint_terms`). Returns the steps taken, -1 when a step failed, -2 when the rollout overflows.
+    (``start`` comes from Python, typed as an integer: a literal 0 here would compile the window's kernels a second
+    time.)"""
     L, m = U.shape[0], U.shape[1]
     previous = np.empty((L, m))
     steps = 0

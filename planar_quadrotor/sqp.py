@@ -581,14 +581,14 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, pro
 
     ``z_init (n, N+1)``: the state guess (default :func:`ocp.state_guess`, through the cost's
     waypoints).  The returned ``u`` lies inside its bounds and ``z`` is its rollout; the gains
-    come from :meth:`ocp.Problem.gains` with the bounds' barrier at the last iterate.  The state
-    bounds hold as given, as a student checks them (``(z[2] >= 0).all()``): the interior point keeps
-    its iterates ``BOUND_RELAX`` inside them wherever the controls move the state
-    (:meth:`InteriorPoint._stacked_bounds`), so the rollout, within its defects of the iterate, is
-    inside too; ``J`` is the cost of what is returned.  With state bounds, a failed first attempt is restarted once from the solution with the control bounds
-    alone (which the interior point's bound push lifts inside the state bounds; the attempts share
-    ``max_iterations``, the reason and ``history`` show both).  The model must declare
-    ``second_order``.  ``progress``: an :class:`ocp.Progress` (the callback and the printed table).
+    come from :meth:`ocp.Problem.gains` with the bounds' barrier at the last iterate. The state bounds hold as
+    given, as a student checks them (``(z[2] >= 0).all()``): the interior point keeps its iterates ``BOUND_RELAX``
+    inside them wherever the controls move the state (:meth:`InteriorPoint._stacked_bounds`), so the rollout, within
+    its defects of the iterate, is inside too; ``J`` is the cost of what is returned. With state bounds, a failed
+    first attempt is restarted once from the solution with the control bounds alone (which the interior point's
+    bound push lifts inside the state bounds; the attempts share ``max_iterations``, the reason and ``history`` show
+    both). The model must declare ``second_order``. ``progress``: an :class:`ocp.Progress` (the callback and the
+    printed table).
     """
     progress = ocp.Progress() if progress is None else progress
     if problem.model.second_order is None:

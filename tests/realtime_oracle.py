@@ -26,8 +26,8 @@ __all__ = ["check_terms", "constraint_terms", "controllers", "from_python", "pol
 
 
 def constraint_terms(constraints, start, U, Zs):
-    """The gradients and curvatures (the Hessians are diagonal) of the :class:`mpc.Constraints` ``constraints``' barriers at the controls
-    ``U (L, m)`` of steps ``start..start+L-1`` and the states ``Zs (L, n)`` of steps
+    """The gradients and curvatures (the Hessians are diagonal) of the :class:`mpc.Constraints` ``constraints``'
+    barriers at the controls ``U (L, m)`` of steps ``start..start+L-1`` and the states ``Zs (L, n)`` of steps
     ``start+1..start+L`` (stage-first): ``(g_u, h_u, g_z, h_z)``, None where there are no bounds."""
     L = U.shape[0]
     g_u = h_u = g_z = h_z = None
