@@ -222,12 +222,15 @@ class InteriorPoint:
         z_hi = np.full((N + 1, n), inf) if b.z_max is None else b.z_max.T.copy()
         z_lo[0], z_hi[0] = -inf, inf
         if b.on_states:
-            inward = self._moved_by_controls()
-            gap = BOUND_RELAX * np.maximum(1.0, np.maximum(np.abs(np.where(np.isfinite(z_lo), z_lo, 0.0)),
-                                                             np.abs(np.where(np.isfinite(z_hi), z_hi, 0.0))))
-            inward &= z_hi - z_lo > 4 * gap  # (a bound pair this narrow keeps its relaxation)
-            z_lo = z_lo + np.where(inward, gap, -gap)
-            z_hi = z_hi - np.where(inward, gap, -gap)
+            pair = np.isfinite(z_lo) & np.isfinite(z_hi)
+            lo, hi = z_lo[pair], z_hi[pair]
+            narrow = np.zeros_like(pair)
+            narrow[pair] = hi - lo <= 4 * BOUND_RELAX * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+            inward = self._moved_by_controls() & ~narrow  # (a pair this narrow keeps its relaxation)
+            for bound, sign in ((z_lo, 1.0), (z_hi, -1.0)):  # inward: the lower bound up, the upper one down
+                finite = np.isfinite(bound)
+                bound[finite] += np.where(inward[finite], sign, -sign) * BOUND_RELAX * np.maximum(
+                    1.0, np.abs(bound[finite]))
         lower = self._stack(z_lo, -inf if b.u_min is None else b.u_min.T)
         upper = self._stack(z_hi, inf if b.u_max is None else b.u_max.T)
         return lower, upper
@@ -247,6 +250,9 @@ class InteriorPoint:
         for k in range(N):
             reached = ((np.abs(A[k]) @ reached + np.abs(B[k]).sum(axis=1)) > 0).astype(float)
             moved[k + 1] = reached > 0
+            if moved[k + 1].all() and np.diagonal(A[k + 1:], axis1=1, axis2=2).all():
+                moved[k + 2:] = True  # each state keeps its own part from step to step: all stay moved
+                break
         return moved
 
     def _stack(self, z_part, u_part):
