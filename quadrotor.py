@@ -314,14 +314,6 @@ def quadrotor_parameters(model):
     return tuple(declared)
 
 
-def _model_class(own):
-    """The class a :class:`QuadrotorModel` is pickled as: ``planar_quadrotor.quadrotor.QuadrotorModel`` (this
-    file, loaded by the package under that name) when the package is loaded in this process, else ``own``
-    (this file works alone: it imports nothing of the package)."""
-    packaged = sys.modules.get("planar_quadrotor.quadrotor")
-    return own if packaged is None else packaged.QuadrotorModel
-
-
 @dataclass(frozen=True, eq=False)
 class QuadrotorModel:
     """The planar quadrotor with given parameters, as a discrete model for the solvers.
@@ -395,10 +387,12 @@ class QuadrotorModel:
         return hash(self.quadrotor_parameters)
 
     def __reduce__(self):
-        # pickled as the package's class when the package is loaded, so that it loads in any folder (a
-        # handout's own quadrotor.py there would not have this class); as this file's class otherwise
-        return _model_class(type(self)), (self.mass, self.inertia, self.length, self.gravity, self.dt,
-                                          self.efficiency)
+        # pickled as the package's class (this file, loaded by the package as planar_quadrotor.quadrotor) when
+        # the package is loaded, so that it loads in any folder (a handout's own quadrotor.py there would not
+        # have this class); as this file's class otherwise (this file imports nothing of the package)
+        packaged = sys.modules.get("planar_quadrotor.quadrotor")
+        kind = type(self) if packaged is None else packaged.QuadrotorModel
+        return kind, (self.mass, self.inertia, self.length, self.gravity, self.dt, self.efficiency)
 
     @property
     def u_hover(self):
