@@ -335,7 +335,6 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
     if not isinstance(cost, QuadraticCost) or cost.horizon_length is None:
         raise ValueError("cost must be a QuadraticCost with a horizon (time-varying arguments)")
     model = model_for(cost, model)
-    _require_quadrotor(model)
     settings = _settings(settings)
     horizon_length = as_count(horizon_length, "horizon_length", 1)
     delay_steps = as_count(delay_steps, "delay_steps", 0)

@@ -1072,7 +1072,7 @@ def unsupported(cost, model, kalman_filter):
     states and 2 controls."""
     if quadrotor.quadrotor_parameters(model) is None:
         return f"the model ({type(model).__name__}) does not declare itself a planar quadrotor " \
-               "(quadrotor.quadrotor_parameters)"
+               "(quadrotor.quadrotor_parameters); for another model use replanning.replanning_controller"
     d = kalman_filter.disturbance_model
     # NoDisturbance exactly: its subclasses (ControlOffset) are other disturbance states
     if not (isinstance(d, estimator.ModelFactors) or type(d) is estimator.NoDisturbance):

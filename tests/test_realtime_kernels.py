@@ -409,6 +409,9 @@ def test_another_model_is_refused_by_name():
     for make in (mpc.reference_plan, mpc.mpc_controller):
         with pytest.raises(ValueError, match="planar quadrotor model.*OffsetModel.*replanning_controller"):
             make(cost, model=offset, u_min=0.0, u_max=10.0)
+    reference = mpc.reference_plan(cost, model=COARSE, u_min=0.0, u_max=10.0)  # given: the controller refuses it
+    with pytest.raises(ValueError, match="OffsetModel.*not declare itself a planar quadrotor.*replanning_controller"):
+        mpc.mpc_controller(cost, model=offset, reference=reference, u_min=0.0, u_max=10.0)
     with pytest.raises(TypeError, match="compiled"):
         mpc.mpc_controller(cost, model=COARSE, compiled=True)  # one controller: no second path to choose
 
