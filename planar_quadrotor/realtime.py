@@ -20,7 +20,10 @@ its arguments in Python and then runs one kernel, :func:`_controller_call`, whic
 4. records the estimate, its standard deviation and the disturbance.
 
 The offline reference (:func:`mpc.reference_plan`) is polished by the same :func:`window_step` over
-the whole horizon (:func:`polish`).
+the whole horizon (:func:`polish`), called from Python a step at a time: :func:`window_step` and
+:func:`constraint_terms` are the two kernels with a Python entry.  (A compiled polish loop around them
+would be one more kernel whose compilation optimizes and generates the whole window step again, about 3 s
+on the first run.)
 
 The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians
 are :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms` (the one source, which the
@@ -80,7 +83,7 @@ import numpy as np
 from numba import njit
 from numba.core.dispatcher import Dispatcher
 
-from . import compilation, estimator, kkt, quadrotor
+from . import compilation, estimator, kkt, ocp, quadrotor
 from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
@@ -281,6 +284,7 @@ class Memory(NamedTuple):
 #: them (each would unbox its tuples of arrays; together about 3 s of the first compilation).  Tests call
 #: them through a compiled caller.
 _kernel = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+_entry = njit(cache=True, no_cfunc_wrapper=True)  # also called from Python (the polish)
 
 
 def _floats(x):
@@ -725,7 +729,7 @@ def _relaxed_log(s, delta, delta2):
     return (s - 2 * delta) / delta2, 1.0 / delta2
 
 
-@_kernel
+@_entry
 def constraint_terms(start, L, U, Z, bounds, work):
     """The gradients and curvatures of the :class:`mpc.Constraints`' barriers at the controls ``U[:L]`` of steps
     ``start..`` and the states ``Z[1:L+1]`` under the :class:`BoundArrays` ``bounds``: into ``work.g_u``,
@@ -810,7 +814,7 @@ def fraction_to_boundary(start, L, U, dU, bounds, tau):
     return min(lower, upper)
 
 
-@_kernel
+@_entry
 def window_step(start, L, Z, U, model, problem, work):
     """One Gauss-Newton step of the window's fixed-barrier problem, in place on ``Z[:L+1]``, ``U[:L]``
     (the window ``[start, stop)``, ``stop = start + L``), for the window's ``model``, with the end term of
@@ -1094,42 +1098,6 @@ def task_terminal(cost):
 # ---------------------------------------------------------------------------
 # the offline polish of the reference (mpc.reference_plan)
 # ---------------------------------------------------------------------------
-@njit(cache=True)
-def _polish(start, Z, U, max_steps, model, problem, work):
-    """Up to ``max_steps`` :func:`window_step` s of the window of ``L = U.shape[0]`` steps from ``start`` to the
-    horizon's end from ``Z (L+1, n)``, ``U (L, m)`` in place (the task's terminal cost there, ``problem.plan``),
-    until the controls change by less than ``1e-9 max(1, max |U|)``; then ``Z`` rolled out from ``Z[0]`` through
-    ``U`` and the barriers' terms there into ``work.g_u``, ``work.h_u``, ``work.g_z``, ``work.h_z``
-    (:func:`constraint_terms`). Returns the steps taken, -1 when a step failed, -2 when the rollout overflows.
-    (``start`` comes from Python, typed as an integer: a literal 0 here would compile the window's kernels a second
-    time.)"""
-    L, m = U.shape[0], U.shape[1]
-    previous = np.empty((L, m))
-    steps = 0
-    for _ in range(max_steps):
-        for k in range(L):
-            for i in range(m):
-                previous[k, i] = U[k, i]
-        if not window_step(start, L, Z, U, model, problem, work):
-            return -1
-        steps += 1
-        change, largest = 0.0, 1.0
-        for k in range(L):
-            for i in range(m):
-                change = max(change, abs(U[k, i] - previous[k, i]))
-                largest = max(largest, abs(U[k, i]))
-        if change < 1e-9 * largest:
-            break
-    for k in range(L):  # the rollout through the model (ocp.Problem.rollout)
-        _euler(Z[k], U[k, 0] * model.e1, U[k, 1] * model.e2, model, Z[k + 1])
-    for k in range(L + 1):
-        for i in range(Z.shape[1]):
-            if not math.isfinite(Z[k, i]):
-                return -2
-    constraint_terms(start, L, U, Z, problem.bounds, work)
-    return steps
-
-
 def polish(cost, model, constraints, z, u, max_steps):
     """The reference's barrier problem (the one the controller solves on line, over the whole horizon) from
     the plan ``z (n, N+1)``, ``u (m, N)`` inside its control bounds: up to ``max_steps`` Newton steps
@@ -1144,19 +1112,25 @@ def polish(cost, model, constraints, z, u, max_steps):
                       end_g=end_g)
     bounds = bound_arrays(constraints, N, n, m)
     problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays([], n), bounds=bounds)
-    work = workspace(N, n, m)
-    with compilation.first_compilation("the real-time window step (the reference's polish)", (_polish,)):
-        steps = _polish(0, Z, U, int(max_steps), model_parameters(model), problem, work)
-    if steps == -1:
-        raise ValueError("the reference plan's barrier problem failed (a Newton step that is not finite)")
-    if steps == -2:
-        raise ValueError("the reference plan's rollout overflows")
+    work, parameters = workspace(N, n, m), model_parameters(model)
+    with compilation.first_compilation("the real-time window step (the reference's polish)",
+                                       (window_step, constraint_terms)):
+        for _ in range(max_steps):
+            previous = U.copy()
+            if not window_step(0, N, Z, U, parameters, problem, work):
+                raise ValueError("the reference plan's barrier problem failed (a Newton step that is not finite)")
+            if np.abs(U - previous).max() < 1e-9 * max(1.0, np.abs(U).max()):
+                break
+        z, u = ocp.model_rollout(model, Z[0], U.T)
+        if z is None:
+            raise ValueError("the reference plan's rollout overflows")
+        constraint_terms(0, N, U, _floats(z.T), bounds, work)
     G, D = np.zeros((N + 1, n + m)), np.zeros((N + 1, n + m))
     if bounds.has_u:
         G[:N, n:], D[:N, n:] = work.g_u, work.h_u
     if bounds.has_z:
         G[1:, :n], D[1:, :n] = work.g_z, work.h_z
-    return Z.T.copy(), U.T.copy(), G, D
+    return z, u, G, D
 
 
 # ---------------------------------------------------------------------------

@@ -416,6 +416,17 @@ def test_another_model_is_refused_by_name():
         mpc.mpc_controller(cost, model=COARSE, compiled=True)  # one controller: no second path to choose
 
 
+def test_the_polish_and_the_controller_compile_the_window_step_once(coarse):
+    """The polish calls window_step from Python with the argument types the controller's kernel calls it
+    with: one compilation of the window step for both (a second signature would compile it all again)."""
+    cost, ref, ctrl = coarse
+    ctrl.reset()
+    ctrl(ref.z[:, 0], 0)
+    ctrl.reset()
+    assert len(realtime.window_step.signatures) == 1
+    assert len(realtime.constraint_terms.signatures) == 1
+
+
 @pytest.mark.parametrize("limits", [LIMITS, {"u_min": 0.0, "u_max": 10.0}, {}])
 def test_the_reference_polish_is_the_numpy_one(limits):
     cost = ilqr.flip_cost(COARSE)
