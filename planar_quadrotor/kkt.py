@@ -52,7 +52,7 @@ from numba import njit
 
 from . import compilation
 
-__all__ = ["factor_into", "RiccatiKKT", "solve_into"]
+__all__ = ["factor_into", "riccati_factor", "riccati_solve", "RiccatiKKT", "solve_into"]
 
 
 class RiccatiKKT:
@@ -181,9 +181,16 @@ def _factor(H, AB, D, mu, P, L, K):
 @njit(cache=True)
 def factor_into(H, AB, D, mu, P, L, K, PAB, Q):
     """:func:`_factor` with its scratch ``PAB (n, s)`` and ``Q (s, s)`` given (no allocation: a
-    compiled caller's workspaces, :mod:`realtime`)."""
-    N, n, s = AB.shape
-    m = s - n
+    compiled caller's workspaces)."""
+    return riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, AB.shape[1], AB.shape[2] - AB.shape[1])
+
+
+@njit(inline="always")
+def riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, n, m):
+    """:func:`factor_into` for ``n`` states and ``m`` controls, inlined into its caller: a caller whose
+    sizes are constants (:mod:`realtime`'s window step, 6 and 2) gets this recursion compiled for
+    them, its small loops unrolled (about half the time of the general one, the same numbers)."""
+    N, s = AB.shape[0], n + m
     L[:] = 0.0
     for i in range(n):
         for j in range(n):
@@ -267,9 +274,15 @@ def _solve(factor, AB, G, c):
 def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
     """:func:`_solve` into given arrays ``W (N+1, s)`` and ``lam (N, n)``, with the scratch
     ``p (N+1, n)``, ``kff (N, m)``, ``v (n,)``, ``q (s,)`` (no allocation: a compiled caller's
-    workspaces, :mod:`realtime`)."""
-    N, n, s = AB.shape
-    m = s - n
+    workspaces)."""
+    riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, AB.shape[1], AB.shape[2] - AB.shape[1])
+
+
+@njit(inline="always")
+def riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, n, m):
+    """:func:`solve_into` for ``n`` states and ``m`` controls, inlined into its caller (as
+    :func:`riccati_factor`)."""
+    N, s = AB.shape[0], n + m
     # element by element, not by slices: a slice assignment costs Numba seconds of compilation
     for i in range(n):
         W[0, i] = 0.0  # dz_0 = 0

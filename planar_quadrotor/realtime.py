@@ -14,9 +14,10 @@ its arguments in Python and then runs one kernel, :func:`_controller_call`, whic
 3. takes the settings' Newton steps (:func:`window_step`): the model's linearization and the
    cost's terms over the window (:func:`stage_qp`, as :meth:`ocp.Problem.stage_qp`), the end
    term, the checks' boxes (:func:`check_terms`), the controls' and states' barriers
-   (:func:`constraint_terms`), the Riccati factorization and solve (:func:`kkt.factor_into`,
-   :func:`kkt.solve_into`) and the fraction-to-boundary step (:func:`fraction_to_boundary`, as two
-   :func:`sqp.largest_step`), or falls back on the reference's feedback law;
+   (:func:`constraint_terms`), the Riccati factorization and solve (:func:`kkt.riccati_factor`,
+   :func:`kkt.riccati_solve`: :mod:`kkt`'s recursion, compiled here for 6 states and 2 controls) and
+   the fraction-to-boundary step (:func:`fraction_to_boundary`, as two :func:`sqp.largest_step`), or
+   falls back on the reference's feedback law;
 4. records the estimate, its standard deviation and the disturbance.
 
 The offline reference (:func:`mpc.reference_plan`) is polished by the same :func:`window_step` over
@@ -24,6 +25,11 @@ the whole horizon (:func:`polish`), called from Python a step at a time: :func:`
 :func:`constraint_terms` are the two kernels with a Python entry.  (A compiled polish loop around them
 would be one more kernel whose compilation optimizes and generates the whole window step again, about 3 s
 on the first run.)
+
+The window kernels take the sizes as the constants ``NUMBER_STATES`` and ``NUMBER_CONTROLS``, not
+from the arrays' shapes: LLVM then unrolls their small loops, and a Newton step of a 100-step window
+takes about 0.6 of the time it takes with the sizes read at run time (the same numbers: the sums keep
+their order).
 
 The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians
 are :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms` (the one source, which the
@@ -231,8 +237,8 @@ class KalmanArrays(NamedTuple):
 class Workspace(NamedTuple):
     """The window kernels' arrays for windows of up to ``L`` steps (:func:`workspace`), ``s = n + m``:
     the stage QP ``H (L+1, s, s)``, ``AB (L, n, s)``, ``g (L+1, s)``, ``c (L, n)`` and the barriers'
-    curvature ``D (L+1, s)``; :func:`kkt.factor_into`'s ``riccati_P (L+1, n, n)``, ``riccati_L (L, m, m)``,
-    ``riccati_K (L, m, n)`` and scratch ``factor_PAB (n, s)``, ``factor_Q (s, s)``; :func:`kkt.solve_into`'s
+    curvature ``D (L+1, s)``; :func:`kkt.riccati_factor`'s ``riccati_P (L+1, n, n)``, ``riccati_L (L, m, m)``,
+    ``riccati_K (L, m, n)`` and scratch ``factor_PAB (n, s)``, ``factor_Q (s, s)``; :func:`kkt.riccati_solve`'s
     scratch ``solve_p (L+1, n)``, ``solve_k (L, m)``, ``solve_v (n,)``, ``solve_q (s,)`` and results
     ``step (L+1, s)``, ``multipliers (L, n)``; the barriers' terms ``g_u``, ``h_u (L, m)``, ``g_z``,
     ``h_z (L, n)`` and one check's ``g_check (n,)``, ``H_check (n, n)``."""
@@ -663,7 +669,7 @@ def stage_qp(Z, U, start, L, cost, model, work):
     zr, Q, ur, R = cost.z_ref, cost.Q, cost.u_ref, cost.R
     H, AB, g, c = work.H, work.AB, work.g, work.c
     dt = model.dt
-    n, m = Z.shape[1], U.shape[1]
+    n, m = NUMBER_STATES, NUMBER_CONTROLS  # constants: the loops over them unrolled
     N = ur.shape[0]
     finite = True
     for k in range(L + 1):
@@ -736,7 +742,7 @@ def constraint_terms(start, L, U, Z, bounds, work):
     ``work.h_u`` ``(., m)`` and ``work.g_z``, ``work.h_z`` ``(., n)`` (rows ``:L``)."""
     mu, w, delta, delta2 = bounds.barrier_weight, bounds.soft_weight, bounds.relaxation, bounds.relaxation2
     g_u, h_u, g_z, h_z = work.g_u, work.h_u, work.g_z, work.h_z
-    m, n = U.shape[1], Z.shape[1]
+    m, n = NUMBER_CONTROLS, NUMBER_STATES
     if bounds.has_u:
         u_lo, u_hi = bounds.u_lo, bounds.u_hi
         for k in range(L):
@@ -806,7 +812,7 @@ def fraction_to_boundary(start, L, U, dU, bounds, tau):
     u_lo, u_hi = bounds.u_lo, bounds.u_hi
     lower, upper = 1.0, 1.0
     for k in range(L):
-        for i in range(U.shape[1]):
+        for i in range(NUMBER_CONTROLS):
             lower = min(lower, _largest_step(U[k, i] - u_lo[start + k, i], dU[k, i], tau))
             upper = min(upper, _largest_step(u_hi[start + k, i] - U[k, i], -dU[k, i], tau))
             if math.isinf(lower) or math.isinf(upper):
@@ -825,7 +831,7 @@ def window_step(start, L, Z, U, model, problem, work):
     Returns False where the NumPy step raises (non-finite numbers, a factorization that fails)."""
     cost, plan, checks, bounds = problem.cost, problem.plan, problem.checks, problem.bounds
     H, g, D = work.H, work.g, work.D
-    n, m = Z.shape[1], U.shape[1]
+    n, m = NUMBER_STATES, NUMBER_CONTROLS  # constants: the loops over them unrolled
     stop, N = start + L, cost.u_ref.shape[0]
     for k in range(L + 1):  # get_linearization checks its arguments
         for i in range(n):
@@ -871,11 +877,11 @@ def window_step(start, L, Z, U, model, problem, work):
             if not (math.isfinite(g[k, i]) and math.isfinite(D[k, i])):
                 return False
     w = work
-    if kkt.factor_into(H[:L + 1], w.AB[:L], D[:L + 1], 0.0, w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L],
-                       w.factor_PAB, w.factor_Q):
+    if kkt.riccati_factor(H[:L + 1], w.AB[:L], D[:L + 1], 0.0, w.riccati_P[:L + 1], w.riccati_L[:L],
+                          w.riccati_K[:L], w.factor_PAB, w.factor_Q, n, m):
         return False
-    kkt.solve_into(w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L], w.AB[:L], g[:L + 1], w.c[:L],
-                   w.solve_p[:L + 1], w.solve_k[:L], w.solve_v, w.solve_q, w.step[:L + 1], w.multipliers[:L])
+    kkt.riccati_solve(w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L], w.AB[:L], g[:L + 1], w.c[:L],
+                      w.solve_p[:L + 1], w.solve_k[:L], w.solve_v, w.solve_q, w.step[:L + 1], w.multipliers[:L], n, m)
     W = w.step
     alpha = 1.0
     if bounds.has_u:
