@@ -98,7 +98,8 @@ __all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "Check
            "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
            "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "PlanArrays", "stage_qp", "step_index",
-           "unsupported", "window_parameters", "window_step", "WindowProblem", "Workspace", "workspace"]
+           "unsupported", "window_parameters", "window_problem", "window_step", "WindowProblem", "Workspace",
+           "workspace"]
 
 #: Fraction to the boundary of the window's controls.
 TAU = 0.995
@@ -353,6 +354,25 @@ def kalman_arrays(f):
                         scratch=np.zeros((q, q)), dv=np.zeros((2, 3)), Sig=np.zeros((n, n)),
                         rhs=np.zeros((n, q + 1)), X=np.zeros((n, q + 1)), seen=np.zeros(n, dtype=np.int64),
                         nu=np.zeros(n), gain=np.zeros((q, n)), forecast=np.zeros(n))
+
+
+def window_problem(cost, constraints, checks=(), reference=None):
+    """The :class:`WindowProblem` of the task ``cost`` under the :class:`mpc.Constraints` ``constraints`` with
+    the :class:`mpc.CheckBarrier` s ``checks``: the plan is the :class:`mpc.Reference` ``reference``, its
+    cost-to-go the windows' end terms (zeros without one: the polish, whose one window ends at ``N``), and the
+    end term at ``N`` the task's terminal cost (:func:`task_terminal`)."""
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    if reference is None:
+        z, u, K = np.zeros((N + 1, n)), np.zeros((N, m)), np.zeros((N, m, n))
+        end_H, end_g = np.zeros((N + 1, n, n)), np.zeros((N + 1, n))
+    else:
+        z, u, K = _floats(reference.z.T), _floats(reference.u.T), _floats(reference.K)
+        end_H, end_g = _floats(2 * reference.P), _floats(2 * reference.p)
+    end_z = z.copy()
+    end_H[N], end_z[N], end_g[N] = task_terminal(cost)
+    plan = PlanArrays(z=z, u=u, K=K, end_H=end_H, end_z=end_z, end_g=end_g)
+    return WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays(checks, n),
+                         bounds=bound_arrays(constraints, N, n, m))
 
 
 def workspace(L, n, m):
@@ -1112,12 +1132,8 @@ def polish(cost, model, constraints, z, u, max_steps):
     them; ``ValueError`` when a step fails or the rollout overflows."""
     N, n, m = cost.horizon_length, cost.n, cost.m
     Z, U = _floats(z.T), _floats(u.T)
-    end_H, end_z, end_g = np.zeros((N + 1, n, n)), np.zeros((N + 1, n)), np.zeros((N + 1, n))
-    end_H[N], end_z[N], end_g[N] = task_terminal(cost)
-    plan = PlanArrays(z=np.zeros((N + 1, n)), u=np.zeros((N, m)), K=np.zeros((N, m, n)), end_H=end_H, end_z=end_z,
-                      end_g=end_g)
-    bounds = bound_arrays(constraints, N, n, m)
-    problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays([], n), bounds=bounds)
+    problem = window_problem(cost, constraints)
+    bounds = problem.bounds
     work, parameters = workspace(N, n, m), model_parameters(model)
     with compilation.first_compilation("the real-time window step (the reference's polish)",
                                        (window_step, constraint_terms)):
@@ -1200,13 +1216,8 @@ class RealTimeController:
         ref, f, s = reference, kalman_filter, settings
         N, n, m = cost.horizon_length, cost.n, cost.m
         Lmax = min(self.horizon_length, N)
-        end_H, end_z, end_g = _floats(2 * ref.P), _floats(ref.z.T), _floats(2 * ref.p)
-        end_H[N], end_z[N], end_g[N] = task_terminal(cost)
         self._model = model_parameters(self.model)
-        plan = PlanArrays(z=_floats(ref.z.T), u=_floats(ref.u.T), K=_floats(ref.K), end_H=end_H, end_z=end_z,
-                          end_g=end_g)
-        self._problem = WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays(self.checks, n),
-                                      bounds=bound_arrays(self.constraints, N, n, m))
+        self._problem = window_problem(cost, constraints, self.checks, reference)
         self._kernel_settings = CallSettings(iterations=int(s.iterations), push_iterations=int(s.push_iterations),
                                              push_calls=int(s.push_calls), delay=int(self.delay_steps),
                                              horizon=int(self.horizon_length))
