@@ -105,6 +105,12 @@ CONTROLLER = {}
 CALL_BINS_MS = np.concatenate([np.arange(0.0, 5.0, 0.1), np.arange(5.0, 20.01, 0.5)])
 
 
+def machine():
+    """The machine a report was measured on."""
+    return {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__}
+
+
 def git_commit():
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
@@ -475,8 +481,7 @@ def main(argv=None):
         "generated_by": "benchmarks/robustness.py",
         "commit": commit,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                    "numpy": np.__version__},
+        "machine": machine(),
         "task": "flip (ilqr.flip_cost), z0 = 0, N = 1000, simulate(..., disturbance=True, seed=s)",
         "seeds": [seeds[0], seeds[-1]],
         "checks": [{"name": c.name, "step": c.step, "target": c.target.tolist(), "position_tol_m": c.position_tol,

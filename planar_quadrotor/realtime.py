@@ -1256,6 +1256,26 @@ class RealTimeController:
         self._memory.acting[:] = 0.0
         self.filter.reset()
 
+    def set_reference(self, reference):
+        """Track ``reference`` (an :class:`mpc.Reference` for this task, say re-planned in flight by
+        ``mpc.reference_plan(cost, model=controller.prediction_model, ...)``) from the next call on: its
+        plan, cost-to-go and fallback gains replace the old ones in place; the window keeps its solution
+        (the tail it adds each call comes from the new plan).  ``ValueError`` for a reference of another
+        shape or with a number that is not finite (nothing is changed then)."""
+        N, n, m = self.cost.horizon_length, self.cost.n, self.cost.m
+        shapes = {"z": (n, N + 1), "u": (m, N), "P": (N + 1, n, n), "p": (N + 1, n), "K": (N, m, n)}
+        for name, shape in shapes.items():
+            value = getattr(reference, name, None)
+            if not isinstance(value, np.ndarray) or value.shape != shape:
+                raise ValueError(f"reference.{name} must be an array of shape {shape} (an mpc.Reference from "
+                                 f"mpc.reference_plan for this cost), got {getattr(value, 'shape', value)!r}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"reference.{name} has a number that is not finite")
+        fresh = window_problem(self.cost, self.constraints, self.checks, reference).plan
+        for live, new in zip(self._problem.plan, fresh):
+            live[...] = new
+        self.reference = reference
+
     def kernel_data(self):
         """The kernels' arguments, for tests (live arrays): ``{"model": ModelParameters, "settings": CallSettings,
         "problem": WindowProblem, "kalman": KalmanArrays, "work": Workspace, "memory": Memory}``."""

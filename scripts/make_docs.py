@@ -4,8 +4,10 @@
     python scripts/make_docs.py --check  # exits 1 if any of them differs from what the JSON gives
 
 Every number in these pages comes from ``docs/benchmark.json`` (``benchmarks/benchmark.py``),
-``docs/drop_in.json`` (``benchmarks/drop_in.py``), ``docs/robustness.json``
-(``benchmarks/robustness.py``) and ``docs/peers.json`` (``benchmarks/peers.py``); the text around them says what does not change.  The test suite
+``docs/drop_in.json`` (``benchmarks/drop_in.py``), ``docs/robustness.json`` and
+``docs/robustness_unseen_seeds.json`` (``benchmarks/robustness.py``), ``docs/replan_reference.json``
+(``benchmarks/replan_reference.py``) and ``docs/peers.json`` (``benchmarks/peers.py``); the text around them says
+what does not change.  The test suite
 runs ``--check``, so a page never disagrees with the run it reports.
 """
 from __future__ import annotations
@@ -160,6 +162,42 @@ def robustness(report):
     return "\n".join(lines) + "\n"
 
 
+def unseen_seeds(report):
+    """The section of docs/robustness.md on seeds the study does not use (``--first-seed``)."""
+    rows = report["controllers"]
+    constrained = {name: s for name, s in rows.items() if s.get("constrained")}
+    lowest = min(s["lowest_altitude_m"]["min"] for s in constrained.values())
+    lines = ["", f"## Seeds the study does not use ({report['seeds'][0]}..{report['seeds'][1]})", "",
+             f"`python benchmarks/robustness.py --first-seed {report['seeds'][0]} --seeds "
+             f"{report['seeds'][1] - report['seeds'][0] + 1} --no-bounds --rows ...` (the real-time rows), run "
+             f"{report['date']}, commit {report['commit']}, written to `docs/robustness_unseen_seeds.json`. The lowest "
+             f"altitude of any constrained flight: **{lowest:.3f} m** (the floor is {report['floor_m']:g} m).", "",
+             "| controller | success | lowest y [m] |", "|---|---|---|"]
+    lines += [f"| {name} | {s['success_rate']:.0%} | {s['lowest_altitude_m']['min']:.3f}"
+              f"{'' if s.get('constrained') else ' (knows no ground)'} |" for name, s in rows.items()]
+    return "\n".join(lines) + "\n"
+
+
+def replanned_reference(report):
+    """The section of docs/robustness.md on re-planning the reference with the learned model."""
+    first, last = report["seeds"]
+    lines = ["", "## The heavier plant with a re-planned reference", "",
+             f"`python benchmarks/replan_reference.py` (seeds {first}..{last}, run {report['date']}, commit "
+             f"{report['commit']}): the heavier plant's rows with the nominal reference (what the study flies), with "
+             f"the reference re-planned after step {report['replan_after_step']} on the model the filter has learned "
+             "(`mpc.reference_plan(cost, model=controller.prediction_model, ...)`, set by "
+             "`controller.set_reference`), and with a reference planned on the true plant before take-off (the most a "
+             "re-plan of the reference can bring). Success as above; the bound is the heavier plant's on these seeds "
+             "(as above; the noise row against the noise-free one).", "",
+             "| row | nominal | re-planned | true plant | bound | re-plan [s], median / max |", "|---|---|---|---|---|---|"]
+    for row, r in report["rows"].items():
+        seconds = r["re-planned"].get("replan_s")
+        lines.append(f"| {row} | {r['nominal']['success_rate']:.1%} | {r['re-planned']['success_rate']:.1%} | "
+                     f"{r['true plant']['success_rate']:.1%} | {report['bound']['bound']:.1%} | "
+                     + (f"{seconds['median']:.2f} / {seconds['max']:.2f} |" if seconds else "- |"))
+    return "\n".join(lines) + "\n"
+
+
 def realtime(report):
     """docs/realtime.md: the compiled real-time call beside the Python one, from ``docs/realtime.json``."""
     c = report["controllers"]
@@ -249,6 +287,11 @@ def results_block(bench, report):
     return "\n".join(lines) + "\n"
 
 
+def optional(name, section):
+    """``section`` of ``docs/name``'s report, or nothing while that benchmark has not been run."""
+    return section(load(name)) if (DOCS / name).exists() else ""
+
+
 def pages():
     bench, report = load("benchmark.json"), load("robustness.json")
     drop = load("drop_in.json") if (DOCS / "drop_in.json").exists() else None
@@ -256,7 +299,8 @@ def pages():
     if not BLOCK.search(readme):
         raise SystemExit("README.md has no <!-- results:begin --> ... <!-- results:end --> block")
     new_readme = BLOCK.sub(lambda m: m.group(1) + results_block(bench, report) + m.group(2), readme)
-    out = {DOCS / "performance.md": performance(bench, drop), DOCS / "robustness.md": robustness(report),
+    out = {DOCS / "performance.md": performance(bench, drop), DOCS / "robustness.md": robustness(report)
+           + optional("robustness_unseen_seeds.json", unseen_seeds) + optional("replan_reference.json", replanned_reference),
            README: new_readme}
     if (DOCS / "peers.json").exists():
         out[DOCS / "peers.md"] = peers(load("peers.json"))

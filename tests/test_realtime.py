@@ -222,6 +222,34 @@ def test_the_filter_learns_the_heavier_plant_in_flight(coarse_flip):
     np.testing.assert_allclose(ctrl.disturbances[:, -1], 1.0, atol=1e-9)
 
 
+def test_a_reference_set_in_flight_is_the_one_tracked(coarse_flip):
+    # set before the first call, the new reference gives the flight of a controller built with it, bit
+    # for bit; set in flight (re-planned with the learned model), the windows end with its cost-to-go
+    cost, ref = coarse_flip
+    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
+    other = mpc.reference_plan(ilqr.flip_cost(heavy), **LIMITS)  # the task laid out for that robot
+    built, swapped = make(cost, other), make(cost, ref)
+    swapped.set_reference(other)
+    assert swapped.reference is other
+    for a, b in zip(fly(built, seed=3, plant=heavy), fly(swapped, seed=3, plant=heavy)):
+        np.testing.assert_array_equal(a, b)
+    ctrl = make(cost, ref)
+    quadrotor.simulate(np.zeros(6), ctrl, 40, plant=heavy)
+    replanned = mpc.reference_plan(ilqr.flip_cost(ctrl.prediction_model), **LIMITS)
+    ctrl.set_reference(replanned)
+    H, z_t, g_t = ctrl.terminal(100)
+    np.testing.assert_array_equal(H, 2 * replanned.P[100])
+    np.testing.assert_array_equal(z_t, replanned.z[:, 100])
+    np.testing.assert_array_equal(ctrl.terminal(250)[0], make(cost, ref).terminal(250)[0])  # the task's end term
+    # a reference of another task, or not finite, is refused and changes nothing
+    short = ref._replace(u=ref.u[:, :-1])
+    with pytest.raises(ValueError, match="reference.u must be an array of shape"):
+        ctrl.set_reference(short)
+    with pytest.raises(ValueError, match="reference.P has a number that is not finite"):
+        ctrl.set_reference(ref._replace(P=np.full_like(ref.P, np.nan)))
+    np.testing.assert_array_equal(ctrl.terminal(100)[0], 2 * replanned.P[100])
+
+
 def test_a_weakened_rotor_is_learned_not_told(coarse_flip):
     cost, ref = coarse_flip
     ctrl = make(cost, ref)
