@@ -195,6 +195,13 @@ def replanned_reference(report):
         lines.append(f"| {row} | {r['nominal']['success_rate']:.1%} | {r['re-planned']['success_rate']:.1%} | "
                      f"{r['true plant']['success_rate']:.1%} | {report['bound']['bound']:.1%} | "
                      + (f"{seconds['median']:.2f} / {seconds['max']:.2f} |" if seconds else "- |"))
+    b = report["bound"]
+    missed = b["heights_m"][f"{b['best_height_m']:g}"]["uncorrectable_seeds"]
+    ipopt = [v for v in (b.get("ipopt_worst_scaled_error") or {}).values() if v is not None]
+    lines += ["", f"Bound: {len(missed)} of the {last - first + 1} last pushes cannot be corrected from rest "
+                  f"{b['best_height_m']:g} m above the target"
+              + (f"; IPOPT's smallest scaled check error on them is {min(ipopt):.3f} (above 1: the check cannot be met)"
+                 if ipopt else "") + "."]
     return "\n".join(lines) + "\n"
 
 
