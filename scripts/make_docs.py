@@ -4,8 +4,8 @@
     python scripts/make_docs.py --check  # exits 1 if any of them differs from what the JSON gives
 
 Every number in these pages comes from ``docs/benchmark.json`` (``benchmarks/benchmark.py``),
-``docs/drop_in.json`` (``benchmarks/drop_in.py``), ``docs/robustness.json`` and
-``docs/robustness_unseen_seeds.json`` (``benchmarks/robustness.py``), ``docs/replan_reference.json``
+``docs/drop_in.json`` (``benchmarks/drop_in.py``), ``docs/robustness.json``,
+``docs/robustness_unseen_seeds.json`` and ``docs/robustness_300_seeds.json`` (``benchmarks/robustness.py``), ``docs/replan_reference.json``
 (``benchmarks/replan_reference.py``) and ``docs/peers.json`` (``benchmarks/peers.py``); the text around them says
 what does not change.  The test suite
 runs ``--check``, so a page never disagrees with the run it reports.
@@ -162,28 +162,37 @@ def robustness(report):
     return "\n".join(lines) + "\n"
 
 
-def unseen_seeds(report):
-    """The section of docs/robustness.md on seeds the study does not use (``--first-seed``)."""
-    rows = report["controllers"]
-    constrained = {name: s for name, s in rows.items() if s.get("constrained")}
-    lowest = min(s["lowest_altitude_m"]["min"] for s in constrained.values())
-    lines = ["", f"## Seeds the study does not use ({report['seeds'][0]}..{report['seeds'][1]})", "",
-             f"`python benchmarks/robustness.py --first-seed {report['seeds'][0]} --seeds "
-             f"{report['seeds'][1] - report['seeds'][0] + 1} --no-bounds --rows ...` (the real-time rows), run "
-             f"{report['date']}, commit {report['commit']}, written to `docs/robustness_unseen_seeds.json`. The lowest "
-             f"altitude of any constrained flight: **{lowest:.3f} m** (the floor is {report['floor_m']:g} m).", "",
-             "| controller | success | lowest y [m] |", "|---|---|---|"]
-    lines += [f"| {name} | {s['success_rate']:.0%} | {s['lowest_altitude_m']['min']:.3f}"
-              f"{'' if s.get('constrained') else ' (knows no ground)'} |" for name, s in rows.items()]
+def more_seeds(report, name, purpose):
+    """A section of docs/robustness.md from a run of the real-time rows on other seeds (``docs/name``): each
+    row's success, its bound where the run computed them, and the lowest altitude."""
+    rows, bounds = report["controllers"], report.get("push_bound") or {}
+    first, last = report["seeds"]
+    lowest = min(s["lowest_altitude_m"]["min"] for s in rows.values() if s.get("constrained"))
+    lines = ["", f"## {purpose} (seeds {first}..{last})", "",
+             f"{command(report)} with `--seeds {last - first + 1}`" + (f" `--first-seed {first}`" if first else "")
+             + ("" if bounds else " `--no-bounds`") + f" and the real-time rows, run {report['date']}, commit "
+             f"{report['commit']}, written to `docs/{name}`. The lowest altitude of any constrained flight: "
+             f"**{lowest:.3f} m** (the floor is {report['floor_m']:g} m).", "",
+             "| controller | success | bound | lowest y [m] |", "|---|---|---|---|"]
+    for row, s in rows.items():
+        bound = f"{bounds[s['bound']]['bound']:.1%}" if s.get("bound") in bounds else "-"
+        lines.append(f"| {row} | {s['success_rate']:.1%} | {bound} | {s['lowest_altitude_m']['min']:.3f}"
+                     f"{'' if s.get('constrained') else ' (knows no ground)'} |")
+    if bounds:
+        ipopt = {key: [v for v in (b.get("ipopt_worst_scaled_error") or {}).values() if v is not None]
+                 for key, b in bounds.items()}
+        lines += ["", "The noise rows are stated against the noise-free bound. IPOPT's smallest scaled check error on the "
+                      "pushes each bound counts as uncorrectable (above 1: the check cannot be met): "
+                      + ", ".join(f"{key} {min(v):.3f}" if v else f"{key} -" for key, v in ipopt.items()) + "."]
     return "\n".join(lines) + "\n"
 
 
-def replanned_reference(report):
+def replanned_reference(report, name):
     """The section of docs/robustness.md on re-planning the reference with the learned model."""
     first, last = report["seeds"]
     lines = ["", "## The heavier plant with a re-planned reference", "",
              f"`python benchmarks/replan_reference.py` (seeds {first}..{last}, run {report['date']}, commit "
-             f"{report['commit']}): the heavier plant's rows with the nominal reference (what the study flies), with "
+             f"{report['commit']}, written to `docs/{name}`): the heavier plant's rows with the nominal reference (what the study flies), with "
              f"the reference re-planned after step {report['replan_after_step']} on the model the filter has learned "
              "(`mpc.reference_plan(cost, model=controller.prediction_model, ...)`, set by "
              "`controller.set_reference`), and with a reference planned on the true plant before take-off (the most a "
@@ -294,9 +303,9 @@ def results_block(bench, report):
     return "\n".join(lines) + "\n"
 
 
-def optional(name, section):
-    """``section`` of ``docs/name``'s report, or nothing while that benchmark has not been run."""
-    return section(load(name)) if (DOCS / name).exists() else ""
+def optional(name, section, *args):
+    """``section(report, name, *args)`` of ``docs/name``'s report, or nothing while that benchmark has not been run."""
+    return section(load(name), name, *args) if (DOCS / name).exists() else ""
 
 
 def pages():
@@ -307,7 +316,9 @@ def pages():
         raise SystemExit("README.md has no <!-- results:begin --> ... <!-- results:end --> block")
     new_readme = BLOCK.sub(lambda m: m.group(1) + results_block(bench, report) + m.group(2), readme)
     out = {DOCS / "performance.md": performance(bench, drop), DOCS / "robustness.md": robustness(report)
-           + optional("robustness_unseen_seeds.json", unseen_seeds) + optional("replan_reference.json", replanned_reference),
+           + optional("robustness_unseen_seeds.json", more_seeds, "Seeds the study does not use")
+           + optional("robustness_300_seeds.json", more_seeds, "Three times the seeds, with the bounds")
+           + optional("replan_reference.json", replanned_reference),
            README: new_readme}
     if (DOCS / "peers.json").exists():
         out[DOCS / "peers.md"] = peers(load("peers.json"))
