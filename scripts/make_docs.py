@@ -5,10 +5,10 @@
 
 Every number in these pages comes from ``docs/benchmark.json`` (``benchmarks/benchmark.py``),
 ``docs/drop_in.json`` (``benchmarks/drop_in.py``), ``docs/robustness.json``,
-``docs/robustness_unseen_seeds.json`` and ``docs/robustness_300_seeds.json`` (``benchmarks/robustness.py``), ``docs/replan_reference.json``
-(``benchmarks/replan_reference.py``) and ``docs/peers.json`` (``benchmarks/peers.py``); the text around them says
-what does not change.  The test suite
-runs ``--check``, so a page never disagrees with the run it reports.
+``docs/robustness_unseen_seeds.json`` and ``docs/robustness_300_seeds.json`` (``benchmarks/robustness.py``),
+``docs/replan_reference.json`` (``benchmarks/replan_reference.py``) and ``docs/peers.json``
+(``benchmarks/peers.py``); the text around them says what does not change.  The test suite runs
+``--check``, so a page never disagrees with the run it reports.
 """
 from __future__ import annotations
 
@@ -181,8 +181,8 @@ def more_seeds(report, name, purpose):
     if bounds:
         ipopt = {key: [v for v in (b.get("ipopt_worst_scaled_error") or {}).values() if v is not None]
                  for key, b in bounds.items()}
-        lines += ["", "The noise rows are stated against the noise-free bound. IPOPT's smallest scaled check error on the "
-                      "pushes each bound counts as uncorrectable (above 1: the check cannot be met): "
+        lines += ["", "The noise rows are stated against the noise-free bound. IPOPT's smallest scaled check error "
+                      "on the pushes each bound counts as uncorrectable (above 1: the check cannot be met): "
                       + ", ".join(f"{key} {min(v):.3f}" if v else f"{key} -" for key, v in ipopt.items()) + "."]
     return "\n".join(lines) + "\n"
 
@@ -192,13 +192,14 @@ def replanned_reference(report, name):
     first, last = report["seeds"]
     lines = ["", "## The heavier plant with a re-planned reference", "",
              f"`python benchmarks/replan_reference.py` (seeds {first}..{last}, run {report['date']}, commit "
-             f"{report['commit']}, written to `docs/{name}`): the heavier plant's rows with the nominal reference (what the study flies), with "
-             f"the reference re-planned after step {report['replan_after_step']} on the model the filter has learned "
-             "(`mpc.reference_plan(cost, model=controller.prediction_model, ...)`, set by "
+             f"{report['commit']}, written to `docs/{name}`): the heavier plant's rows with the nominal reference "
+             f"(what the study flies), with the reference re-planned after step {report['replan_after_step']} on the "
+             "model the filter has learned (`mpc.reference_plan(cost, model=controller.prediction_model, ...)`, set by "
              "`controller.set_reference`), and with a reference planned on the true plant before take-off (the most a "
              "re-plan of the reference can bring). Success as above; the bound is the heavier plant's on these seeds "
              "(as above; the noise row against the noise-free one).", "",
-             "| row | nominal | re-planned | true plant | bound | re-plan [s], median / max |", "|---|---|---|---|---|---|"]
+             "| row | nominal | re-planned | true plant | bound | re-plan [s], median / max |",
+             "|---|---|---|---|---|---|"]
     for row, r in report["rows"].items():
         seconds = r["re-planned"].get("replan_s")
         lines.append(f"| {row} | {r['nominal']['success_rate']:.1%} | {r['re-planned']['success_rate']:.1%} | "
@@ -209,8 +210,8 @@ def replanned_reference(report, name):
     ipopt = [v for v in (b.get("ipopt_worst_scaled_error") or {}).values() if v is not None]
     lines += ["", f"Bound: {len(missed)} of the {last - first + 1} last pushes cannot be corrected from rest "
                   f"{b['best_height_m']:g} m above the target"
-              + (f"; IPOPT's smallest scaled check error on them is {min(ipopt):.3f} (above 1: the check cannot be met)"
-                 if ipopt else "") + "."]
+              + (f"; IPOPT's smallest scaled check error on them is {min(ipopt):.3f} (above 1: the check cannot be "
+                 "met)" if ipopt else "") + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -304,7 +305,8 @@ def results_block(bench, report):
 
 
 def optional(name, section, *args):
-    """``section(report, name, *args)`` of ``docs/name``'s report, or nothing while that benchmark has not been run."""
+    """``section(report, name, *args)`` of ``docs/name``'s report, or nothing while that benchmark has not
+    been run."""
     return section(load(name), name, *args) if (DOCS / name).exists() else ""
 
 
