@@ -1,6 +1,6 @@
 """Does re-planning the reference with the learned model bring the heavier plant's rows to their bound?
 
-Run from the repository root (about 15 minutes on 2 cores for 300 seeds)::
+Run from the repository root (about 12 minutes for 300 seeds)::
 
     python benchmarks/replan_reference.py [--seeds 300] [--first-seed 0] [--at 100]
                                           [--json docs/replan_reference.json]
@@ -46,6 +46,7 @@ from planar_quadrotor import mpc, study  # noqa: E402
 from robustness import GROUND, HEAVY, LIMITS, NOISE, git_commit, machine, push_bound, run  # noqa: E402
 
 CONSTRAINED = dict(LIMITS, z_min=GROUND)
+REPLAN_SECONDS = []  # the offline seconds of every re-plan of the current study (its controllers are not kept)
 
 
 class ReplannedAt:
@@ -54,19 +55,14 @@ class ReplannedAt:
 
     def __init__(self, controller, cost, at):
         self.controller, self.cost, self.at = controller, cost, at
-        self.seconds = None
 
     def __call__(self, y, i):
         u = self.controller(y, i)
         if i == self.at:
             reference = mpc.reference_plan(self.cost, model=self.controller.prediction_model, **CONSTRAINED)
             self.controller.set_reference(reference)
-            self.seconds = reference.seconds
             REPLAN_SECONDS.append(reference.seconds)
         return u
-
-
-REPLAN_SECONDS = []
 
 
 def replanned(cost, reference, checks, at, **sensors):
