@@ -1,6 +1,6 @@
 """Robustness study: the flip under random pushes, inside the robot's limits, every call timed.
 
-Run from the repository root (about an hour on 2 cores)::
+Run from the repository root (about 25 minutes on 2 cores)::
 
     python benchmarks/robustness.py [--seeds 100] [--workers 2] [--output docs/robustness.json]
                                     [--rows NAME ...] [--no-bounds]
