@@ -288,16 +288,25 @@ def peers(report):
     return "\n".join(lines) + "\n"
 
 
-def results_block(bench, report):
-    """The README's short table: the real-time rows against their bounds, and the solver's speed."""
+def results_block(bench, report, more=None):
+    """The README's short table: the real-time rows against their bounds (and on the seeds of ``more``, a
+    report of the same rows on more seeds with their bounds, where there is one), and the solver's speed."""
     bounds = report.get("push_bound") or {}
+    more_rows, more_bounds = (more["controllers"], more.get("push_bound") or {}) if more else ({}, {})
+    extra = f"seeds {more['seeds'][0]}..{more['seeds'][1]}: success / bound" if more else None
     lines = [f"Real-time MPC, {report['seeds'][1] - report['seeds'][0] + 1} pushed flights per row "
-             f"({report['date']}, commit {report['commit']}):", "",
-             "| row | success | bound | CPU p99 / max per call [ms] |", "|---|---|---|---|"]
+             f"({report['date']}, commit {report['commit']})"
+             + (f"; the same rows on {more['seeds'][1] - more['seeds'][0] + 1} seeds at commit {more['commit']}"
+                if more else "") + ":", "",
+             "| row | success | bound | " + (f"{extra} | " if more else "") + "CPU p99 / max per call [ms] |",
+             "|---|---|---|" + ("---|" if more else "") + "---|"]
     for name, s in report["controllers"].items():
         if s.get("bound") in bounds:
             cpu = s["cpu_ms_per_call"]
-            lines.append(f"| {name} | {s['success_rate']:.0%} | {bounds[s['bound']]['bound']:.0%} | "
+            other = more_rows.get(name)
+            wider = (f"{other['success_rate']:.1%} / {more_bounds[other['bound']]['bound']:.1%} | "
+                     if other and other.get("bound") in more_bounds else "- | ") if more else ""
+            lines.append(f"| {name} | {s['success_rate']:.0%} | {bounds[s['bound']]['bound']:.0%} | {wider}"
                          f"{cpu['p99']:.2f} / {cpu['max']:.2f} |")
     ratios = ", ".join(f"{name} {v['ratio']:.2f}" for name, v in bench["spec"].items() if v.get("ratio") is not None)
     lines += ["", f"`ilqr.solve`'s time over the fair IPOPT peer's on the spec problems: {ratios}."]
@@ -316,7 +325,8 @@ def pages():
     readme = README.read_text(encoding="utf-8")
     if not BLOCK.search(readme):
         raise SystemExit("README.md has no <!-- results:begin --> ... <!-- results:end --> block")
-    new_readme = BLOCK.sub(lambda m: m.group(1) + results_block(bench, report) + m.group(2), readme)
+    more = load("robustness_300_seeds.json") if (DOCS / "robustness_300_seeds.json").exists() else None
+    new_readme = BLOCK.sub(lambda m: m.group(1) + results_block(bench, report, more) + m.group(2), readme)
     out = {DOCS / "performance.md": performance(bench, drop), DOCS / "robustness.md": robustness(report)
            + optional("robustness_unseen_seeds.json", more_seeds, "Seeds the study does not use")
            + optional("robustness_300_seeds.json", more_seeds, "Three times the seeds, with the bounds")
