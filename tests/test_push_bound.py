@@ -94,3 +94,11 @@ def test_merge_joins_parts_in_row_order_and_refuses_mismatches(robustness, tmp_p
     paths[1].write_text(json.dumps(dict(b, controllers={"real-time MPC": {}})))
     with pytest.raises(SystemExit, match="two parts"):
         robustness.merge(paths)
+
+
+@pytest.mark.parametrize("argv", [["--seeds", "0"], ["--first-seed", "-1"], ["--at", "1000"], ["--at", "-1"]])
+def test_the_replan_benchmark_refuses_bad_arguments(benchmark_script, argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        benchmark_script("replan_reference").main(argv)
+    assert exit_info.value.code == 2
+    assert "--seeds >= 1, --first-seed >= 0 and 0 <= --at < 1000" in capsys.readouterr().err
