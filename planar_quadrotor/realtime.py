@@ -97,7 +97,8 @@ __all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "Check
            "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays",
            "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
-           "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "PlanArrays", "stage_qp", "step_index",
+           "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "plan_arrays", "PlanArrays", "stage_qp",
+           "step_index",
            "unsupported", "window_parameters", "window_problem", "window_step", "WindowProblem", "Workspace",
            "workspace"]
 
@@ -356,11 +357,10 @@ def kalman_arrays(f):
                         nu=np.zeros(n), gain=np.zeros((q, n)), forecast=np.zeros(n))
 
 
-def window_problem(cost, constraints, checks=(), reference=None):
-    """The :class:`WindowProblem` of the task ``cost`` under the :class:`mpc.Constraints` ``constraints`` with
-    the :class:`mpc.CheckBarrier` s ``checks``: the plan is the :class:`mpc.Reference` ``reference``, its
-    cost-to-go the windows' end terms (zeros without one: the polish, whose one window ends at ``N``), and the
-    end term at ``N`` the task's terminal cost (:func:`task_terminal`)."""
+def plan_arrays(cost, reference=None):
+    """The :class:`PlanArrays` of the :class:`mpc.Reference` ``reference`` for the task ``cost``: its cost-to-go
+    the windows' end terms (zeros without one: the polish, whose one window ends at ``N``), and the end term
+    at ``N`` the task's terminal cost (:func:`task_terminal`)."""
     N, n, m = cost.horizon_length, cost.n, cost.m
     if reference is None:
         z, u, K = np.zeros((N + 1, n)), np.zeros((N, m)), np.zeros((N, m, n))
@@ -370,8 +370,14 @@ def window_problem(cost, constraints, checks=(), reference=None):
         end_H, end_g = _floats(2 * reference.P), _floats(2 * reference.p)
     end_z = z.copy()
     end_H[N], end_z[N], end_g[N] = task_terminal(cost)
-    plan = PlanArrays(z=z, u=u, K=K, end_H=end_H, end_z=end_z, end_g=end_g)
-    return WindowProblem(cost=cost_arrays(cost, N), plan=plan, checks=check_arrays(checks, n),
+    return PlanArrays(z=z, u=u, K=K, end_H=end_H, end_z=end_z, end_g=end_g)
+
+
+def window_problem(cost, constraints, checks=(), reference=None):
+    """The :class:`WindowProblem` of the task ``cost`` under the :class:`mpc.Constraints` ``constraints`` with
+    the :class:`mpc.CheckBarrier` s ``checks``, the plan that of ``reference`` (:func:`plan_arrays`)."""
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    return WindowProblem(cost=cost_arrays(cost, N), plan=plan_arrays(cost, reference), checks=check_arrays(checks, n),
                          bounds=bound_arrays(constraints, N, n, m))
 
 
@@ -1271,8 +1277,7 @@ class RealTimeController:
                                  f"mpc.reference_plan for this cost), got {getattr(value, 'shape', value)!r}")
             if not np.isfinite(value).all():
                 raise ValueError(f"reference.{name} has a number that is not finite")
-        fresh = window_problem(self.cost, self.constraints, self.checks, reference).plan
-        for live, new in zip(self._problem.plan, fresh):
+        for live, new in zip(self._problem.plan, plan_arrays(self.cost, reference)):
             live[...] = new
         self.reference = reference
 
