@@ -313,29 +313,35 @@ def results_block(bench, report, more=None):
     return "\n".join(lines) + "\n"
 
 
-def optional(name, section, *args):
-    """``section(report, name, *args)`` of ``docs/name``'s report, or nothing while that benchmark has not
-    been run."""
-    return section(load(name), name, *args) if (DOCS / name).exists() else ""
+def load_if_run(name):
+    """``docs/name``'s report, or None while that benchmark has not been run."""
+    return load(name) if (DOCS / name).exists() else None
+
+
+#: The sections of docs/robustness.md after the study's own: ``(writer, report, arguments)``, each written when
+#: its benchmark has been run.
+ROBUSTNESS_SECTIONS = ((more_seeds, "robustness_unseen_seeds.json", ("Seeds the study does not use",)),
+                       (more_seeds, "robustness_300_seeds.json", ("Three times the seeds, with the bounds",)),
+                       (replanned_reference, "replan_reference.json", ()))
 
 
 def pages():
     bench, report = load("benchmark.json"), load("robustness.json")
-    drop = load("drop_in.json") if (DOCS / "drop_in.json").exists() else None
+    runs = {name: load_if_run(name) for name in ("drop_in.json", "peers.json", "realtime.json",
+                                                 *(name for _, name, _ in ROBUSTNESS_SECTIONS))}
     readme = README.read_text(encoding="utf-8")
     if not BLOCK.search(readme):
         raise SystemExit("README.md has no <!-- results:begin --> ... <!-- results:end --> block")
-    more = load("robustness_300_seeds.json") if (DOCS / "robustness_300_seeds.json").exists() else None
+    more = runs["robustness_300_seeds.json"]
     new_readme = BLOCK.sub(lambda m: m.group(1) + results_block(bench, report, more) + m.group(2), readme)
-    out = {DOCS / "performance.md": performance(bench, drop), DOCS / "robustness.md": robustness(report)
-           + optional("robustness_unseen_seeds.json", more_seeds, "Seeds the study does not use")
-           + optional("robustness_300_seeds.json", more_seeds, "Three times the seeds, with the bounds")
-           + optional("replan_reference.json", replanned_reference),
+    robustness_page = robustness(report) + "".join(write(runs[name], name, *args)
+                                                   for write, name, args in ROBUSTNESS_SECTIONS if runs[name])
+    out = {DOCS / "performance.md": performance(bench, runs["drop_in.json"]), DOCS / "robustness.md": robustness_page,
            README: new_readme}
-    if (DOCS / "peers.json").exists():
-        out[DOCS / "peers.md"] = peers(load("peers.json"))
-    if (DOCS / "realtime.json").exists():
-        out[DOCS / "realtime.md"] = realtime(load("realtime.json"))
+    if runs["peers.json"]:
+        out[DOCS / "peers.md"] = peers(runs["peers.json"])
+    if runs["realtime.json"]:
+        out[DOCS / "realtime.md"] = realtime(runs["realtime.json"])
     return out
 
 
