@@ -46,29 +46,28 @@ from planar_quadrotor import mpc, study  # noqa: E402
 from robustness import GROUND, HEAVY, LIMITS, NOISE, git_commit, machine, push_bound, run  # noqa: E402
 
 CONSTRAINED = dict(LIMITS, z_min=GROUND)
-REPLAN_SECONDS = []  # the offline seconds of every re-plan of the current study (its controllers are not kept)
 
 
 class ReplannedAt:
     """``controller(y, i)``: the real-time MPC on the nominal reference, which after its call at step ``at``
-    re-plans the reference on the model its filter has learned and tracks that one from then on."""
+    re-plans the reference on the model its filter has learned and tracks that one from then on; the offline
+    seconds of the re-plan are appended to ``seconds`` (a list the study's runs share: it keeps no controller)."""
 
-    def __init__(self, controller, cost, at):
-        self.controller, self.cost, self.at = controller, cost, at
+    def __init__(self, controller, cost, at, seconds):
+        self.controller, self.cost, self.at, self.seconds = controller, cost, at, seconds
 
     def __call__(self, y, i):
         u = self.controller(y, i)
         if i == self.at:
             reference = mpc.reference_plan(self.cost, model=self.controller.prediction_model, **CONSTRAINED)
             self.controller.set_reference(reference)
-            REPLAN_SECONDS.append(reference.seconds)
+            self.seconds.append(reference.seconds)
         return u
 
 
-def replanned(cost, reference, checks, at, **sensors):
-    """A fresh :class:`ReplannedAt` (the study's factory)."""
-    return ReplannedAt(mpc.mpc_controller(cost, reference=reference, checks=checks, **CONSTRAINED, **sensors), cost,
-                       at)
+def replanned(tracking, cost, at, seconds):
+    """A fresh :class:`ReplannedAt` around ``tracking()`` (the study's factory)."""
+    return ReplannedAt(tracking(), cost, at, seconds)
 
 
 def main(argv=None):
@@ -92,22 +91,20 @@ def main(argv=None):
     print(f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}, re-plan after the call at step {args.at}", flush=True)
     out = {}
     for row, sensors in rows.items():
-        factories = {
-            "nominal": functools.partial(mpc.mpc_controller, cost, reference=nominal, checks=checks, **CONSTRAINED,
-                                         **sensors),
-            "re-planned": functools.partial(replanned, cost, nominal, checks, args.at, **sensors),
-            "true plant": functools.partial(mpc.mpc_controller, cost, reference=true_plant, checks=checks,
-                                            **CONSTRAINED, **sensors),
-        }
+        def tracking(reference):
+            return functools.partial(mpc.mpc_controller, cost, reference=reference, checks=checks, **CONSTRAINED,
+                                     **sensors)
+
+        seconds = []
+        factories = {"nominal": tracking(nominal),
+                     "re-planned": functools.partial(replanned, tracking(nominal), cost, args.at, seconds),
+                     "true plant": tracking(true_plant)}
         out[row] = {}
         for name, factory in factories.items():
-            REPLAN_SECONDS.clear()
             _, summary = run(f"{row}: {name}", factory, seeds, checks, True, plant=heavy, **sensors)
             out[row][name] = {"success_rate": summary["success_rate"], "failed_seeds": summary["failed_seeds"],
                               "lowest_altitude_m": summary["lowest_altitude_m"]["min"]}
-            if REPLAN_SECONDS:
-                out[row][name]["replan_s"] = {"median": float(np.median(REPLAN_SECONDS)),
-                                              "max": float(np.max(REPLAN_SECONDS))}
+        out[row]["re-planned"]["replan_s"] = {"median": float(np.median(seconds)), "max": float(np.max(seconds))}
     bound = push_bound(cost, checks[-1], seeds, heavy)
     print(f"\nsuccess on seeds {seeds[0]}..{seeds[-1]} (checks, 0..10 N, y >= -0.05 m):")
     print(f"{'row':32s} {'nominal':>8s} {'re-planned':>10s} {'true plant':>10s} {'bound':>7s}")
