@@ -72,6 +72,9 @@ class RiccatiKKT:
         self._factorized = False  # the stored problem's factors are in _factor
         self._D = np.zeros(self.shape)
         self._factor = (np.zeros((N + 1, n, n)), np.zeros((N, m, m)), np.zeros((N, m, n)))  # P, L, K
+        s = self.stride  # the kernels' scratch, kept (each fully written before it is read)
+        self._factor_scratch = (np.empty((n, s)), np.empty((s, s)))  # PAB, Q
+        self._solve_scratch = (np.empty((N + 1, n)), np.empty((N, m)), np.empty(n), np.empty(s))  # p, kff, v, q
 
     def transposed_product(self, AB, lam):
         """``C'lam (N+1, s)`` for the linearized dynamics ``AB (N, n, s)`` and multipliers
@@ -112,7 +115,7 @@ class RiccatiKKT:
             ``H + D + delta I`` is not positive definite on the null space of ``C``.
         """
         self._factorized = False
-        failed = _factor(self._H, self._AB, self._D, float(regularization), *self._factor)
+        failed = factor_into(self._H, self._AB, self._D, float(regularization), *self._factor, *self._factor_scratch)
         if failed:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
         self._factorized = True
@@ -125,7 +128,9 @@ class RiccatiKKT:
         G = np.ascontiguousarray(G, dtype=float)
         if G.shape != self.shape:
             raise ValueError(f"G must be {self.shape}, got {G.shape}")
-        return _solve(self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float))
+        W, lam = np.empty(self.shape), np.empty((self.N, self.n))
+        solve_into(*self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float), *self._solve_scratch, W, lam)
+        return W, lam
 
     def solve(self, H, AB, G, c, regularization=0.0, D=None):
         """:meth:`set_problem`, :meth:`factorize` and :meth:`step` in one call."""
@@ -143,7 +148,7 @@ def _warm_up():
     if _WARM:
         return
     _WARM.append(True)
-    with compilation.first_compilation("the Riccati kernels", (_factor, _solve)):
+    with compilation.first_compilation("the Riccati kernels", (factor_into, solve_into)):
         kkt = RiccatiKKT(1, 1, 1)
         H = np.tile(np.eye(2), (2, 1, 1))
         kkt.solve(H, np.array([[[1.0, 1.0]]]), np.zeros((2, 2)), np.zeros((1, 1)))
@@ -168,20 +173,12 @@ def _add_transposed_product(out, AB, lam):
 
 
 @njit(cache=True)
-def _factor(H, AB, D, mu, P, L, K):
-    """The cost-to-go Hessians ``P (N+1, n, n)``, Cholesky factors ``L (N, m, m)`` of ``Q_uu``
-    and gains ``K (N, m, n)`` of the KKT system with ``H + D + mu I``, written in place;
-    returns 1 + the first stage whose ``Q_uu`` is not positive definite, 0 on success.
-    Stage arrays: ``H (N+1, s, s)``, ``D (N+1, s)`` with ``s = n + m`` (stage N's control
-    part is padding), ``AB (N, n, s)``."""
-    n, s = AB.shape[1], AB.shape[2]
-    return factor_into(H, AB, D, mu, P, L, K, np.empty((n, s)), np.empty((s, s)))
-
-
-@njit(cache=True)
 def factor_into(H, AB, D, mu, P, L, K, PAB, Q):
-    """:func:`_factor` with its scratch ``PAB (n, s)`` and ``Q (s, s)`` given (no allocation: a
-    compiled caller's workspaces)."""
+    """The cost-to-go Hessians ``P (N+1, n, n)``, Cholesky factors ``L (N, m, m)`` of ``Q_uu``
+    and gains ``K (N, m, n)`` of the KKT system with ``H + D + mu I``, written in place, with the
+    scratch ``PAB (n, s)`` and ``Q (s, s)``; returns 1 + the first stage whose ``Q_uu`` is not
+    positive definite, 0 on success.  Stage arrays: ``H (N+1, s, s)``, ``D (N+1, s)`` with
+    ``s = n + m`` (stage N's control part is padding), ``AB (N, n, s)``."""
     return riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, AB.shape[1], AB.shape[2] - AB.shape[1])
 
 
@@ -259,22 +256,10 @@ def riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, n, m):
 
 
 @njit(cache=True)
-def _solve(factor, AB, G, c):
-    """``(W (N+1, s), lam (N, n))``: the KKT solution for the gradient ``G`` and defects ``c``
-    with the factorization ``factor`` (:func:`_factor`)."""
-    P, L, K = factor
-    N, n, s = AB.shape
-    W = np.empty((N + 1, s))
-    lam = np.empty((N, n))
-    solve_into(P, L, K, AB, G, c, np.zeros((N + 1, n)), np.zeros((N, s - n)), np.empty(n), np.empty(s), W, lam)
-    return W, lam
-
-
-@njit(cache=True)
 def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
-    """:func:`_solve` into given arrays ``W (N+1, s)`` and ``lam (N, n)``, with the scratch
-    ``p (N+1, n)``, ``kff (N, m)``, ``v (n,)``, ``q (s,)`` (no allocation: a compiled caller's
-    workspaces)."""
+    """The KKT solution ``W (N+1, s)``, ``lam (N, n)`` (written in place) for the gradient ``G`` and
+    defects ``c`` with the factorization ``P``, ``L``, ``K`` (:func:`factor_into`), with the scratch
+    ``p (N+1, n)``, ``kff (N, m)``, ``v (n,)``, ``q (s,)`` (no allocation)."""
     riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, AB.shape[1], AB.shape[2] - AB.shape[1])
 
 
