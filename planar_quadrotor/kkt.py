@@ -52,7 +52,12 @@ from numba import njit
 
 from . import compilation
 
-__all__ = ["factor_into", "riccati_factor", "riccati_solve", "RiccatiKKT", "solve_into"]
+__all__ = ["factor_into", "QUADROTOR", "quadrotor_factor_into", "quadrotor_solve_into", "riccati_factor",
+           "riccati_solve", "RiccatiKKT", "solve_into"]
+
+#: The sizes ``(n, m)`` that have kernels of their own (:func:`quadrotor_factor_into`,
+#: :func:`quadrotor_solve_into`): the planar quadrotor's 6 states and 2 controls.
+QUADROTOR = (6, 2)
 
 
 class RiccatiKKT:
@@ -65,7 +70,9 @@ class RiccatiKKT:
     """
 
     def __init__(self, N, n, m):
-        _warm_up()
+        self._kernels = (quadrotor_factor_into, quadrotor_solve_into) if (n, m) == QUADROTOR else \
+            (factor_into, solve_into)
+        _warm_up(self._kernels)
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
         self.shape = (N + 1, self.stride)  #: the stage layout of ``G``, ``D`` and ``W``
@@ -115,7 +122,7 @@ class RiccatiKKT:
             ``H + D + delta I`` is not positive definite on the null space of ``C``.
         """
         self._factorized = False
-        failed = factor_into(self._H, self._AB, self._D, float(regularization), *self._factor, *self._factor_scratch)
+        failed = self._kernels[0](self._H, self._AB, self._D, float(regularization), *self._factor, *self._factor_scratch)
         if failed:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
         self._factorized = True
@@ -129,7 +136,7 @@ class RiccatiKKT:
         if G.shape != self.shape:
             raise ValueError(f"G must be {self.shape}, got {G.shape}")
         W, lam = np.empty(self.shape), np.empty((self.N, self.n))
-        solve_into(*self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float), *self._solve_scratch, W, lam)
+        self._kernels[1](*self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float), *self._solve_scratch, W, lam)
         return W, lam
 
     def solve(self, H, AB, G, c, regularization=0.0, D=None):
@@ -139,19 +146,19 @@ class RiccatiKKT:
         return self.step(G, c)
 
 
-_WARM = []  # the kernels have run in this process
+_WARM = []  # the kernel pairs that have run in this process
 
 
-def _warm_up():
-    """Run both kernels once on a one-step problem (compiling them, said, on a cold cache), so that
-    the first solve does not pay for it unannounced."""
-    if _WARM:
+def _warm_up(kernels):
+    """Run the ``kernels`` (a factorization and its solve) once on a one-step problem of their sizes
+    (compiling them, said, on a cold cache), so that the first solve does not pay for it unannounced."""
+    if kernels in _WARM:
         return
-    _WARM.append(True)
-    with compilation.first_compilation("the Riccati kernels", (factor_into, solve_into)):
-        kkt = RiccatiKKT(1, 1, 1)
-        H = np.tile(np.eye(2), (2, 1, 1))
-        kkt.solve(H, np.array([[[1.0, 1.0]]]), np.zeros((2, 2)), np.zeros((1, 1)))
+    _WARM.append(kernels)
+    n, m = QUADROTOR if kernels[0] is quadrotor_factor_into else (1, 1)
+    with compilation.first_compilation("the Riccati kernels", kernels):
+        s = n + m
+        RiccatiKKT(1, n, m).solve(np.tile(np.eye(s), (2, 1, 1)), np.ones((1, n, s)), np.zeros((2, s)), np.zeros((1, n)))
 
 
 # ---------------------------------------------------------------------------
@@ -182,11 +189,18 @@ def factor_into(H, AB, D, mu, P, L, K, PAB, Q):
     return riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, AB.shape[1], AB.shape[2] - AB.shape[1])
 
 
+@njit(cache=True)
+def quadrotor_factor_into(H, AB, D, mu, P, L, K, PAB, Q):
+    """:func:`factor_into` compiled for 6 states and 2 controls (:data:`QUADROTOR`, the planar
+    quadrotor's), its small loops unrolled: about half the time of the general one, the same numbers.
+    For arrays of those sizes only (:class:`RiccatiKKT` and :mod:`realtime`'s window step see to it)."""
+    return riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, 6, 2)
+
+
 @njit(inline="always")
 def riccati_factor(H, AB, D, mu, P, L, K, PAB, Q, n, m):
     """:func:`factor_into` for ``n`` states and ``m`` controls, inlined into its caller: a caller whose
-    sizes are constants (:mod:`realtime`'s window step, 6 and 2) gets this recursion compiled for
-    them, its small loops unrolled (about half the time of the general one, the same numbers)."""
+    sizes are constants (:func:`quadrotor_factor_into`) gets this recursion compiled for them."""
     N, s = AB.shape[0], n + m
     L[:] = 0.0
     for i in range(n):
@@ -263,10 +277,16 @@ def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
     riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, AB.shape[1], AB.shape[2] - AB.shape[1])
 
 
+@njit(cache=True)
+def quadrotor_solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
+    """:func:`solve_into` compiled for 6 states and 2 controls (as :func:`quadrotor_factor_into`)."""
+    riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, 6, 2)
+
+
 @njit(inline="always")
 def riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, n, m):
     """:func:`solve_into` for ``n`` states and ``m`` controls, inlined into its caller (as
-    :func:`riccati_factor`)."""
+    :func:`riccati_factor`; :func:`quadrotor_solve_into`)."""
     N, s = AB.shape[0], n + m
     # element by element, not by slices: a slice assignment costs Numba seconds of compilation
     for i in range(n):

@@ -28,7 +28,7 @@ where ``l_n`` is the task's running cost, ``V`` the offline plan's cost-to-go
 never makes the problem infeasible), ``w_c`` the weight of the success checks'
 boxes (:class:`CheckBarrier`) and ``F_d`` the model with the estimated
 disturbance.  The step is one Riccati solve of the Gauss-Newton KKT system
-(the window's :meth:`ocp.Problem.stage_qp`, :func:`kkt.riccati_factor`),
+(the window's :meth:`ocp.Problem.stage_qp`, :func:`kkt.quadrotor_factor_into`),
 shortened only by the fraction-to-boundary rule, so every call costs about
 the same.  Each call is one compiled kernel (:class:`realtime.RealTimeController`;
 its readable NumPy form is the tests' oracle, ``tests/realtime_oracle.py``).

@@ -14,8 +14,9 @@ its arguments in Python and then runs one kernel, :func:`_controller_call`, whic
 3. takes the settings' Newton steps (:func:`window_step`): the model's linearization and the
    cost's terms over the window (:func:`stage_qp`, as :meth:`ocp.Problem.stage_qp`), the end
    term, the checks' boxes (:func:`check_terms`), the controls' and states' barriers
-   (:func:`constraint_terms`), the Riccati factorization and solve (:func:`kkt.riccati_factor`,
-   :func:`kkt.riccati_solve`: :mod:`kkt`'s recursion, compiled here for 6 states and 2 controls) and
+   (:func:`constraint_terms`), the Riccati factorization and solve (:func:`kkt.quadrotor_factor_into`,
+   :func:`kkt.quadrotor_solve_into`: :mod:`kkt`'s recursion for 6 states and 2 controls, the offline
+   solver's own) and
    the fraction-to-boundary step (:func:`fraction_to_boundary`, as two :func:`sqp.largest_step`), or
    falls back on the reference's feedback law;
 4. records the estimate, its standard deviation and the disturbance.
@@ -239,8 +240,8 @@ class KalmanArrays(NamedTuple):
 class Workspace(NamedTuple):
     """The window kernels' arrays for windows of up to ``L`` steps (:func:`workspace`), ``s = n + m``:
     the stage QP ``H (L+1, s, s)``, ``AB (L, n, s)``, ``g (L+1, s)``, ``c (L, n)`` and the barriers'
-    curvature ``D (L+1, s)``; :func:`kkt.riccati_factor`'s ``riccati_P (L+1, n, n)``, ``riccati_L (L, m, m)``,
-    ``riccati_K (L, m, n)`` and scratch ``factor_PAB (n, s)``, ``factor_Q (s, s)``; :func:`kkt.riccati_solve`'s
+    curvature ``D (L+1, s)``; :func:`kkt.factor_into`'s ``riccati_P (L+1, n, n)``, ``riccati_L (L, m, m)``,
+    ``riccati_K (L, m, n)`` and scratch ``factor_PAB (n, s)``, ``factor_Q (s, s)``; :func:`kkt.solve_into`'s
     scratch ``solve_p (L+1, n)``, ``solve_k (L, m)``, ``solve_v (n,)``, ``solve_q (s,)`` and results
     ``step (L+1, s)``, ``multipliers (L, n)``; the barriers' terms ``g_u``, ``h_u (L, m)``, ``g_z``,
     ``h_z (L, n)`` and one check's ``g_check (n,)``, ``H_check (n, n)``."""
@@ -903,11 +904,12 @@ def window_step(start, L, Z, U, model, problem, work):
             if not (math.isfinite(g[k, i]) and math.isfinite(D[k, i])):
                 return False
     w = work
-    if kkt.riccati_factor(H[:L + 1], w.AB[:L], D[:L + 1], 0.0, w.riccati_P[:L + 1], w.riccati_L[:L],
-                          w.riccati_K[:L], w.factor_PAB, w.factor_Q, n, m):
+    if kkt.quadrotor_factor_into(H[:L + 1], w.AB[:L], D[:L + 1], 0.0, w.riccati_P[:L + 1], w.riccati_L[:L],
+                                 w.riccati_K[:L], w.factor_PAB, w.factor_Q):
         return False
-    kkt.riccati_solve(w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L], w.AB[:L], g[:L + 1], w.c[:L],
-                      w.solve_p[:L + 1], w.solve_k[:L], w.solve_v, w.solve_q, w.step[:L + 1], w.multipliers[:L], n, m)
+    kkt.quadrotor_solve_into(w.riccati_P[:L + 1], w.riccati_L[:L], w.riccati_K[:L], w.AB[:L], g[:L + 1], w.c[:L],
+                             w.solve_p[:L + 1], w.solve_k[:L], w.solve_v, w.solve_q, w.step[:L + 1],
+                             w.multipliers[:L])
     W = w.step
     alpha = 1.0
     if bounds.has_u:

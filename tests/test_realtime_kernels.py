@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import pickle
 
-import numba
 import numpy as np
 import pytest
 
@@ -175,14 +174,6 @@ def test_the_kkt_kernels_into_workspaces_are_the_riccati_solve():
     np.testing.assert_array_equal(lam, lam_want)
 
 
-@numba.njit
-def _riccati_for_the_quadrotor(H, AB, D, P, L, K, PAB, Q, G, c, p, kff, v, q, W, lam):
-    """kkt's recursion compiled for the constant sizes 6 and 2, as the window step compiles it."""
-    failed = kkt.riccati_factor(H, AB, D, 0.0, P, L, K, PAB, Q, 6, 2)
-    kkt.riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, 6, 2)
-    return failed
-
-
 @pytest.mark.parametrize("seed", range(3))
 def test_the_riccati_recursion_for_constant_sizes_is_the_general_one_bit_for_bit(seed):
     rng = np.random.default_rng(seed)
@@ -196,12 +187,10 @@ def test_the_riccati_recursion_for_constant_sizes_is_the_general_one_bit_for_bit
     for sized in (False, True):
         P, L, K, W, lam = (np.zeros(shape) for shape in ((N + 1, n, n), (N, m, m), (N, m, n), (N + 1, s), (N, n)))
         scratch = (np.zeros((N + 1, n)), np.zeros((N, m)), np.zeros(n), np.zeros(s))
-        if sized:
-            assert _riccati_for_the_quadrotor(H, AB, D, P, L, K, np.zeros((n, s)), np.zeros((s, s)), G, c, *scratch,
-                                              W, lam) == 0
-        else:
-            assert kkt.factor_into(H, AB, D, 0.0, P, L, K, np.zeros((n, s)), np.zeros((s, s))) == 0
-            kkt.solve_into(P, L, K, AB, G, c, *scratch, W, lam)
+        factor, solve = (kkt.quadrotor_factor_into, kkt.quadrotor_solve_into) if sized else \
+            (kkt.factor_into, kkt.solve_into)
+        assert factor(H, AB, D, 0.0, P, L, K, np.zeros((n, s)), np.zeros((s, s))) == 0
+        solve(P, L, K, AB, G, c, *scratch, W, lam)
         results.append((P, L, K, W, lam))
     for got, want in zip(*results):
         np.testing.assert_array_equal(got, want)
