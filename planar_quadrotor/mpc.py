@@ -349,7 +349,7 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
                                      cost.n))
     if reference is None:
         reference = reference_plan(cost, z0, model, u_min, u_max, z_min, z_max, settings)
-    elif not isinstance(reference, Reference) or reference.u.shape != (cost.m, cost.horizon_length):
-        raise ValueError("reference must be a Reference from mpc.reference_plan for this cost")
+    else:
+        realtime.check_reference(reference, cost)
     return RealTimeController(cost, model, constraints, reference, kalman_filter, horizon_length=horizon_length,
                               delay_steps=delay_steps, checks=barriers, settings=settings)

@@ -95,7 +95,7 @@ from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
 __all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
-           "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays",
+           "check_reference", "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays",
            "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
            "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "plan_arrays", "PlanArrays", "stage_qp",
@@ -1122,6 +1122,21 @@ def unsupported(cost, model, kalman_filter):
     return None
 
 
+def check_reference(reference, cost):
+    """``ValueError`` unless ``reference`` holds a plan for ``cost``'s task, by what it holds (whatever
+    its class: an :class:`mpc.Reference` pickled elsewhere passes): arrays ``z (n, N+1)``, ``u (m, N)``,
+    ``P (N+1, n, n)``, ``p (N+1, n)``, ``K (N, m, n)``, every number finite."""
+    N, n, m = cost.horizon_length, cost.n, cost.m
+    shapes = {"z": (n, N + 1), "u": (m, N), "P": (N + 1, n, n), "p": (N + 1, n), "K": (N, m, n)}
+    for name, shape in shapes.items():
+        value = getattr(reference, name, None)
+        if not isinstance(value, np.ndarray) or value.shape != shape:
+            raise ValueError(f"reference.{name} must be an array of shape {shape} (an mpc.Reference from "
+                             f"mpc.reference_plan for this cost), got {getattr(value, 'shape', value)!r}")
+        if not np.isfinite(value).all():
+            raise ValueError(f"reference.{name} has a number that is not finite")
+
+
 def task_terminal(cost):
     """The window end term at ``N``: the task's own terminal cost, ``(2 Q_N, z_ref_N, 0)``."""
     N = cost.horizon_length
@@ -1270,15 +1285,7 @@ class RealTimeController:
         plan, cost-to-go and fallback gains replace the old ones in place; the window keeps its solution
         (the tail it adds each call comes from the new plan).  ``ValueError`` for a reference of another
         shape or with a number that is not finite (nothing is changed then)."""
-        N, n, m = self.cost.horizon_length, self.cost.n, self.cost.m
-        shapes = {"z": (n, N + 1), "u": (m, N), "P": (N + 1, n, n), "p": (N + 1, n), "K": (N, m, n)}
-        for name, shape in shapes.items():
-            value = getattr(reference, name, None)
-            if not isinstance(value, np.ndarray) or value.shape != shape:
-                raise ValueError(f"reference.{name} must be an array of shape {shape} (an mpc.Reference from "
-                                 f"mpc.reference_plan for this cost), got {getattr(value, 'shape', value)!r}")
-            if not np.isfinite(value).all():
-                raise ValueError(f"reference.{name} has a number that is not finite")
+        check_reference(reference, self.cost)
         for live, new in zip(self._problem.plan, plan_arrays(self.cost, reference)):
             live[...] = new
         self.reference = reference

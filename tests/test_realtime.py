@@ -373,3 +373,14 @@ def test_the_check_barrier_brings_a_late_push_into_the_box():
                                disturbance=True, seed=17).z
         passed[label] = all(c.evaluate(z)[1] for c in checks)
     assert passed == {"plain": False, "box": True}
+
+
+def test_a_given_reference_is_checked_by_what_it_holds(coarse_flip):
+    cost, ref = coarse_flip
+    plain = type("Plan", (), dict(ref._asdict()))()  # the same arrays in another class (a copy pickled elsewhere)
+    controller = mpc.mpc_controller(cost, reference=plain, model=COARSE, **LIMITS)
+    np.testing.assert_array_equal(controller(np.zeros(6), 0), make(cost, ref)(np.zeros(6), 0))
+    with pytest.raises(ValueError, match="reference.K must be an array of shape"):
+        mpc.mpc_controller(cost, reference=ref._replace(K=ref.K[:-1]), model=COARSE, **LIMITS)
+    with pytest.raises(ValueError, match="reference.z has a number that is not finite"):
+        mpc.mpc_controller(cost, reference=ref._replace(z=np.full_like(ref.z, np.inf)), model=COARSE, **LIMITS)
