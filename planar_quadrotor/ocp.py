@@ -39,6 +39,7 @@ Sign convention: ``u = u_n + K_n (z - z_n)`` around a solution (``policy``).
 """
 from __future__ import annotations
 
+import copy
 import functools
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional, Protocol, runtime_checkable
@@ -259,6 +260,22 @@ class QuadraticCost:
                 self.Q = self.Q.copy()
                 self.Q[-1] = self.Q_N
         self._cache = {}
+
+    def for_model(self, model):
+        """This task, every reference and weight as it is, made for ``model`` instead: to solve it on
+        another robot on purpose, e.g. to re-plan in flight on the model a controller has learned,
+        ``mpc.reference_plan(cost.for_model(controller.prediction_model), ...)``.  The control
+        reference stays this cost's (a task laid out for that robot, its hover thrust the reference,
+        is ``ilqr.flip_cost(model)``).  ``ValueError`` when ``model`` steps another time than the
+        cost's grid (its plan would last another time)."""
+        check_model(model)
+        grid = self.dt if self.model is None else self.model.dt
+        if grid is not None and model.dt is not None and model.dt != grid:
+            raise ValueError(f"the cost is laid on a {grid:g} s grid and model={model!r} steps {model.dt:g} s: "
+                             "build the task for this robot instead, e.g. ilqr.flip_cost(model)")
+        other = copy.copy(self)
+        other.model, other.dt, other._cache = model, None, {}
+        return other
 
     @staticmethod
     def _arg(value, name, shapes, horizons, axis, extra, source=""):

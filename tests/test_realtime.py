@@ -235,7 +235,10 @@ def test_a_reference_set_in_flight_is_the_one_tracked(coarse_flip):
         np.testing.assert_array_equal(a, b)
     ctrl = make(cost, ref)
     quadrotor.simulate(np.zeros(6), ctrl, 40, plant=heavy)
-    replanned = mpc.reference_plan(ilqr.flip_cost(ctrl.prediction_model), **LIMITS)
+    learned = cost.for_model(ctrl.prediction_model)  # this task, on the robot learned in flight
+    assert learned.model == ctrl.prediction_model and cost.model == COARSE
+    np.testing.assert_array_equal(learned.u_ref, cost.u_ref)  # the task's control reference, not the new hover
+    replanned = mpc.reference_plan(learned, **LIMITS)
     ctrl.set_reference(replanned)
     H, z_t, g_t = ctrl.terminal(100)
     np.testing.assert_array_equal(H, 2 * replanned.P[100])
@@ -384,3 +387,19 @@ def test_a_given_reference_is_checked_by_what_it_holds(coarse_flip):
         mpc.mpc_controller(cost, reference=ref._replace(K=ref.K[:-1]), model=COARSE, **LIMITS)
     with pytest.raises(ValueError, match="reference.z has a number that is not finite"):
         mpc.mpc_controller(cost, reference=ref._replace(z=np.full_like(ref.z, np.inf)), model=COARSE, **LIMITS)
+
+
+def test_a_task_made_for_another_model_on_purpose():
+    cost = ilqr.flip_cost(COARSE)
+    heavy = quadrotor.model(mass=0.66, inertia=0.18, dt=0.04)
+    with pytest.raises(ValueError, match="not the model the cost was made for"):
+        mpc.reference_plan(cost, model=heavy, **LIMITS)
+    moved = cost.for_model(heavy)
+    assert moved.model is heavy and moved.horizon_length == cost.horizon_length
+    for name in ("z_ref", "Q", "u_ref", "R", "Q_N"):
+        np.testing.assert_array_equal(getattr(moved, name), getattr(cost, name))
+    with pytest.raises(ValueError, match="laid on a 0.04 s grid"):
+        cost.for_model(quadrotor.model())  # 0.01 s steps: the plan would last 2.5 s
+    with pytest.raises(ValueError, match="laid on a 0.01 s grid"):
+        ilqr.flip_cost().for_model(COARSE)
+    assert ilqr.flip_cost().for_model(quadrotor.model(mass=0.7)).model.dt == 0.01
