@@ -1381,11 +1381,13 @@ class RealTimeController:
         return u
 
     def _measurement(self, y):
-        """``y`` checked: finite and (6,) with exact measurements, NaN allowed (missing) with noisy ones."""
+        """``y`` checked: finite and (6,) with exact measurements, NaN allowed (missing) with noisy ones; a
+        fresh C-contiguous, writable copy (the one array type the kernel is compiled for: a strided view,
+        ``z[:, i]`` of a recorded flight, or a read-only one would compile it once more, mid-flight)."""
         n = self.cost.n
         if self.filter.exact:
-            return as_array(y, "z", (n,))
-        y = np.asarray(y, dtype=float)
+            return np.array(as_array(y, "z", (n,)))
+        y = np.array(y, dtype=float)
         if y.shape != (n,) or np.isinf(y).any():
             raise ValueError(f"z must be a measurement of shape ({n},) (NaN: missing), got {y!r}")
         return y

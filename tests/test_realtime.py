@@ -16,7 +16,7 @@ import pytest
 
 import ilqr
 import quadrotor
-from planar_quadrotor import mpc, ocp, study
+from planar_quadrotor import mpc, ocp, realtime, study
 from realtime_oracle import WindowStep, check_terms
 
 INF = np.inf
@@ -403,3 +403,25 @@ def test_a_task_made_for_another_model_on_purpose():
     with pytest.raises(ValueError, match="laid on a 0.01 s grid"):
         ilqr.flip_cost().for_model(COARSE)
     assert ilqr.flip_cost().for_model(quadrotor.model(mass=0.7)).model.dt == 0.01
+
+
+def test_a_measurement_of_any_memory_layout_flies_on_the_one_compiled_kernel(coarse_flip):
+    # a strided view (a recorded flight's z[:, i]) or a read-only array would be another array type
+    # for Numba: the controller's kernel compiled once more, mid-flight, on a cold cache for seconds
+    cost, ref = coarse_flip
+    recorded = fly(make(cost, ref), steps=30)[1]
+    kinds = {"a strided view": lambda i: recorded[:, i], "a list": lambda i: list(recorded[:, i])}
+
+    def read_only(i):
+        y = recorded[:, i].copy()
+        y.flags.writeable = False
+        return y
+    kinds["read-only"] = read_only
+    controller = make(cost, ref)
+    want = [controller(recorded[:, i].copy(), i) for i in range(30)]
+    compiled = len(realtime._controller_call.signatures)
+    for kind, measurement in kinds.items():
+        controller = make(cost, ref)
+        got = [controller(measurement(i), i) for i in range(30)]
+        np.testing.assert_array_equal(got, want, err_msg=kind)
+    assert len(realtime._controller_call.signatures) == compiled
