@@ -114,6 +114,7 @@ _FACTOR_LO, _FACTOR_HI = estimator.FACTOR_RANGE
 STATE = np.dtype([("start", np.int64), ("length", np.int64), ("boost", np.int64), ("calls", np.int64),
                   ("steps", np.int64), ("head", np.int64), ("seen", np.int64), ("fallbacks", np.int64),
                   ("nis", np.float64)])
+_CALLS, _SEEN, _NIS = (STATE.names.index(name) for name in ("calls", "seen", "nis"))  # in STATE's records
 
 
 # ---------------------------------------------------------------------------
@@ -1364,13 +1365,11 @@ class RealTimeController:
         elif self._next != i:
             raise ValueError(f"i = {i} does not follow the last call ({self._next - 1}): a controller follows one "
                              "run forward in time; call reset() or build a new one")
-        call = self.calls
         pushed = _controller_call(y, i, first, *self._arguments)
         if pushed:
             f.pushes += 1
-        state = self._memory.state[0]
-        f.nis = float(state["nis"])
-        k = int(state["seen"])
+        state = self._memory.state.item(0)  # the counters as Python numbers, in STATE's order
+        call, k, f.nis = state[_CALLS] - 1, state[_SEEN], state[_NIS]
         if k:
             gain = self._kalman.gain
             f.gain = gain if k == NUMBER_STATES else gain[:, :k].copy()
@@ -1384,10 +1383,15 @@ class RealTimeController:
         """``y`` checked: finite and (6,) with exact measurements, NaN allowed (missing) with noisy ones; a
         fresh C-contiguous, writable copy (the one array type the kernel is compiled for: a strided view,
         ``z[:, i]`` of a recorded flight, or a read-only one would compile it once more, mid-flight)."""
-        n = self.cost.n
+        n, value = self.cost.n, y
+        try:
+            y = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            y = None
+        if y is not None and y.shape == (n,) and math.isfinite(sum(y.tolist())):  # (the quick test of every call)
+            return y
         if self.filter.exact:
-            return np.array(as_array(y, "z", (n,)))
-        y = np.array(y, dtype=float)
-        if y.shape != (n,) or np.isinf(y).any():
-            raise ValueError(f"z must be a measurement of shape ({n},) (NaN: missing), got {y!r}")
+            return np.array(as_array(value, "z", (n,)))  # raises, naming what is wrong (finite but huge: passes)
+        if y is None or y.shape != (n,) or np.isinf(y).any():
+            raise ValueError(f"z must be a measurement of shape ({n},) (NaN: missing), got {value!r}")
         return y

@@ -425,3 +425,21 @@ def test_a_measurement_of_any_memory_layout_flies_on_the_one_compiled_kernel(coa
         got = [controller(measurement(i), i) for i in range(30)]
         np.testing.assert_array_equal(got, want, err_msg=kind)
     assert len(realtime._controller_call.signatures) == compiled
+
+
+def test_a_measurement_is_checked_on_every_call(coarse_flip):
+    cost, ref = coarse_flip
+    exact, noisy = make(cost, ref), make(cost, ref, measurement_std=0.01)
+    for controller in (exact, noisy):
+        with pytest.raises(ValueError, match=r"z must .*shape \(6,\)"):
+            controller(np.zeros(5), 0)
+        with pytest.raises(ValueError, match="z must"):
+            controller("hover", 0)
+        with pytest.raises(ValueError, match="z must|NaN or inf"):
+            controller([0.0, 0.0, np.inf, 0.0, 0.0, 0.0], 0)
+    with pytest.raises(TypeError, match="array of numbers"):  # a wrong kind is a TypeError as well
+        exact("hover", 0)
+    with pytest.raises(ValueError, match="z contains NaN or inf"):  # exact: nothing may be missing
+        exact([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], 0)
+    assert np.isfinite(noisy([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], 0)).all()  # noisy: NaN is a missing component
+    assert np.isfinite(exact(np.full(6, 1e200), 0)).all()  # finite, however large: flown (the fallback law)
