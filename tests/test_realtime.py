@@ -443,3 +443,20 @@ def test_a_measurement_is_checked_on_every_call(coarse_flip):
         exact([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], 0)
     assert np.isfinite(noisy([0.0, np.nan, 0.0, 0.0, 0.0, 0.0], 0)).all()  # noisy: NaN is a missing component
     assert np.isfinite(exact(np.full(6, 1e200), 0)).all()  # finite, however large: flown (the fallback law)
+
+
+def test_every_configuration_flies_on_the_one_compiled_kernel(coarse_flip):
+    # the kernel data have one type whatever the options (numbers as floats, counts as ints, absent parts
+    # as empty or zero arrays): another type would compile the controller again, seconds on a cold cache
+    cost, ref = coarse_flip
+    make(cost, ref)(np.zeros(6), 0)
+    compiled = set(realtime._controller_call.signatures)
+    options = [{}, {"measurement_std": 0.01, "delay_steps": 2}, {"checks": study.task_checks(cost)},
+               {"settings": mpc.RealTimeSettings(adapt=False)}, {"horizon_length": 7}]
+    for option in options:
+        make(cost, ref, **option)(np.zeros(6), 0)
+    mpc.mpc_controller(cost, reference=ref, model=COARSE)(np.zeros(6), 0)  # no constraints at all
+    mpc.mpc_controller(cost, reference=ref, model=COARSE, u_min=0, u_max=10)(np.zeros(6), 0)  # int bounds
+    assert set(realtime._controller_call.signatures) == compiled
+    declared = type("Declared", (), {"quadrotor_parameters": (1, 1, 1, 10, 1, (1, 1))})()  # ints, by protocol
+    assert all(type(x) is float for x in realtime.model_parameters(declared))
