@@ -45,6 +45,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
+from benchmarks.robustness import git_commit  # noqa: E402  (the study's record of the commit)
 from planar_quadrotor import tasks  # noqa: E402
 
 INF = np.inf
@@ -296,7 +297,8 @@ def main():
     runs = 3 if args.quick else args.runs
     out = {"machine": {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": platform.python_version(), "numpy": np.__version__,
-                       "processor": platform.processor() or platform.machine()}, "spec": {}, "random": {},
+                       "processor": platform.processor() or platform.machine(), "commit": git_commit()},
+           "spec": {}, "random": {},
            "stretched": {}}
     print(f"{'problem':16s} {'constraints':15s} {'solver':26s} {'iters':>5s} {'J (rollout)':>14s} "
           f"{'viol':>8s} {'median s':>8s}")

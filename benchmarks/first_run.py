@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from benchmarks.robustness import git_commit  # noqa: E402  (the study's record of the commit)
 
 SOLVE = """
 import time
@@ -113,7 +115,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     report = {"machine": {"date": time.strftime("%Y-%m-%d"), "platform": platform.platform(),
-                          "cpus": os.cpu_count(), "python": platform.python_version(), "load_1min_at_start": load}}
+                          "cpus": os.cpu_count(), "python": platform.python_version(), "load_1min_at_start": load,
+                          "commit": git_commit()}}
     report["first_solve"] = summary(pairs(lambda cache: timed(SOLVE, cache), args.runs, "first ilqr.solve"))
     report["first_controller"] = summary(pairs(lambda cache: timed(CONTROLLER, cache), args.runs,
                                                "first real-time call"))

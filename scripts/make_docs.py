@@ -33,7 +33,7 @@ def load(name):
 
 def machine_line(m):
     parts = [m.get("date"), m.get("platform") or m.get("processor"), f"{m['cpus']} CPUs" if m.get("cpus") else None,
-             f"Python {m['python']}", f"NumPy {m['numpy']}"]
+             f"Python {m['python']}", f"NumPy {m['numpy']}", f"commit {m['commit']}" if m.get("commit") else None]
     return ", ".join(p for p in parts if p)
 
 
