@@ -122,7 +122,8 @@ class RiccatiKKT:
             ``H + D + delta I`` is not positive definite on the null space of ``C``.
         """
         self._factorized = False
-        failed = self._kernels[0](self._H, self._AB, self._D, float(regularization), *self._factor, *self._factor_scratch)
+        factor, _ = self._kernels
+        failed = factor(self._H, self._AB, self._D, float(regularization), *self._factor, *self._factor_scratch)
         if failed:
             raise np.linalg.LinAlgError(f"the reduced Hessian is not positive definite (stage {failed - 1})")
         self._factorized = True
@@ -136,7 +137,8 @@ class RiccatiKKT:
         if G.shape != self.shape:
             raise ValueError(f"G must be {self.shape}, got {G.shape}")
         W, lam = np.empty(self.shape), np.empty((self.N, self.n))
-        self._kernels[1](*self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float), *self._solve_scratch, W, lam)
+        _, solve = self._kernels
+        solve(*self._factor, self._AB, G, np.ascontiguousarray(c, dtype=float), *self._solve_scratch, W, lam)
         return W, lam
 
     def solve(self, H, AB, G, c, regularization=0.0, D=None):

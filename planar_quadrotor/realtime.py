@@ -95,8 +95,8 @@ from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
 __all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
-           "check_reference", "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal", "CostArrays",
-           "cost_arrays",
+           "check_reference", "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal",
+           "CostArrays", "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
            "kalman_arrays", "Memory", "model_parameters", "ModelParameters", "plan_arrays", "PlanArrays", "stage_qp",
            "step_index",
