@@ -72,7 +72,7 @@ class RiccatiKKT:
     def __init__(self, N, n, m):
         self._kernels = (quadrotor_factor_into, quadrotor_solve_into) if (n, m) == QUADROTOR else \
             (factor_into, solve_into)
-        _warm_up(self._kernels)
+        _warm_up(self._kernels, n, m)
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
         self.shape = (N + 1, self.stride)  #: the stage layout of ``G``, ``D`` and ``W``
@@ -151,13 +151,13 @@ class RiccatiKKT:
 _WARM = []  # the kernel pairs that have run in this process
 
 
-def _warm_up(kernels):
-    """Run the ``kernels`` (a factorization and its solve) once on a one-step problem of their sizes
-    (compiling them, said, on a cold cache), so that the first solve does not pay for it unannounced."""
+def _warm_up(kernels, n, m):
+    """Run the ``kernels`` (a factorization and its solve) once on a one-step problem of ``n`` states and
+    ``m`` controls (compiling them, said, on a cold cache), so that the first solve does not pay for it
+    unannounced."""
     if kernels in _WARM:
         return
     _WARM.append(kernels)
-    n, m = QUADROTOR if kernels[0] is quadrotor_factor_into else (1, 1)
     with compilation.first_compilation("the Riccati kernels", kernels):
         s = n + m
         RiccatiKKT(1, n, m).solve(np.tile(np.eye(s), (2, 1, 1)), np.ones((1, n, s)), np.zeros((2, s)), np.zeros((1, n)))

@@ -268,13 +268,9 @@ class QuadraticCost:
         reference stays this cost's (a task laid out for that robot, its hover thrust the reference,
         is ``ilqr.flip_cost(model)``).  ``ValueError`` when ``model`` steps another time than the
         cost's grid (its plan would last another time)."""
-        check_model(model)
-        grid = self.dt if self.model is None else self.model.dt
-        if grid is not None and model.dt is not None and model.dt != grid:
-            raise ValueError(f"the cost is laid on a {grid:g} s grid and model={model!r} steps {model.dt:g} s: "
-                             "build the task for this robot instead, e.g. ilqr.flip_cost(model)")
-        other = copy.copy(self)
-        other.model, other.dt, other._cache = model, None, {}
+        other = copy.copy(self)  # the task on its grid, no robot: model_for checks the model against the grid
+        other.model, other.dt, other._cache = None, self.dt if self.model is None else self.model.dt, {}
+        other.model, other.dt = model_for(other, model), None
         return other
 
     @staticmethod

@@ -1391,7 +1391,8 @@ class RealTimeController:
         if y is not None and y.shape == (n,) and math.isfinite(sum(y.tolist())):  # (the quick test of every call)
             return y
         if self.filter.exact:
-            return np.array(as_array(value, "z", (n,)))  # raises, naming what is wrong (finite but huge: passes)
+            as_array(value, "z", (n,))  # raises, naming what is wrong (finite but huge: passes)
+            return y
         if y is None or y.shape != (n,) or np.isinf(y).any():
             raise ValueError(f"z must be a measurement of shape ({n},) (NaN: missing), got {value!r}")
         return y
