@@ -7,32 +7,78 @@ on the standard error when nothing is configured, and a program can silence it t
 
     planar_quadrotor: compiling the Riccati kernels with Numba (once after an install; then cached)
     planar_quadrotor: compiled the Riccati kernels in 9.8 s; later runs load them from the cache
+
+The compilation can also run in another process while this one does other work
+(:func:`in_background`, which ``mpc.compile_in_background`` uses: a notebook's first cell starts it,
+and the cells before the first solve run meanwhile on the other core).  A first compilation in this
+process then waits for the other one to put the kernels in the cache and loads them from there.
 """
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-__all__ = ["LOG", "cached", "first_compilation"]
+__all__ = ["LOG", "cached", "first_compilation", "in_background"]
 
 LOG = logging.getLogger("planar_quadrotor")
 
+_BACKGROUND = []  # the compilations in other processes that this one started (subprocess.Popen)
+
 
 def cached(kernels):
-    """Whether Numba's cache holds an index for each of ``kernels`` (``@njit(cache=True)`` functions);
-    True when that cannot be told (nothing is said then)."""
+    """Whether Numba's cache holds compiled code for each of ``kernels`` (``@njit(cache=True)``
+    functions): an index saved for this version of their code, and the data files it names; True when
+    that cannot be told (nothing is said then)."""
     try:
-        return all(Path(kernel._cache._cache_file._index_path).exists() for kernel in kernels)
+        for kernel in kernels:
+            cache_file = kernel._cache._cache_file  # (Numba's private names)
+            names = cache_file._load_index().values()
+            if not names or not all(os.path.exists(os.path.join(cache_file._cache_path, n)) for n in names):
+                return False
+        return True
     except AttributeError:
         return True
+
+
+def in_background(code):
+    """Run the Python ``code`` (which compiles kernels into Numba's cache) in another process: this
+    interpreter, in the folder that holds this package, its output discarded.  A
+    :func:`first_compilation` in this process waits for it.  Returns the ``subprocess.Popen``."""
+    root = Path(__file__).resolve().parents[1]
+    process = subprocess.Popen([sys.executable, "-c", code], cwd=root, stdin=subprocess.DEVNULL,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _BACKGROUND.append(process)
+    return process
+
+
+def running():
+    """The background compilations (:func:`in_background`) that have not ended."""
+    return [process for process in _BACKGROUND if process.poll() is None]
+
+
+def _await_background(what, kernels):
+    """While a background compilation runs and ``kernels`` are not in the cache yet: wait, and say so."""
+    if cached(kernels) or not running():
+        return
+    LOG.warning("waiting for %s from the compilation in the background", what)
+    started = time.perf_counter()
+    while running() and not cached(kernels):
+        time.sleep(0.05)
+    if cached(kernels):
+        LOG.warning("%s: in the cache after %.1f s", what, time.perf_counter() - started)
 
 
 @contextlib.contextmanager
 def first_compilation(what, kernels):
     """Around the first call of ``kernels`` in a process: when their cache is cold, log a notice
-    before and the time the block took after (``what``: e.g. ``"the Riccati kernels"``)."""
+    before and the time the block took after (``what``: e.g. ``"the Riccati kernels"``).  A background
+    compilation that is running is waited for first (until it has put ``kernels`` in the cache)."""
+    _await_background(what, kernels)
     if cached(kernels):
         yield
         return

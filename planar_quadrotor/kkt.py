@@ -52,8 +52,8 @@ from numba import njit
 
 from . import compilation
 
-__all__ = ["factor_into", "QUADROTOR", "quadrotor_factor_into", "quadrotor_solve_into", "riccati_factor",
-           "riccati_solve", "RiccatiKKT", "solve_into"]
+__all__ = ["factor_into", "QUADROTOR", "QUADROTOR_KERNELS", "quadrotor_factor_into", "quadrotor_solve_into",
+           "riccati_factor", "riccati_solve", "RiccatiKKT", "solve_into"]
 
 #: The sizes ``(n, m)`` that have kernels of their own (:func:`quadrotor_factor_into`,
 #: :func:`quadrotor_solve_into`): the planar quadrotor's 6 states and 2 controls.
@@ -70,8 +70,7 @@ class RiccatiKKT:
     """
 
     def __init__(self, N, n, m):
-        self._kernels = (quadrotor_factor_into, quadrotor_solve_into) if (n, m) == QUADROTOR else \
-            (factor_into, solve_into)
+        self._kernels = QUADROTOR_KERNELS if (n, m) == QUADROTOR else (factor_into, solve_into)
         _warm_up(self._kernels, n, m)
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
@@ -283,6 +282,10 @@ def solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
 def quadrotor_solve_into(P, L, K, AB, G, c, p, kff, v, q, W, lam):
     """:func:`solve_into` compiled for 6 states and 2 controls (as :func:`quadrotor_factor_into`)."""
     riccati_solve(P, L, K, AB, G, c, p, kff, v, q, W, lam, 6, 2)
+
+
+#: The factorization and solve for the quadrotor's sizes (what :class:`RiccatiKKT` uses for them).
+QUADROTOR_KERNELS = (quadrotor_factor_into, quadrotor_solve_into)
 
 
 @njit(inline="always")

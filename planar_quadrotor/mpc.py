@@ -49,13 +49,13 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import estimator, quadrotor, realtime, sqp
+from . import compilation, estimator, kkt, quadrotor, realtime, sqp, tasks
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 from .realtime import RealTimeController
 
-__all__ = ["DEFAULT_SETTINGS", "POLISH_STEPS", "CheckBarrier", "Constraints", "mpc_controller", "RealTimeController",
-           "RealTimeSettings", "Reference", "reference_plan"]
+__all__ = ["DEFAULT_SETTINGS", "POLISH_STEPS", "CheckBarrier", "compile_in_background", "Constraints",
+           "mpc_controller", "RealTimeController", "RealTimeSettings", "Reference", "reference_plan", "warm_up"]
 
 #: Full-horizon Newton steps that polish the offline plan into the controller's barrier problem (at most).
 POLISH_STEPS = 40
@@ -353,3 +353,26 @@ def mpc_controller(cost, u_min=None, u_max=None, z_min=None, z_max=None, model=N
         realtime.check_reference(reference, cost)
     return RealTimeController(cost, model, constraints, reference, kalman_filter, horizon_length=horizon_length,
                               delay_steps=delay_steps, checks=barriers, settings=settings)
+
+
+def compile_in_background():
+    """Start compiling the interior point's and the real-time controller's kernels in another process
+    (:func:`warm_up` there), when Numba's cache does not hold them yet.  Once after an install they take
+    20-30 s to compile.  A notebook's first cell can start this: the cells before the first solve and
+    the first controller run meanwhile on another core, and a solve or controller that needs the kernels
+    before they are in the cache waits for them, and says so (:mod:`compilation`).  Returns the process
+    (``subprocess.Popen``), or None when the cache holds the kernels or a background compilation runs."""
+    if compilation.cached(kkt.QUADROTOR_KERNELS + realtime.KERNELS) or compilation.running():
+        return None
+    compilation.LOG.warning("compiling the solver's and the real-time controller's kernels with Numba in the "
+                            "background (once after an install; then cached)")
+    return compilation.in_background("from planar_quadrotor import mpc; mpc.warm_up()")
+
+
+def warm_up():
+    """Load the kernels that a session with the real-time controller uses from Numba's cache, or compile
+    them (once after an install): a controller for the course's flip with the thrust limits and the ground
+    is made (the reference's solve and polish) and called once."""
+    ground = np.full(quadrotor.NUMBER_STATES, -np.inf)
+    ground[2] = 0.0
+    mpc_controller(tasks.flip_cost(), u_min=0.0, u_max=10.0, z_min=ground)

@@ -94,7 +94,7 @@ from . import compilation, estimator, kkt, ocp, quadrotor
 from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-__all__ = ["STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
+__all__ = ["KERNELS", "STATE", "TAU", "BoundArrays", "bound_arrays", "CallSettings", "CheckArrays", "check_arrays",
            "check_reference", "check_terms", "constraint_terms", "polish", "RealTimeController", "task_terminal",
            "CostArrays", "cost_arrays",
            "filter_forecast", "filter_predict", "filter_update", "fraction_to_boundary", "KalmanArrays",
@@ -1038,6 +1038,10 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
         memory.disturbance[call, r] = a[n + r]
     st.calls = call + 1
     return 1 if pushed else 0
+
+
+#: The kernels a controller loads from Numba's cache (or compiles): the polish's and the call's.
+KERNELS = (window_step, constraint_terms, _controller_call)
 
 
 # ---------------------------------------------------------------------------

@@ -1,0 +1,130 @@
+"""Numba's first compilation: said as it happens, and run in the background on request.
+
+Oracles: fake kernels whose cache entry a file stands for (written, or not, by a background
+process), and a cold Numba cache of its own in fresh processes for the real kernels.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from planar_quadrotor import compilation
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class FakeCacheFile:
+    """Numba's cache file of a kernel, as :func:`compilation.cached` reads it: an index naming one data
+    file, present when that file is."""
+
+    def __init__(self, path):
+        self._cache_path, self.path = str(path.parent), path
+
+    def _load_index(self):
+        return {"signature": self.path.name} if self.path.exists() else {}
+
+
+def fake_kernel(path):
+    return SimpleNamespace(_cache=SimpleNamespace(_cache_file=FakeCacheFile(path)))
+
+
+@pytest.fixture
+def background(monkeypatch):
+    monkeypatch.setattr(compilation, "_BACKGROUND", [])
+    yield compilation._BACKGROUND
+    for process in compilation._BACKGROUND:
+        process.wait()
+
+
+def test_a_first_compilation_waits_for_the_background_one_and_loads_its_result(tmp_path, background, caplog):
+    data = tmp_path / "kernel.1.nbc"
+    kernels = [fake_kernel(data)]
+    assert not compilation.cached(kernels)
+    code = f"import pathlib, time; time.sleep(0.5); pathlib.Path({str(data)!r}).write_text('code')"
+    process = compilation.in_background(code)
+    assert compilation.running() == [process]
+    ran = []
+    with caplog.at_level(logging.WARNING, logger="planar_quadrotor"):
+        with compilation.first_compilation("the fake kernels", kernels):
+            ran.append(compilation.cached(kernels))
+    assert ran == [True]  # the block ran after the other process had put them in the cache
+    assert "waiting for the fake kernels from the compilation in the background" in caplog.text
+    assert "the fake kernels: in the cache after" in caplog.text
+    assert "compiling" not in caplog.text
+
+
+def test_a_background_compilation_that_ends_without_the_kernels_leaves_the_compilation_here(tmp_path, background,
+                                                                                           caplog):
+    kernels = [fake_kernel(tmp_path / "never.1.nbc")]
+    compilation.in_background("import time; time.sleep(0.3)")
+    with caplog.at_level(logging.WARNING, logger="planar_quadrotor"):
+        with compilation.first_compilation("the fake kernels", kernels):
+            assert not compilation.running()
+    assert "waiting for the fake kernels" in caplog.text
+    assert "compiling the fake kernels with Numba" in caplog.text
+    assert "compiled the fake kernels in" in caplog.text
+
+
+def test_nothing_is_waited_for_or_said_when_the_kernels_are_cached(tmp_path, background, caplog):
+    data = tmp_path / "kernel.1.nbc"
+    data.write_text("code")
+    compilation.in_background("import time; time.sleep(2)")
+    with caplog.at_level(logging.WARNING, logger="planar_quadrotor"):
+        with compilation.first_compilation("the fake kernels", [fake_kernel(data)]):
+            assert compilation.running()  # not waited for
+    assert caplog.text == ""
+
+
+def test_an_index_without_its_data_file_is_not_a_cached_kernel(tmp_path):
+    assert not compilation.cached([fake_kernel(tmp_path / "missing.1.nbc")])
+    assert compilation.cached([object()])  # cannot be told: True, nothing said
+
+
+def run(code, cache):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, cwd=ROOT,
+                         env=env, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout + out.stderr
+
+
+@pytest.mark.slow
+def test_the_background_compilation_fills_a_cold_cache_with_every_kernel_a_controller_loads(tmp_path):
+    # a cold cache of its own: the process started in the background compiles; once it is done the cache
+    # holds the solver's and the controller's kernels, and a fresh process flies without compiling
+    cache = tmp_path / "numba"
+    started = run("""
+        from planar_quadrotor import compilation, kkt, mpc, realtime
+        kernels = kkt.QUADROTOR_KERNELS + realtime.KERNELS
+        print("cached before:", compilation.cached(kernels))
+        process = mpc.compile_in_background()
+        print("again:", mpc.compile_in_background())
+        print("exit:", process.wait())
+        print("cached after:", compilation.cached(kernels))
+        print("after:", mpc.compile_in_background())
+    """, cache)
+    assert "cached before: False" in started
+    assert "compiling the solver's and the real-time controller's kernels with Numba in the background" in started
+    assert "again: None" in started  # one runs already
+    assert "exit: 0" in started
+    assert "cached after: True" in started
+    assert "after: None" in started
+    flown = run("""
+        import numpy as np
+        import quadrotor
+        from planar_quadrotor import mpc, tasks
+        ground = np.full(6, -np.inf); ground[2] = 0.0
+        controller = mpc.mpc_controller(tasks.flip_cost(), u_min=0.0, u_max=10.0, z_min=ground,
+                                        measurement_std=[0.002, 0.05, 0.002, 0.05, 0.005, 0.05], delay_steps=2)
+        t, z, u = quadrotor.simulate(np.zeros(6), controller, 20)
+        print("calls:", controller.calls)
+    """, cache)
+    assert "calls: 20" in flown
+    assert "compil" not in flown
