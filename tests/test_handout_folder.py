@@ -40,6 +40,8 @@ SCRIPT = textwrap.dedent('''\
     import ilqr
     import lqr
     from planar_quadrotor import mpc
+    background = mpc.compile_in_background()  # None where the kernels are cached; else it compiles them
+    assert background is None or background.wait() == 0, "the background compilation failed"
     import planar_quadrotor.quadrotor as ours
     assert ours is not handout and ours.__name__ == "planar_quadrotor.quadrotor" and hasattr(ours, "NUMBER_STATES")
     assert pickle.loads(pickle.dumps(quadrotor.MODEL)) == quadrotor.MODEL  # a model pickles in this folder
