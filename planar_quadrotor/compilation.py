@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["LOG", "cached", "first_compilation", "in_background"]
+__all__ = ["LOG", "cached", "first_compilation", "in_background", "running"]
 
 LOG = logging.getLogger("planar_quadrotor")
 
