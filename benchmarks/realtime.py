@@ -15,7 +15,7 @@ compiled controller is made before any timing).  Reported per controller, over a
 
 * wall (``time.perf_counter``) and thread CPU (``time.thread_time``) p50, p99 and max per call, as
   each controller records them (``call_times``, ``cpu_times``); the boosted calls after a push
-  (``push_iterations`` Newton steps) apart; the calls of 10 ms wall or more counted apart (the VM
+  (more than ``iterations`` Newton steps, at most ``push_iterations``) apart; the calls of 10 ms wall or more counted apart (the VM
   stalls a process now and then: CPU time is what the code controls);
 * a separate pass under ``tracemalloc`` (it slows everything; not timed): the bytes each call leaves
   allocated (net, mean) and the largest transient peak of one call;
@@ -95,7 +95,7 @@ def timed_flights(make, seeds, cost, checks, settings):
             rec["wall"].append(np.array(controller.call_times))
             rec["cpu"].append(np.array(controller.cpu_times))
             steps = np.array(controller.newton_steps)
-            rec["boosted"].append(steps == settings.push_iterations)
+            rec["boosted"].append(steps > settings.iterations)  # the calls after a push that took more steps
             rec["commanded"].append(flight.commanded)
             rec["success"].append(success(cost, checks, flight))
             rec["fallbacks"] += getattr(controller, "fallbacks", 0)
@@ -199,8 +199,8 @@ def main(argv=None):
     print(f"{'':34s} {'calls':>7s} {'p50':>8s} {'p99':>8s} {'max':>8s}")
     for kind in make:
         s = results[kind]
-        for key, label in (("wall_ms", "wall, all"), ("cpu_ms", "cpu, all"), ("wall_ms_normal", "wall, 3 steps"),
-                           ("cpu_ms_normal", "cpu, 3 steps"), ("wall_ms_boosted", "wall, boosted"),
+        for key, label in (("wall_ms", "wall, all"), ("cpu_ms", "cpu, all"), ("wall_ms_normal", "wall, <= 3 steps"),
+                           ("cpu_ms_normal", "cpu, <= 3 steps"), ("wall_ms_boosted", "wall, boosted"),
                            ("cpu_ms_boosted", "cpu, boosted"), ("wall_ms_without_stalls", "wall, < 10 ms")):
             print(row(f"{kind} {label}", s, key))
         print(f"{kind:10s} calls >= 10 ms wall: {s['calls_over_10ms_wall']}, cpu: {s['calls_over_10ms_cpu']}; "

@@ -12,7 +12,7 @@
 2. predicts the estimate over the actuation delay through the controls already
    sent, to the step ``j = i + delay_steps`` the new control acts at;
 3. shifts the previous window solution by the elapsed steps, puts that state in
-   front and takes a few (default 3, more after a push) Newton steps of the window
+   front and takes a few (at most 3 by default, more after a push) Newton steps of the window
    problem
 
     minimize   sum_{n=j}^{j+H-1} l_n(z_n, u_n) + V_{j+H}(z_{j+H})
@@ -77,7 +77,10 @@ class RealTimeSettings:
       is stiff: three steps per call can leave a landing short of the box that a converged
       window meets; more steps after a push close much of that gap (and keep a heavier, noisily
       measured robot off the ground).  Each such call costs about ``push_iterations /
-      iterations`` times a normal one.
+      iterations`` times a normal one;
+    * ``step_tolerance`` (>= 0, N): a call stops early once a full Newton step changes no control by
+      this much or more (converged: the steps left would change the thrusts by less than an
+      actuator resolves); 0 takes every step.
 
     Barriers (:class:`Constraints`, :class:`CheckBarrier`):
 
@@ -102,6 +105,7 @@ class RealTimeSettings:
     iterations: int = 3
     push_iterations: int = 10
     push_calls: int = 10
+    step_tolerance: float = 1e-4
     barrier_weight: float = 1e-2
     soft_weight: float = 0.3
     relaxation: float = 0.01
@@ -116,6 +120,7 @@ class RealTimeSettings:
             object.__setattr__(self, name, as_count(getattr(self, name), name, minimum))
         for name in ("barrier_weight", "soft_weight", "relaxation", "check_weight", "check_relaxation"):
             object.__setattr__(self, name, as_positive(getattr(self, name), name))
+        object.__setattr__(self, "step_tolerance", as_positive(self.step_tolerance, "step_tolerance", allow_zero=True))
         if not as_positive(self.check_margin, "check_margin") <= 1.0:
             raise ValueError(f"check_margin must lie in (0, 1], got {self.check_margin!r}")
         if not 0.0 <= as_positive(self.reserve, "reserve", allow_zero=True) < 1.0:

@@ -199,13 +199,14 @@ class WindowProblem(NamedTuple):
 
 
 class CallSettings(NamedTuple):
-    """The integers of a call (:class:`mpc.RealTimeSettings`, the controller's delay and window)."""
+    """The settings of a call (:class:`mpc.RealTimeSettings`, the controller's delay and window)."""
 
     iterations: int
     push_iterations: int
     push_calls: int
     delay: int
     horizon: int
+    step_tolerance: float
 
 
 class KalmanArrays(NamedTuple):
@@ -990,9 +991,16 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
         memory.newton[st.steps] = steps
         st.steps += 1
         ok = True
-        for _ in range(steps):
+        for step in range(steps):
             ok = window_step(j, L, Z, U, window, problem, work)
-            if not ok:
+            if not ok or step + 1 == steps:
+                break
+            largest = 0.0  # the full Newton step's largest control change: converged below the tolerance
+            for k in range(L):
+                for r in range(NUMBER_CONTROLS):
+                    largest = max(largest, abs(work.step[k, n + r]))
+            if largest < settings.step_tolerance:
+                memory.newton[st.steps - 1] = step + 1
                 break
         if ok:
             for k in range(L + 1):
@@ -1202,7 +1210,7 @@ class RealTimeController:
     """Real-time iteration MPC ``controller(y, i) -> u`` (built by :func:`mpc.mpc_controller`), each call one
     compiled kernel (module docstring).
 
-    Every call does a fixed amount of work:
+    Every call does a bounded amount of work:
 
     1. **estimate**: the extended Kalman filter (:class:`estimator.ExtendedKalmanFilter`, its arrays
        changed in place) predicts with the control that acted over the last step and updates with the
@@ -1213,11 +1221,10 @@ class RealTimeController:
        the step ``j = i + delay_steps`` the new control will act at;
     3. **plan**: shifts the previous window solution, puts the predicted state in front, takes the
        settings' ``iterations`` Newton steps (``push_iterations`` in the calls after a push) of the window
-       problem from step ``j`` with the filter's model (:func:`window_step`), and returns the window's
-       first control.
+       problem from step ``j`` with the filter's model (:func:`window_step`), fewer once a full step changes
+       no control by the settings' ``step_tolerance`` (converged), and returns the window's first control.
 
-    No call solves to convergence, none waits for a line search or a regularization loop, so every call
-    costs about the same.  A window that fails (a non-finite number) falls back on the reference's
+    No call waits for a line search or a regularization loop, so no call costs more than its steps.  A window that fails (a non-finite number) falls back on the reference's
     feedback law, inside the thrust limits.
 
     Made from the task's ``cost``, the ``model`` (a planar quadrotor, :func:`unsupported`), the
@@ -1248,7 +1255,8 @@ class RealTimeController:
         self._problem = window_problem(cost, constraints, self.checks, reference)
         self._kernel_settings = CallSettings(iterations=int(s.iterations), push_iterations=int(s.push_iterations),
                                              push_calls=int(s.push_calls), delay=int(self.delay_steps),
-                                             horizon=int(self.horizon_length))
+                                             horizon=int(self.horizon_length),
+                                             step_tolerance=float(s.step_tolerance))
         self._kalman = kalman_arrays(f)
         q = self._kalman.state.size
         self._work = workspace(Lmax, n, m)

@@ -227,7 +227,8 @@ def realtime(report):
              f"over {len(report['seeds'])} pushed flights of {report['steps']} steps, the compiled call "
              "(`planar_quadrotor/realtime.py`, what users get) and its readable NumPy oracle (`tests/realtime_oracle.py`, "
              "\"python\" below) in the same run. Per call "
-             "in ms: every call, the normal calls (three Newton steps) and the boosted calls after a push (ten).", "",
+             "in ms: every call, the normal calls (at most three Newton steps) and the boosted calls after a push "
+             "(more, at most ten).", "",
              "| controller | calls | wall p50 / p99 / max | CPU p50 / p99 / max | >= 10 ms wall | allocated per call [B] | success |",
              "|---|---|---|---|---|---|---|"]
     for name in ("python", "compiled"):

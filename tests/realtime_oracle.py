@@ -131,6 +131,7 @@ class WindowStep:
         system.factorize(0.0)
         W, _ = system.step(qp.g, qp.c)
         dZ, dU = W[:, :n], W[:L, n:]
+        self.largest_control_step = np.abs(dU).max()  # the full step's (before the fraction to the boundary)
         alpha = 1.0
         if c.u_min is not None:  # fraction to the boundary: the controls stay strictly inside their bounds
             alpha = min(sqp.largest_step(U - c.u_min[:, start:stop].T, dU, 0.995),
@@ -153,7 +154,8 @@ class RealTimeController:
     3. **plan**: shifts the previous window solution, puts the predicted state in front,
        takes the settings' ``iterations`` Newton steps (``push_iterations`` in the calls after
        a push) of the window problem from step ``j`` with the filter's model
-       (:class:`WindowStep`), and returns the window's first control.
+       (:class:`WindowStep`), fewer once a full step changes no control by ``step_tolerance``
+       (converged), and returns the window's first control.
 
     No call solves to convergence, none waits for a line search or a regularization
     loop, so every call costs about the same.  A window that fails (a non-finite step)
@@ -289,8 +291,11 @@ class RealTimeController:
         self.newton_steps.append(iterations)
         try:
             with np.errstate(all="raise"):
-                for _ in range(iterations):
+                for step in range(iterations):
                     Z, U = self.window_step.step(j, Z, U, terminal, self.prediction_model)
+                    if step + 1 < iterations and self.window_step.largest_control_step < self.settings.step_tolerance:
+                        self.newton_steps[-1] = step + 1  # converged
+                        break
             ok = np.isfinite(U).all() and np.isfinite(Z).all()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
             ok = False

@@ -17,6 +17,7 @@ import pytest
 import ilqr
 import quadrotor
 from planar_quadrotor import mpc, ocp, realtime, study
+import realtime_oracle
 from realtime_oracle import WindowStep, check_terms
 
 INF = np.inf
@@ -165,7 +166,8 @@ def test_bad_arguments_are_named(coarse_flip, kwargs, name):
     ({"push_calls": -1}, "push_calls"), ({"barrier_weight": -1.0}, "barrier_weight"),
     ({"soft_weight": 0.0}, "soft_weight"), ({"relaxation": np.nan}, "relaxation"), ({"check_weight": 0.0}, "check_weight"),
     ({"check_margin": 1.5}, "check_margin"), ({"check_relaxation": "x"}, "check_relaxation"),
-    ({"reserve": 1.0}, "reserve"), ({"adapt": "yes"}, "adapt"),
+    ({"reserve": 1.0}, "reserve"), ({"adapt": "yes"}, "adapt"), ({"step_tolerance": -1e-4}, "step_tolerance"),
+    ({"step_tolerance": np.inf}, "step_tolerance"),
 ])
 def test_bad_settings_are_named(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -178,13 +180,33 @@ def test_bad_settings_are_named(kwargs, name):
 
 def test_the_settings_are_the_measured_defaults_and_reach_the_controller(coarse_flip):
     s = mpc.RealTimeSettings()
-    assert (s.iterations, s.push_iterations, s.push_calls, s.barrier_weight, s.soft_weight, s.relaxation,
-            s.check_weight, s.check_margin, s.check_relaxation, s.adapt, s.reserve) == \
-        (3, 10, 10, 1e-2, 0.3, 0.01, 10.0, 0.9, 0.05, True, 0.3)
+    assert (s.iterations, s.push_iterations, s.push_calls, s.step_tolerance, s.barrier_weight, s.soft_weight,
+            s.relaxation, s.check_weight, s.check_margin, s.check_relaxation, s.adapt, s.reserve) == \
+        (3, 10, 10, 1e-4, 1e-2, 0.3, 0.01, 10.0, 0.9, 0.05, True, 0.3)
     cost, ref = coarse_flip
-    ctrl = make(cost, ref, settings=s.replace(iterations=2, push_calls=0))
+    ctrl = make(cost, ref, settings=s.replace(iterations=2, push_calls=0, step_tolerance=0.0))
     fly(ctrl)
     assert set(ctrl.newton_steps) == {2} and ctrl.settings.iterations == 2
+
+
+def test_a_call_stops_its_newton_steps_once_a_step_changes_no_thrust_by_the_tolerance(coarse_flip):
+    # the same pushed flight with every step taken and with the default tolerance (1e-4 N): the calls that
+    # stop early are those whose last full step was under it, so the thrusts differ by far less than 1e-4 N
+    # per call (the closed loop carries the differences, damped); the compiled call and the oracle agree
+    # on every call's count (the oracle's own count, from its own steps)
+    cost, ref = coarse_flip
+    every = make(cost, ref, settings=mpc.RealTimeSettings(step_tolerance=0.0))
+    early = make(cost, ref)
+    _, z_every, u_every = fly(every, seed=3)
+    _, z_early, u_early = fly(early, seed=3)
+    steps = np.array(early.newton_steps)
+    assert set(every.newton_steps) <= {3, 10} and steps.min() == 1 and steps.mean() < 2.9
+    assert np.abs(u_early - u_every).max() < 1e-3
+    assert np.abs(z_early - z_every).max() < 1e-4
+    oracle, compiled = realtime_oracle.controllers(cost, reference=ref, model=COARSE, **LIMITS)
+    for controller in (oracle, compiled):
+        fly(controller, seed=3)
+    assert oracle.newton_steps == compiled.newton_steps
 
 
 def test_bad_calls_are_named(coarse_flip):
@@ -349,9 +371,11 @@ def test_the_check_barrier_has_the_derivatives_of_its_value(offset):
 
 @pytest.mark.slow
 def test_after_a_detected_push_the_calls_take_the_boosted_newton_steps(coarse_flip):
+    # every step taken (step_tolerance 0): the schedule itself; by default a call may stop sooner, never later
     cost, ref = coarse_flip
     checks = study.task_checks(cost)
-    ctrl = make(cost, ref, checks=checks)
+    every = mpc.RealTimeSettings(step_tolerance=0.0)
+    ctrl = make(cost, ref, checks=checks, settings=every)
     fly(ctrl, seed=3)
     steps = np.array(ctrl.newton_steps)
     assert ctrl.filter.pushes >= 3 and len(steps) == 250
@@ -359,9 +383,14 @@ def test_after_a_detected_push_the_calls_take_the_boosted_newton_steps(coarse_fl
     assert set(steps.tolist()) == {3, 10} and boosted.size >= 10
     # pushes act after the steps i % 25 == 0: the boosted calls are the ten calls from the next one on
     assert all((i - 1) % 25 < 10 for i in boosted), boosted
-    quiet = make(cost, ref, checks=checks, settings=mpc.RealTimeSettings(push_calls=0))
+    quiet = make(cost, ref, checks=checks, settings=every.replace(push_calls=0))
     fly(quiet, seed=3)
     assert set(quiet.newton_steps) == {3}
+    default = make(cost, ref, checks=checks)
+    fly(default, seed=3)
+    sooner = np.array(default.newton_steps)
+    assert sooner.min() >= 1 and all((i - 1) % 25 < 10 for i in np.flatnonzero(sooner > 3))
+    assert sooner.max() == 10 and sooner.sum() < steps.sum()
 
 
 def test_the_check_barrier_brings_a_late_push_into_the_box():

@@ -279,9 +279,13 @@ def test_a_singular_innovation_takes_the_pseudo_inverse():
 #     |python - compiled| <= AGREEMENT + KERNEL_AGREEMENT / 2**-52 * max |probe - compiled|
 # for thrusts, states and the filter's records (relative where they exceed 1).  Where the differences
 # saturate (a thrust switching between its limits a step earlier: seed 5 of the full flip, 5.5 N) that
-# bound is no longer tight; what every seed must show is the same outcome: the same pushes detected and
-# Newton steps taken, the same success checks passed, the final states within the checks' tolerances.
+# bound is no longer tight; what every seed must show is the same outcome: the same pushes detected, the
+# same success checks passed, the final states within the checks' tolerances, and the same Newton steps in
+# every call until the flights separate (the first call whose thrusts are SEPARATED apart, that call
+# included: its steps follow from the state before it).  After that the counts are the separated flights'
+# own (a call stops once its step changes no thrust by RealTimeSettings.step_tolerance).
 AGREEMENT = 1e-9
+SEPARATED = 1e-6  # N
 KERNEL_AGREEMENT = 1e-12
 GROWTH = KERNEL_AGREEMENT / np.finfo(float).eps  # 4.5e3
 
@@ -322,7 +326,10 @@ def assert_same_flights(python, compiled, checks, steps, seeds, measure=None, **
     for seed in seeds:
         a, recorded, newton, pushes = fly(python, steps, seed, measure=measure, **flight)
         b, got, newton_b, pushes_b = fly(compiled, steps, seed, measure=measure, **flight)
-        assert (newton_b, pushes_b) == (newton, pushes), seed
+        assert pushes_b == pushes and len(newton_b) == len(newton), seed
+        apart = np.flatnonzero(np.abs(b.commanded - a.commanded).max(axis=0)[:len(newton)] > SEPARATED)
+        together = apart[0] + 1 if apart.size else len(newton)
+        assert newton_b[:together] == newton[:together], (seed, together)
         assert [c.evaluate(b.z)[1] for c in checks] == [c.evaluate(a.z)[1] for c in checks], seed
         assert np.all(np.abs(b.z[:, -1] - a.z[:, -1]) <= tolerance), (seed, b.z[:, -1] - a.z[:, -1])
         probe = fly(compiled, steps, seed, probe=True, measure=measure, **flight)[1]
