@@ -1224,8 +1224,9 @@ class RealTimeController:
        problem from step ``j`` with the filter's model (:func:`window_step`), fewer once a full step changes
        no control by the settings' ``step_tolerance`` (converged), and returns the window's first control.
 
-    No call waits for a line search or a regularization loop, so no call costs more than its steps.  A window that fails (a non-finite number) falls back on the reference's
-    feedback law, inside the thrust limits.
+    No call waits for a line search or a regularization loop, so no call costs more than its steps.  A
+    window that fails (a non-finite number) falls back on the reference's feedback law, inside the thrust
+    limits.
 
     Made from the task's ``cost``, the ``model`` (a planar quadrotor, :func:`unsupported`), the
     :class:`mpc.Constraints`, the offline :class:`mpc.Reference`, the ``kalman_filter`` (this controller's

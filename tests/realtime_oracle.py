@@ -157,8 +157,8 @@ class RealTimeController:
        (:class:`WindowStep`), fewer once a full step changes no control by ``step_tolerance``
        (converged), and returns the window's first control.
 
-    No call solves to convergence, none waits for a line search or a regularization
-    loop, so every call costs about the same.  A window that fails (a non-finite step)
+    No call waits for a line search or a regularization loop, so no call costs more
+    than its steps.  A window that fails (a non-finite step)
     falls back on the reference's feedback law, inside the thrust limits.
 
     Attributes
