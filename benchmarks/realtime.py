@@ -15,8 +15,8 @@ compiled controller is made before any timing).  Reported per controller, over a
 
 * wall (``time.perf_counter``) and thread CPU (``time.thread_time``) p50, p99 and max per call, as
   each controller records them (``call_times``, ``cpu_times``); the boosted calls after a push
-  (more than ``iterations`` Newton steps, at most ``push_iterations``) apart; the calls of 10 ms wall or more counted apart (the VM
-  stalls a process now and then: CPU time is what the code controls);
+  (more than ``iterations`` Newton steps, at most ``push_iterations``) apart; the calls of 10 ms wall
+  or more counted apart (the VM stalls a process now and then: CPU time is what the code controls);
 * a separate pass under ``tracemalloc`` (it slows everything; not timed): the bytes each call leaves
   allocated (net, mean) and the largest transient peak of one call;
 * success of each flight as ``benchmarks/robustness.py`` counts it: the task's checks pass, every

@@ -62,15 +62,20 @@ def running():
 
 
 def _await_background(what, kernels):
-    """While a background compilation runs and ``kernels`` are not in the cache yet: wait, and say so."""
-    if cached(kernels) or not running():
-        return
+    """Whether ``kernels`` are in the cache, after waiting (and saying so) while a background compilation
+    runs and they are not there yet."""
+    if cached(kernels):
+        return True
+    if not running():
+        return False
     LOG.warning("waiting for %s from the compilation in the background", what)
     started = time.perf_counter()
     while running() and not cached(kernels):
         time.sleep(0.05)
-    if cached(kernels):
-        LOG.warning("%s: in the cache after %.1f s", what, time.perf_counter() - started)
+    if not cached(kernels):  # it ended without them
+        return False
+    LOG.warning("%s: in the cache after %.1f s", what, time.perf_counter() - started)
+    return True
 
 
 @contextlib.contextmanager
@@ -78,8 +83,7 @@ def first_compilation(what, kernels):
     """Around the first call of ``kernels`` in a process: when their cache is cold, log a notice
     before and the time the block took after (``what``: e.g. ``"the Riccati kernels"``).  A background
     compilation that is running is waited for first (until it has put ``kernels`` in the cache)."""
-    _await_background(what, kernels)
-    if cached(kernels):
+    if _await_background(what, kernels):
         yield
         return
     LOG.warning("compiling %s with Numba (once after an install; then cached)", what)
