@@ -49,7 +49,7 @@ from benchmarks.robustness import git_commit  # noqa: E402  (the study's record 
 from planar_quadrotor import tasks  # noqa: E402
 
 INF = np.inf
-GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+GROUND = tasks.GROUND  # y >= 0
 CONSTRAINTS = {
     "free": {},
     "0<=u<=10": {"u_min": 0.0, "u_max": 10.0},

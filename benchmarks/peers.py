@@ -81,10 +81,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
+from planar_quadrotor import tasks  # noqa: E402
 
 INF = np.inf
 U_MIN, U_MAX = 0.0, 10.0
-GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+GROUND = tasks.GROUND  # y >= 0
 CONSTRAINTS = {
     "free": {},
     "0<=u<=10": {"u_min": U_MIN, "u_max": U_MAX},

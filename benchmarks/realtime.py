@@ -47,12 +47,12 @@ sys.path.insert(0, str(ROOT))
 import ilqr  # noqa: E402
 import quadrotor  # noqa: E402
 from benchmarks.robustness import git_commit  # noqa: E402  (the study's record of the commit)
-from planar_quadrotor import mpc, realtime, study  # noqa: E402
+from planar_quadrotor import mpc, realtime, study, tasks  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tests"))
 import realtime_oracle  # noqa: E402  (the NumPy controller the tests hold the compiled one to)
 
-GROUND = np.array([-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf])
+GROUND = tasks.GROUND  # y >= 0
 LIMITS = {"u_min": 0.0, "u_max": 10.0, "z_min": GROUND}
 FLOOR = -0.05  # m
 STALL = 10e-3  # s: a call this slow is the machine, counted apart

@@ -89,10 +89,10 @@ import quadrotor  # noqa: E402
 import quadrotor_2024  # noqa: E402
 import quadrotor_2025  # noqa: E402
 from planar_quadrotor import replanning  # noqa: E402
-from planar_quadrotor import study  # noqa: E402
+from planar_quadrotor import study, tasks  # noqa: E402
 
 INF = np.inf
-GROUND = np.array([-INF, -INF, 0.0, -INF, -INF, -INF])
+GROUND = tasks.GROUND  # y >= 0
 LIMITS = {"u_min": 0.0, "u_max": 10.0}
 FLOOR = -0.05  # m: lowest altitude a run may reach
 HEAVY = {"mass": 1.1 * quadrotor.MASS, "inertia": 1.2 * quadrotor.INERTIA}

@@ -10,7 +10,8 @@ other package-relatively, so no file in a user's folder can shadow them; its
 Layers, each importing only from the layers above it in this list:
 
 ==============  ===========================================================
-model           ``quadrotor`` (the course's file), ``checks``, ``kkt``
+model           ``quadrotor`` (the course's file), ``checks``, ``compilation``, ``kkt``,
+                ``trajectory_kernels`` (the robot along a trajectory, compiled)
 riccati         ``lqr``
 problem         ``ocp`` (model protocol, cost, problem, result), ``tasks``
 solvers         ``sqp`` (interior point), ``ilqr`` (the course's iLQR and ``solve``)

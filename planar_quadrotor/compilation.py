@@ -16,14 +16,17 @@ process then waits for the other one to put the kernels in the cache and loads t
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import logging
+import marshal
 import os
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
-__all__ = ["LOG", "cached", "first_compilation", "in_background", "running"]
+__all__ = ["LOG", "cached", "fingerprint", "first_compilation", "in_background", "running", "stamp_caches"]
 
 LOG = logging.getLogger("planar_quadrotor")
 
@@ -90,3 +93,59 @@ def first_compilation(what, kernels):
     started = time.perf_counter()
     yield
     LOG.warning("compiled %s in %.1f s; later runs load them from the cache", what, time.perf_counter() - started)
+
+
+# ---------------------------------------------------------------------------
+# Numba's cache and what it does not check
+# ---------------------------------------------------------------------------
+_CONSTANTS = (bool, int, float, complex, str, bytes, type(None))
+
+
+def fingerprint(kernel):
+    """A hash of what Numba compiles into ``kernel`` from outside its own code: the code of every
+    compiled function it calls (transitively, whichever file defines it) and the values of the
+    number constants it and they read from their modules (``estimator.FACTOR_RANGE``, ...)."""
+    from numba.core.dispatcher import Dispatcher
+
+    digest, seen, todo = hashlib.sha256(), set(), [kernel]
+    while todo:
+        d = todo.pop()
+        if id(d) in seen:
+            continue
+        seen.add(id(d))
+        code, names = d.py_func.__code__, d.py_func.__code__.co_names
+        digest.update(marshal.dumps((code.co_code, code.co_consts, names)))
+        for name in names:
+            value = d.py_func.__globals__.get(name)
+            if isinstance(value, types.ModuleType):  # module.attribute: any of the names may be one
+                for attribute in names:
+                    found = vars(value).get(attribute)  # (no module __getattr__: it may warn)
+                    if isinstance(found, Dispatcher):
+                        todo.append(found)
+                    elif isinstance(found, _CONSTANTS):
+                        digest.update(repr((name, attribute, found)).encode())
+            elif isinstance(value, Dispatcher):
+                todo.append(value)
+            elif isinstance(value, _CONSTANTS) or isinstance(value, tuple) and all(
+                    isinstance(x, _CONSTANTS) for x in value):
+                digest.update(repr((name, value)).encode())
+    return digest.hexdigest()
+
+
+def stamp_caches(namespace, module):
+    """Make every cached kernel that the module ``module`` (its name) defines in ``namespace`` (its
+    ``globals()``) stale when its :func:`fingerprint` changes; called at the end of each module of kernels.
+
+    Numba keeps a kernel's cache while its own file's stamp (modification time, size) is the same,
+    and then loads it even when a function it calls from another file has changed since (its code
+    is compiled into the kernel): an edit of ``quadrotor.euler_terms`` or of :mod:`kkt` would leave
+    the stale kernels in use.  The fingerprint of those is added to the stamp the cache index is
+    saved with and compared against.  (Numba's private ``_cache_file._source_stamp``: without it
+    the caches stay as Numba keeps them.)"""
+    from numba.core.dispatcher import Dispatcher
+
+    for value in list(namespace.values()):
+        cache_file = getattr(getattr(value, "_cache", None), "_cache_file", None)
+        if isinstance(value, Dispatcher) and hasattr(cache_file, "_source_stamp") and \
+                value.py_func.__module__ == module:
+            cache_file._source_stamp = (cache_file._source_stamp, fingerprint(value))

@@ -49,7 +49,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import compilation, estimator, kkt, quadrotor, realtime, sqp, tasks
+from . import compilation, estimator, kkt, quadrotor, realtime, sqp, tasks, trajectory_kernels
 from .checks import as_array, as_count, as_positive
 from .ocp import Bounds, Problem, QuadraticCost, box, hover_guess, model_for
 from .realtime import RealTimeController
@@ -367,7 +367,8 @@ def compile_in_background():
     the first controller run meanwhile on another core, and a solve or controller that needs the kernels
     before they are in the cache waits for them, and says so (:mod:`compilation`).  Returns the process
     (``subprocess.Popen``), or None when the cache holds the kernels or a background compilation runs."""
-    if compilation.cached(kkt.QUADROTOR_KERNELS + realtime.KERNELS) or compilation.running():
+    kernels = kkt.QUADROTOR_KERNELS + trajectory_kernels.KERNELS + realtime.KERNELS
+    if compilation.cached(kernels) or compilation.running():
         return None
     compilation.LOG.warning("compiling the solver's and the real-time controller's kernels with Numba in the "
                             "background (once after an install; then cached)")
@@ -378,6 +379,4 @@ def warm_up():
     """Load the kernels that a session with the real-time controller uses from Numba's cache, or compile
     them (once after an install): a controller for the course's flip with the thrust limits and the ground
     is made (the reference's solve and polish) and called once."""
-    ground = np.full(quadrotor.NUMBER_STATES, -np.inf)
-    ground[2] = 0.0
-    mpc_controller(tasks.flip_cost(), u_min=0.0, u_max=10.0, z_min=ground)
+    mpc_controller(tasks.flip_cost(), u_min=0.0, u_max=10.0, z_min=tasks.GROUND)

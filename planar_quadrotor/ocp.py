@@ -46,13 +46,14 @@ from typing import Callable, NamedTuple, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
-from . import lqr, quadrotor
+from . import lqr, quadrotor, trajectory_kernels
 from .checks import as_array, as_count, as_positive, check_weight
 
 __all__ = ["ACCEPT", "ALPHA_MIN", "QUADROTOR", "REGULARIZATION_MAX", "STOPPED", "backward_pass", "Bounds", "box",
-           "check_model", "cost_gradient", "DiscreteModel", "hover_guess", "ILQRResult", "IterationRecord",
-           "IterationTable", "linear_model", "Model", "model_for", "model_rollout", "plot_history", "Problem",
-           "Progress", "QuadraticApproximation", "QuadraticCost", "Regularization", "StageQP", "state_guess"]
+           "check_model", "compiled_parameters", "cost_gradient", "DiscreteModel", "hover_guess", "ILQRResult",
+           "IterationRecord", "IterationTable", "linear_model", "Model", "model_for", "model_rollout", "plot_history",
+           "Problem", "Progress", "QuadraticApproximation", "QuadraticCost", "Regularization", "StageQP",
+           "state_guess"]
 
 
 # ---------------------------------------------------------------------------
@@ -551,7 +552,11 @@ class Problem:
 
     Attributes ``model``, ``cost``, ``z0``, ``bounds``, ``N``, ``n``, ``m``.  The
     methods take trajectories ``z (n, N+1)``, ``u (m, N)`` and do not check them
-    (inner loops call them); :meth:`rollout` overflows to ``(None, None)``.
+    (inner loops call them); :meth:`rollout` overflows to ``(None, None)``.  For a model
+    that declares itself a planar quadrotor (:func:`quadrotor.quadrotor_parameters`) the
+    stage QP, the defects, the trial points' values and the rollouts are compiled
+    (:mod:`trajectory_kernels`, from the model's one source); any other model runs its own
+    NumPy methods (the same formulas, the kernels' test oracle).
     """
 
     def __init__(self, model, cost, z0, bounds=None, horizon_length=None):
@@ -598,14 +603,36 @@ class Problem:
         window._hessian = self._hessian[start:stop + 1]
         return window
 
+    @functools.cached_property
+    def _compiled(self):
+        """``(ModelParameters, CostArrays)`` for :mod:`trajectory_kernels` when the model declares a planar
+        quadrotor (:func:`quadrotor.quadrotor_parameters`), else None (the NumPy forms, any model)."""
+        parameters = compiled_parameters(self.model, self.n, self.m)
+        if parameters is None:
+            return None
+        return parameters, trajectory_kernels.CostArrays(z_ref=self._zr, Q=self._Q, u_ref=self._ur, R=self._R)
+
     # -- values --
     def total(self, z, u):
-        """J of ``z (n, N+1)``, ``u (m, N)``."""
+        """J of ``z (n, N+1)``, ``u (m, N)``: the cost's own sum (:meth:`QuadraticCost.total`, to the last
+        bit), which a result reports."""
         return _weighted(z.T - self._zr, self._Q, u.T - self._ur, self._R)
 
     def defects(self, z, u):
         """``F(z_n, u_n) - z_{n+1}``, ``(N, n)``."""
+        if self._compiled is not None:
+            return self.values(z, u)[1]
         return (self.model.step_batch(z[:, :-1], u) - z[:, 1:]).T
+
+    def values(self, z, u):
+        """``(J, defects)``: :meth:`total` and :meth:`defects` at once, for a solver's trial points (compiled, the
+        sums in another order: J to rounding)."""
+        if self._compiled is None:
+            return self.total(z, u), self.defects(z, u)
+        parameters, cost = self._compiled
+        c = np.empty((self.N, self.n))
+        J = trajectory_kernels.values(_stage_first(z), _stage_first(u), cost, parameters, c)
+        return J, c
 
     def rollout(self, u, K=None, k=None, alpha=1.0, z=None):
         """:func:`rollout` of this problem's model from ``z0``: the open loop ``u``, or with gains
@@ -621,6 +648,16 @@ class Problem:
         derivatives and the linearized dynamics; with the defects' multipliers ``lam (N, n)`` the
         Hessian of the Lagrangian (exact Newton), without them the cost's (Gauss-Newton)."""
         n, N = self.n, self.N
+        if self._compiled is not None:
+            parameters, cost = self._compiled
+            s = n + self.m
+            H, AB, g, c = np.empty((N + 1, s, s)), np.empty((N, n, s)), np.empty((N + 1, s)), np.empty((N, n))
+            exact = lam is not None
+            multipliers = np.ascontiguousarray(lam, dtype=float) if exact else _NO_ROWS  # (N, n): stage-first
+            if not trajectory_kernels.trajectory_qp(_stage_first(z), _stage_first(u), multipliers, exact, 0, cost,
+                                                    parameters, H, AB, g, c):
+                raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
+            return StageQP(H, AB, g, c)
         zs, zt = z[:, :-1], z.T
         A, B = self.model.linearize(zs, u)
         AB = np.concatenate([A, B], axis=2)
@@ -679,6 +716,28 @@ class Problem:
         return (r + np.einsum("nij,ni->nj", qp.B, lam[1:])).T, lam[0]
 
 
+def compiled_parameters(model, n, m):
+    """:func:`trajectory_kernels.declared_parameters` of ``model`` for a problem of ``n`` states and
+    ``m`` controls: the kernels' model when it declares a planar quadrotor of 6 and 2, else None."""
+    if (n, m) != (quadrotor.NUMBER_STATES, quadrotor.NUMBER_CONTROLS):
+        return None
+    parameters = trajectory_kernels.declared_parameters(model)
+    if parameters is not None:
+        trajectory_kernels.warm_up()
+    return parameters
+
+
+def _stage_first(x):
+    """A state-first trajectory ``(k, T)`` as the kernels take it: stage-first ``(T, k)``, C-contiguous floats."""
+    return np.ascontiguousarray(x.T, dtype=float)
+
+
+# empty arrays where a kernel's optional argument is absent
+_NO_ROWS = np.zeros((0, quadrotor.NUMBER_STATES))
+_NO_CONTROLS = np.zeros((0, quadrotor.NUMBER_CONTROLS))
+_NO_GAINS = np.zeros((0, quadrotor.NUMBER_CONTROLS, quadrotor.NUMBER_STATES))
+
+
 def model_rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u_max=None):
     """The states ``model`` reaches from ``z0 (n,)``: ``(z (n, N+1), u (m, N))``, the controls as applied.
 
@@ -691,6 +750,16 @@ def model_rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u
     """
     N, n = u.shape[1], np.size(z0)
     U = u.T if k is None else u.T + alpha * k
+    parameters = compiled_parameters(model, n, u.shape[0])
+    if parameters is not None:
+        Zn, Un = np.empty((N + 1, n)), np.empty((N, u.shape[0]))
+        clipped = K is not None and u_min is not None
+        finite = trajectory_kernels.rollout(
+            np.ascontiguousarray(z0, dtype=float), np.ascontiguousarray(U, dtype=float),
+            _NO_GAINS if K is None else np.ascontiguousarray(K, dtype=float),
+            _NO_ROWS if K is None else _stage_first(z), _stage_first(u_min) if clipped else _NO_CONTROLS,
+            _stage_first(u_max) if clipped else _NO_CONTROLS, parameters, Zn, Un)
+        return (Zn.T.copy(), Un.T.copy()) if finite else (None, None)
     Z = None if K is None else np.ascontiguousarray(z.T)
     lo = None if u_min is None else u_min.T
     hi = None if u_max is None else u_max.T

@@ -34,7 +34,8 @@ their order).
 
 The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians
 are :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms` (the one source, which the
-Python model uses too), compiled by Numba (``_euler_terms``, ``_jacobian_terms``).
+Python model uses too), compiled in :mod:`trajectory_kernels`, whose :func:`stage_qp` (the window's
+linearization, cost terms and defects) the offline solvers' :class:`ocp.Problem` calls too.
 
 The kernels' data are named structures (``NamedTuple`` s of arrays and numbers, read by field
 name in the kernels, so no two arrays can be passed in each other's place): :class:`ModelParameters`,
@@ -73,24 +74,22 @@ Differences from the NumPy oracle, by construction:
 
 Numba's cache checks a kernel against its own file only, not the compiled functions it calls
 from other files (``quadrotor.euler_terms``, :mod:`kkt`'s kernels) nor the constants it reads
-from other modules: :func:`_stamp_caches` adds their fingerprint to each kernel's cache stamp,
-so an edit there recompiles the kernels instead of loading stale ones.
+from other modules: :func:`compilation.stamp_caches` adds their fingerprint to each kernel's cache
+stamp, so an edit there recompiles the kernels instead of loading stale ones.
 """
 from __future__ import annotations
 
-import hashlib
 import inspect
-import marshal
 import math
 import time
-import types
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from numba.core.dispatcher import Dispatcher
 
 from . import compilation, estimator, kkt, ocp, quadrotor
+from .trajectory_kernels import (CostArrays, ModelParameters, cost_arrays, entry as _entry, euler as _euler,
+                                jacobian_terms as _jacobian_terms, kernel as _kernel, model_parameters, stage_qp)
 from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
@@ -120,29 +119,6 @@ _CALLS, _SEEN, _NIS = (STATE.names.index(name) for name in ("calls", "seen", "ni
 # ---------------------------------------------------------------------------
 # the kernels' data
 # ---------------------------------------------------------------------------
-class ModelParameters(NamedTuple):
-    """A planar quadrotor as the kernels take it (:func:`model_parameters`); the rotor efficiencies
-    ``e1``, ``e2`` scale the commands."""
-
-    mass: float
-    inertia: float
-    length: float
-    gravity: float
-    dt: float
-    e1: float
-    e2: float
-
-
-class CostArrays(NamedTuple):
-    """The task's running cost over the horizon, stage-first (:meth:`ocp.QuadraticCost.expanded`):
-    ``z_ref (N+1, n)``, ``Q (N+1, n, n)``, ``u_ref (N, m)``, ``R (N, m, m)``."""
-
-    z_ref: np.ndarray
-    Q: np.ndarray
-    u_ref: np.ndarray
-    R: np.ndarray
-
-
 class PlanArrays(NamedTuple):
     """The offline reference (:class:`mpc.Reference`) stage-first, ``z (N+1, n)``, ``u (N, m)``,
     ``K (N, m, n)``, and the end term of a window ending at each step ``(N+1, ...)``: ``end_H``,
@@ -291,32 +267,8 @@ class Memory(NamedTuple):
     disturbance: np.ndarray
 
 
-#: The kernels called only from other kernels: compiled without the wrappers that would let Python call
-#: them (each would unbox its tuples of arrays; together about 3 s of the first compilation).  Tests call
-#: them through a compiled caller.
-_kernel = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-_entry = njit(cache=True, no_cfunc_wrapper=True)  # also called from Python (the polish)
-
-
 def _floats(x):
     return np.ascontiguousarray(x, dtype=float)
-
-
-def model_parameters(model):
-    """The :class:`ModelParameters` a model declares (:func:`quadrotor.quadrotor_parameters`);
-    ``TypeError`` for a model that does not declare itself a planar quadrotor."""
-    declared = quadrotor.quadrotor_parameters(model)
-    if declared is None:
-        raise TypeError(f"the compiled kernels need a planar quadrotor model, got {type(model).__name__}")
-    mass, inertia, length, gravity, dt, (e1, e2) = declared  # quadrotor_parameters' order
-    return ModelParameters(mass=float(mass), inertia=float(inertia), length=float(length), gravity=float(gravity),
-                           dt=float(dt), e1=float(e1), e2=float(e2))
-
-
-def cost_arrays(cost, N):
-    """The :class:`CostArrays` of the :class:`ocp.QuadraticCost` ``cost`` over ``N`` steps."""
-    z_ref, Q, u_ref, R = (_floats(x) for x in cost.expanded(N))  # expanded's order
-    return CostArrays(z_ref=z_ref, Q=Q, u_ref=u_ref, R=R)
 
 
 def check_arrays(checks, n):
@@ -399,20 +351,6 @@ def workspace(L, n, m):
 # ---------------------------------------------------------------------------
 # kernels: the model
 # ---------------------------------------------------------------------------
-_euler_terms = _kernel(quadrotor.euler_terms)
-_jacobian_terms = _kernel(quadrotor.jacobian_terms)
-
-
-@_kernel
-def _euler(z, v1, v2, model, out):
-    """:func:`quadrotor.step` of ``z (6,)`` with the rotor thrusts ``v1``, ``v2`` (efficiencies applied)
-    into ``out (6,)``; ``out`` may be ``z``."""
-    theta = z[4]
-    out[0], out[1], out[2], out[3], out[4], out[5] = _euler_terms(
-        z[0], z[1], z[2], z[3], theta, z[5], v1, v2, math.sin(theta), math.cos(theta), model.mass, model.inertia,
-        model.length, model.gravity, model.dt)
-
-
 @_kernel
 def _commands(u, d, e1, e2, dv):
     """:meth:`estimator.ModelFactors._commands` and ``dv/dd (2, 3)`` into ``dv``: returns ``(v1, v2)``."""
@@ -690,72 +628,6 @@ def filter_forecast(kalman, queue, delay, head, model):
 # kernels: the window problem
 # ---------------------------------------------------------------------------
 @_kernel
-def stage_qp(Z, U, start, L, cost, model, work):
-    """:meth:`ocp.Problem.stage_qp` of the window ``[start, start + L)`` at ``Z (L+1, n)``, ``U (L, m)``
-    without multipliers, for the window's ``model`` (:func:`window_parameters`), into the first
-    ``L + 1`` (``L``) rows of ``work.H``, ``work.AB``, ``work.g``, ``work.c``; the task's ``cost``
-    (:class:`CostArrays`).  Returns False (nothing else checked) when the Jacobians are not finite."""
-    zr, Q, ur, R = cost.z_ref, cost.Q, cost.u_ref, cost.R
-    H, AB, g, c = work.H, work.AB, work.g, work.c
-    dt = model.dt
-    n, m = NUMBER_STATES, NUMBER_CONTROLS  # constants: the loops over them unrolled
-    N = ur.shape[0]
-    finite = True
-    for k in range(L + 1):
-        t = start + k
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                w = Q[t, i, j]
-                if w != 0.0:  # (the states are finite: a zero weight adds zero)
-                    acc += w * (Z[k, j] - zr[t, j])
-            g[k, i] = 2 * acc
-            for j in range(n):
-                H[k, i, j] = 2 * Q[t, i, j]
-            for j in range(m):
-                H[k, i, n + j] = 0.0
-                H[k, n + j, i] = 0.0
-        for i in range(m):
-            for j in range(m):
-                H[k, n + i, n + j] = 2 * R[t, i, j] if t < N else 0.0
-            if k < L:
-                acc = 0.0
-                for j in range(m):
-                    acc += R[t, i, j] * (U[k, j] - ur[t, j])
-                g[k, n + i] = 2 * acc
-            else:
-                g[k, n + i] = 0.0
-    for k in range(L):
-        u1, u2 = U[k, 0] * model.e1, U[k, 1] * model.e2
-        theta = Z[k, 4]
-        s, co = np.sin(theta), np.cos(theta)
-        a14, a34, b1, b3, b5 = _jacobian_terms(s, co, u1 + u2, model.mass, model.inertia, model.length, dt)
-        for i in range(n):
-            for j in range(n + m):
-                AB[k, i, j] = 0.0
-            AB[k, i, i] = 1.0
-        AB[k, 0, 1] = AB[k, 2, 3] = AB[k, 4, 5] = dt
-        AB[k, 1, 4] = a14
-        AB[k, 3, 4] = a34
-        AB[k, 1, n], AB[k, 1, n + 1] = b1 * model.e1, b1 * model.e2
-        AB[k, 3, n], AB[k, 3, n + 1] = b3 * model.e1, b3 * model.e2
-        AB[k, 5, n], AB[k, 5, n + 1] = b5 * model.e1, -b5 * model.e2
-        if not (math.isfinite(a14) and math.isfinite(a34) and math.isfinite(b1 + b3)
-                and math.isfinite(AB[k, 5, n] + AB[k, 5, n + 1])):  # the entries that are not constants
-            finite = False
-        # the defects F(z_k, u_k) - z_{k+1} (quadrotor.next_states: the same euler_terms)
-        x, vx, y, vy, th, om = _euler_terms(Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3], theta, Z[k, 5], u1, u2, s, co,
-                                            model.mass, model.inertia, model.length, model.gravity, dt)
-        c[k, 0] = x - Z[k + 1, 0]
-        c[k, 1] = vx - Z[k + 1, 1]
-        c[k, 2] = y - Z[k + 1, 2]
-        c[k, 3] = vy - Z[k + 1, 3]
-        c[k, 4] = th - Z[k + 1, 4]
-        c[k, 5] = om - Z[k + 1, 5]
-    return finite
-
-
-@_kernel
 def _relaxed_log(s, delta, delta2):
     """The first and second derivative of the relaxed barrier ``B(s)`` (:class:`mpc.Constraints`) at one
     number: ``(d1, d2)`` (``delta2 = delta**2``)."""
@@ -870,7 +742,7 @@ def window_step(start, L, Z, U, model, problem, work):
             for i in range(m):
                 if not math.isfinite(U[k, i]):
                     return False
-    if not stage_qp(Z, U, start, L, cost, model, work):
+    if not stage_qp(Z, U, start, L, cost, model, work.H, work.AB, work.g, work.c):
         return False
     for i in range(n):  # the end term
         acc = 0.0
@@ -1052,58 +924,7 @@ def _controller_call(y, i, first, model, settings, cost, plan, checks, bounds, k
 KERNELS = (window_step, constraint_terms, _controller_call)
 
 
-# ---------------------------------------------------------------------------
-# Numba's cache and what it does not check
-# ---------------------------------------------------------------------------
-_CONSTANTS = (bool, int, float, complex, str, bytes, type(None))
-
-
-def _fingerprint(kernel):
-    """A hash of what Numba compiles into ``kernel`` from outside its own code: the code of every
-    compiled function it calls (transitively, whichever file defines it) and the values of the
-    number constants it and they read from their modules (``estimator.FACTOR_RANGE``, ...)."""
-    digest, seen, todo = hashlib.sha256(), set(), [kernel]
-    while todo:
-        d = todo.pop()
-        if id(d) in seen:
-            continue
-        seen.add(id(d))
-        code, names = d.py_func.__code__, d.py_func.__code__.co_names
-        digest.update(marshal.dumps((code.co_code, code.co_consts, names)))
-        for name in names:
-            value = d.py_func.__globals__.get(name)
-            if isinstance(value, types.ModuleType):  # module.attribute: any of the names may be one
-                for attribute in names:
-                    found = vars(value).get(attribute)  # (no module __getattr__: it may warn)
-                    if isinstance(found, Dispatcher):
-                        todo.append(found)
-                    elif isinstance(found, _CONSTANTS):
-                        digest.update(repr((name, attribute, found)).encode())
-            elif isinstance(value, Dispatcher):
-                todo.append(value)
-            elif isinstance(value, _CONSTANTS) or isinstance(value, tuple) and all(
-                    isinstance(x, _CONSTANTS) for x in value):
-                digest.update(repr((name, value)).encode())
-    return digest.hexdigest()
-
-
-def _stamp_caches():
-    """Make every cached kernel of this module stale when :func:`_fingerprint` changes.
-
-    Numba keeps a kernel's cache while its own file's stamp (modification time, size) is the same,
-    and then loads it even when a function it calls from another file has changed since (its code
-    is compiled into the kernel): an edit of ``quadrotor.euler_terms`` or of :mod:`kkt` would leave
-    the stale kernels in use.  The fingerprint of those is added to the stamp the cache index is
-    saved with and compared against.  (Numba's private ``_cache_file._source_stamp``: without it
-    the caches stay as Numba keeps them.)"""
-    for value in list(globals().values()):
-        cache_file = getattr(getattr(value, "_cache", None), "_cache_file", None)
-        if isinstance(value, Dispatcher) and hasattr(cache_file, "_source_stamp") and \
-                value.py_func.__module__ == __name__:
-            cache_file._source_stamp = (cache_file._source_stamp, _fingerprint(value))
-
-
-_stamp_caches()
+compilation.stamp_caches(globals(), __name__)
 
 
 # ---------------------------------------------------------------------------

@@ -284,8 +284,7 @@ class InteriorPoint:
             return None
         z, u = self._trajectory(x)
         with np.errstate(all="ignore"):
-            c = self.problem.defects(z, u)
-            J = self.problem.total(z, u)
+            J, c = self.problem.values(z, u)
         if not (np.isfinite(J) and np.isfinite(c).all()):
             return None
         return J, c, float(np.abs(c).sum())

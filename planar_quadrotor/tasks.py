@@ -9,9 +9,14 @@ import numpy as np
 from .checks import as_positive
 from .ocp import QuadraticCost
 
-__all__ = ["SPEC_PATH", "cost_from_spec", "flip_cost", "load_spec", "task_grid", "vertical_pose_cost"]
+__all__ = ["GROUND", "SPEC_PATH", "cost_from_spec", "flip_cost", "load_spec", "task_grid", "vertical_pose_cost"]
 
 SPEC_PATH = Path(__file__).with_name("ocp_spec.json")
+
+#: The ground as a state bound, ``z_min=GROUND``: ``y >= 0``, every other state free (read-only; the README
+#: and the notebook write it out, as a student does).
+GROUND = np.array([-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf])
+GROUND.setflags(write=False)
 
 
 def load_spec():

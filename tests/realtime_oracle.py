@@ -2,12 +2,13 @@
 
 :class:`RealTimeController` is the algorithm of :class:`realtime.RealTimeController` written with
 NumPy, call for call: the filter's methods (:class:`estimator.ExtendedKalmanFilter`), the window's
-Gauss-Newton step (:class:`WindowStep`: :meth:`ocp.Problem.stage_qp` of the window,
-:class:`kkt.RiccatiKKT`, :func:`sqp.largest_step`), the barriers' terms (:func:`constraint_terms`,
-:func:`check_terms`).  It takes the same arguments as the compiled controller and has the same
-records, so a test builds both from one case (:func:`controllers`) and compares them kernel by
-kernel and flight by flight (``tests/test_realtime_kernels.py``, ``benchmarks/realtime.py``).  It
-runs any model with ``step`` and ``get_linearization``, not only a quadrotor.
+Gauss-Newton step (:class:`WindowStep`: :meth:`ocp.Problem.stage_qp` of the window, on the NumPy form
+of the model (:func:`numpy_model.numpy_form`), :class:`kkt.RiccatiKKT`, :func:`sqp.largest_step`), the
+barriers' terms (:func:`constraint_terms`, :func:`check_terms`).  It takes the same arguments as the
+compiled controller and has the same records, so a test builds both from one case (:func:`controllers`)
+and compares them kernel by kernel and flight by flight (``tests/test_realtime_kernels.py``,
+``benchmarks/realtime.py``).  It runs any model with ``step`` and ``get_linearization``, not only a
+quadrotor.
 """
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ import numpy as np
 from planar_quadrotor import estimator, kkt, mpc, realtime, sqp
 from planar_quadrotor.checks import as_array
 from planar_quadrotor.ocp import Problem
+
+from numpy_model import numpy_form
 
 __all__ = ["check_terms", "constraint_terms", "controllers", "from_python", "polish", "RealTimeController",
            "WindowStep"]
@@ -106,7 +109,7 @@ class WindowStep:
         system = self._systems.get(L)
         if system is None:
             system = self._systems[L] = kkt.RiccatiKKT(L, n, self.m)
-        model = self.problem.model if model is None else model
+        model = numpy_form(self.problem.model if model is None else model)
         qp = self.problem.window(start, stop, model=model).stage_qp(Z.T, U.T)
         H_t, z_t, g_t = terminal
         qp.H[L, :n, :n] = H_t
@@ -330,7 +333,7 @@ def polish(cost, model, constraints, z, u, max_steps):
     :class:`WindowStep` s from ``z (n, N+1)``, ``u (m, N)``, the rollout and the barriers' terms there:
     ``(z, u, G, D)``."""
     N, n, m = cost.horizon_length, cost.n, cost.m
-    problem = Problem(model, cost, z[:, 0])
+    problem = Problem(numpy_form(model), cost, z[:, 0])
     newton = WindowStep(problem, constraints)
     Z, U = z.T.copy(), u.T.copy()
     terminal = realtime.task_terminal(cost)

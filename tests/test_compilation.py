@@ -128,3 +128,59 @@ def test_the_background_compilation_fills_a_cold_cache_with_every_kernel_a_contr
     """, cache)
     assert "calls: 20" in flown
     assert "compil" not in flown
+
+
+# ---------------------------------------------------------------------------
+# the cache stamp: what Numba does not check
+# ---------------------------------------------------------------------------
+def test_the_fingerprint_follows_the_called_kernels_and_the_constants(tmp_path):
+    """An edit of a kernel that another one calls, in another file, or of a constant it reads, changes the
+    caller's fingerprint (Numba's own stamp is the caller's file alone)."""
+    def module(name, inner_body, scale):
+        path = tmp_path / f"{name}.py"
+        path.write_text(textwrap.dedent(f"""
+            from numba import njit
+            SCALE = {scale}
+
+            @njit
+            def inner(x):
+                return {inner_body}
+
+            @njit
+            def outer(x):
+                return SCALE * inner(x)
+            """))
+        namespace = {"__name__": name}
+        exec(compile(path.read_text(), str(path), "exec"), namespace)
+        return namespace["outer"]
+
+    base = compilation.fingerprint(module("m1", "x + 1.0", 2.0))
+    assert compilation.fingerprint(module("m2", "x + 1.0", 2.0)) == base  # the same code: the same print
+    assert compilation.fingerprint(module("m3", "x + 2.0", 2.0)) != base  # the called kernel edited
+    assert compilation.fingerprint(module("m4", "x + 1.0", 3.0)) != base  # a constant it reads
+
+
+def test_every_kernel_module_stamps_its_caches_with_the_fingerprint():
+    """At import (in a fresh process: a long session may add module attributes that the print reads), each
+    kernel's cache stamp carries its fingerprint; an edit of the one source of the dynamics (another file)
+    changes the print of every kernel that compiles it in, the real-time call's through
+    ``trajectory_kernels.stage_qp``, and not of one that does not call it."""
+    code = textwrap.dedent("""
+        from planar_quadrotor import compilation, quadrotor, realtime, trajectory_kernels
+        kernels = (trajectory_kernels.stage_qp, trajectory_kernels.trajectory_qp, realtime.window_step,
+                   realtime.KERNELS[-1])
+        for kernel in kernels + (realtime.constraint_terms,):
+            stamp = kernel._cache._cache_file._source_stamp
+            assert isinstance(stamp, tuple) and stamp[1] == compilation.fingerprint(kernel), kernel
+        before = [compilation.fingerprint(k) for k in kernels + (realtime.constraint_terms,)]
+
+        def edited(x, vx, y, vy, theta, omega, u1, u2, sin_theta, cos_theta, mass, inertia, length, gravity, dt):
+            return x, vx, y, vy, theta, omega  # (never compiled: only its code is hashed)
+
+        quadrotor.euler_terms.__code__ = edited.__code__
+        after = [compilation.fingerprint(k) for k in kernels + (realtime.constraint_terms,)]
+        assert all(a != b for a, b in zip(after[:-1], before[:-1])) and after[-1] == before[-1]
+        print("ok")
+        """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

@@ -28,7 +28,7 @@ MODULES = {**INSIDE, **{f"top.{name}": path for name, path in COURSE.items()}}
 
 #: Lowest first; a module may import from its own layer and the layers before it.
 LAYERS = {
-    "model": {"quadrotor", "checks", "compilation", "kkt"},
+    "model": {"quadrotor", "checks", "compilation", "kkt", "trajectory_kernels"},
     "riccati": {"lqr"},
     "problem": {"ocp", "tasks"},
     "solvers": {"sqp", "ilqr"},

@@ -1,7 +1,7 @@
 """The compiled real-time controller (``planar_quadrotor.realtime``) against its NumPy oracle.
 
-Oracles: every kernel against the NumPy code it stands for (``Problem.stage_qp`` of a window,
-``realtime_oracle.constraint_terms``, ``check_terms``, ``sqp.largest_step``, ``WindowStep.step``,
+Oracles: every kernel against the NumPy code it stands for (the window's stage QP is
+``tests/test_trajectory_kernels.py``'s; ``realtime_oracle.constraint_terms``, ``check_terms``, ``sqp.largest_step``, ``WindowStep.step``,
 the reference's polish, the filter's ``predict``, ``update`` and ``forecast_through``,
 ``kkt.RiccatiKKT``) on random data, to 1e-12 (relative where the numbers are large); and the
 compiled controller against ``realtime_oracle.RealTimeController`` (the readable NumPy controller,
@@ -42,8 +42,8 @@ def params_of(model):
 
 
 # the kernels that only kernels call, called from here through a compiled caller
-stage_qp, constraint_kernel, check_kernel, fraction_to_boundary, window_step, filter_predict, filter_update, \
-    filter_forecast = (from_python(k) for k in (realtime.stage_qp, realtime.constraint_terms, realtime.check_terms,
+constraint_kernel, check_kernel, fraction_to_boundary, window_step, filter_predict, filter_update, \
+    filter_forecast = (from_python(k) for k in (realtime.constraint_terms, realtime.check_terms,
                                                 realtime.fraction_to_boundary, realtime.window_step,
                                                 realtime.filter_predict, realtime.filter_update,
                                                 realtime.filter_forecast))
@@ -67,26 +67,6 @@ def coarse():
 # ---------------------------------------------------------------------------
 # the window problem
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("seed", range(4))
-def test_stage_qp_is_the_problems(seed):
-    rng = np.random.default_rng(seed)
-    model = random_model(rng)
-    cost = ilqr.flip_cost(COARSE)
-    N = cost.horizon_length
-    start = int(rng.integers(0, N - 5))
-    L = int(rng.integers(1, min(100, N - start) + 1))
-    Z = rng.normal(size=(L + 1, 6)) * [1, 1, 1, 1, 3, 3]
-    U = rng.uniform(0.0, 10.0, size=(L, 2))
-    expected = ocp.Problem(COARSE, cost, np.zeros(6)).window(start, start + L, model=model).stage_qp(Z.T, U.T)
-    work = realtime.workspace(L, 6, 2)
-    costs = realtime.cost_arrays(cost, N)
-    assert stage_qp(Z, U, start, L, costs, params_of(model), work)
-    for got, want in ((work.H, expected.H), (work.AB, expected.AB), (work.g, expected.g), (work.c, expected.c)):
-        close(got, want)
-    Z[3, 4] = np.nan  # non-finite Jacobians: the kernel says so (the Python one raises)
-    assert not stage_qp(Z, U, start, L, costs, params_of(model), work) or L < 3
-
-
 @pytest.mark.parametrize("seed", range(4))
 def test_constraint_terms_are_the_constraints(seed):
     rng = np.random.default_rng(seed)
