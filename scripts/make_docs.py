@@ -22,9 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 BLOCK = re.compile(r"(<!-- results:begin -->\n).*?(<!-- results:end -->)", re.S)
-#: The ratios (our time / the fair IPOPT peer's) the project set itself on the spec problems.
-TARGETS = {"flip, free": 0.35}
-DEFAULT_TARGET = 0.5
+#: The ratios (our time / the fair IPOPT peer's) the project set itself on the spec problems (issue 29's), and on
+#: the random tasks' median.
+TARGETS = {"flip, free": 0.12}
+DEFAULT_TARGET = 0.15
 
 
 def load(name):
@@ -59,13 +60,15 @@ def performance(bench, drop):
         p = v["rows"][peer] if peer else None
         target = TARGETS.get(name, DEFAULT_TARGET)
         peer_text = f"{peer.replace('ipopt ', '')}: {p['iterations']}, {p['J']:.6f}, {p['median_s']:.3f}" if p else "none"
-        ratio = f"**{v['ratio']:.2f}**" if v.get("ratio") is not None else "-"
+        ratio = f"**{v['ratio']:.3f}**" if v.get("ratio") is not None else "-"
+        met = "" if v.get("ratio") is None else (" (met)" if v["ratio"] <= target else " (not met)")
         lines.append(f"| {name} | {o['iterations']}, {o['J']:.6f}, {o['median_s']:.3f} | {peer_text} | {ratio} | "
-                     f"{target} |")
+                     f"{target}{met} |")
     if bench.get("random_summary"):
         r = bench["random_summary"]
         lines += ["", f"Random waypoint tasks (the flip's weights, N = 1000, `0 <= u <= 10` and `y >= 0`): as good as "
-                      f"IPOPT's best J in **{r['as_good']}/{r['count']}**, median ratio **{r['median_ratio']:.2f}**."]
+                      f"IPOPT's best J in **{r['as_good']}/{r['count']}**, median ratio **{r['median_ratio']:.2f}** (target "
+                      f"{DEFAULT_TARGET})."]
     if bench.get("stretched"):
         lines += ["", "Stretched flip (the flip's weights, waypoint at N/2, theta ramped to 2 pi):", "",
                   "| N, constraints | ours: converged, iterations, s | fair IPOPT peer: iterations, s | ratio |",
