@@ -10,8 +10,10 @@ on the standard error when nothing is configured, and a program can silence it t
 
 The compilation can also run in another process while this one does other work
 (:func:`in_background`, which ``mpc.compile_in_background`` uses: a notebook's first cell starts it,
-and the cells before the first solve run meanwhile on the other core).  A first compilation in this
-process then waits for the other one to put the kernels in the cache and loads them from there.
+and the cells before the first solve run meanwhile on the other core; and the first solve after an
+install compiles its two sets of kernels side by side, ``sqp._compile_meanwhile``).  A first
+compilation in this process of kernels that the other one compiles waits for it to put them in the
+cache and loads them from there.
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ __all__ = ["LOG", "cached", "fingerprint", "first_compilation", "in_background",
 
 LOG = logging.getLogger("planar_quadrotor")
 
-_BACKGROUND = []  # the compilations in other processes that this one started (subprocess.Popen)
+_BACKGROUND = []  # the compilations in other processes that this one started: (subprocess.Popen, kernels or None)
 
 
 def cached(kernels):
@@ -48,32 +50,35 @@ def cached(kernels):
         return True
 
 
-def in_background(code):
-    """Run the Python ``code`` (which compiles kernels into Numba's cache) in another process: this
-    interpreter, in the folder that holds this package, its output discarded.  A
-    :func:`first_compilation` in this process waits for it.  Returns the ``subprocess.Popen``."""
+def in_background(code, kernels=None):
+    """Run the Python ``code`` (which compiles ``kernels`` into Numba's cache; None: any) in another process:
+    this interpreter, in the folder that holds this package, its output discarded.  A
+    :func:`first_compilation` in this process of any of those kernels waits for it.  Returns the
+    ``subprocess.Popen``."""
     root = Path(__file__).resolve().parents[1]
     process = subprocess.Popen([sys.executable, "-c", code], cwd=root, stdin=subprocess.DEVNULL,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _BACKGROUND.append(process)
+    _BACKGROUND.append((process, None if kernels is None else tuple(kernels)))
     return process
 
 
-def running():
-    """The background compilations (:func:`in_background`) that have not ended."""
-    return [process for process in _BACKGROUND if process.poll() is None]
+def running(kernels=None):
+    """The background compilations (:func:`in_background`) that have not ended; with ``kernels``, those
+    among them that compile any of these (or did not say what they compile)."""
+    return [process for process, compiles in _BACKGROUND if process.poll() is None and (
+        kernels is None or compiles is None or any(k in compiles for k in kernels))]
 
 
 def _await_background(what, kernels):
     """Whether ``kernels`` are in the cache, after waiting (and saying so) while a background compilation
-    runs and they are not there yet."""
+    of them runs and they are not there yet."""
     if cached(kernels):
         return True
-    if not running():
+    if not running(kernels):
         return False
     LOG.warning("waiting for %s from the compilation in the background", what)
     started = time.perf_counter()
-    while running() and not cached(kernels):
+    while running(kernels) and not cached(kernels):
         time.sleep(0.05)
     if not cached(kernels):  # it ended without them
         return False

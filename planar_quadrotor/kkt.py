@@ -53,7 +53,7 @@ from numba import njit
 from . import compilation
 
 __all__ = ["factor_into", "QUADROTOR", "QUADROTOR_KERNELS", "quadrotor_factor_into", "quadrotor_solve_into",
-           "riccati_factor", "riccati_solve", "RiccatiKKT", "solve_into"]
+           "riccati_factor", "riccati_solve", "RiccatiKKT", "solve_into", "warm_up"]
 
 #: The sizes ``(n, m)`` that have kernels of their own (:func:`quadrotor_factor_into`,
 #: :func:`quadrotor_solve_into`): the planar quadrotor's 6 states and 2 controls.
@@ -70,7 +70,7 @@ class RiccatiKKT:
     """
 
     def __init__(self, N, n, m):
-        self._kernels = QUADROTOR_KERNELS if (n, m) == QUADROTOR else (factor_into, solve_into)
+        self._kernels = _kernels_for(n, m)
         _warm_up(self._kernels, n, m)
         self.N, self.n, self.m = N, n, m
         self.stride = n + m
@@ -148,6 +148,16 @@ class RiccatiKKT:
 
 
 _WARM = []  # the kernel pairs that have run in this process
+
+
+def warm_up(n=QUADROTOR[0], m=QUADROTOR[1]):
+    """Load the Riccati kernels for ``n`` states and ``m`` controls from Numba's cache, or compile them (once after
+    an install, said): what the first :class:`RiccatiKKT` of those sizes does first."""
+    _warm_up(_kernels_for(n, m), n, m)
+
+
+def _kernels_for(n, m):
+    return QUADROTOR_KERNELS if (n, m) == QUADROTOR else (factor_into, solve_into)
 
 
 def _warm_up(kernels, n, m):

@@ -368,11 +368,11 @@ def compile_in_background():
     before they are in the cache waits for them, and says so (:mod:`compilation`).  Returns the process
     (``subprocess.Popen``), or None when the cache holds the kernels or a background compilation runs."""
     kernels = kkt.QUADROTOR_KERNELS + trajectory_kernels.KERNELS + realtime.KERNELS
-    if compilation.cached(kernels) or compilation.running():
+    if compilation.cached(kernels) or compilation.running(kernels):
         return None
     compilation.LOG.warning("compiling the solver's and the real-time controller's kernels with Numba in the "
                             "background (once after an install; then cached)")
-    return compilation.in_background("from planar_quadrotor import mpc; mpc.warm_up()")
+    return compilation.in_background("from planar_quadrotor import mpc; mpc.warm_up()", kernels)
 
 
 def warm_up():

@@ -88,8 +88,9 @@ import numpy as np
 from numba import njit
 
 from . import compilation, estimator, kkt, ocp, quadrotor
-from .trajectory_kernels import (CostArrays, ModelParameters, cost_arrays, entry as _entry, euler as _euler,
-                                jacobian_terms as _jacobian_terms, kernel as _kernel, model_parameters, stage_qp)
+from .trajectory_kernels import (CostArrays, ModelParameters, as_floats as _floats, cost_arrays, entry as _entry,
+                                euler as _euler, jacobian_terms as _jacobian_terms, kernel as _kernel, model_parameters,
+                                stage_qp)
 from .checks import as_array
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
@@ -265,10 +266,6 @@ class Memory(NamedTuple):
     estimate: np.ndarray
     std: np.ndarray
     disturbance: np.ndarray
-
-
-def _floats(x):
-    return np.ascontiguousarray(x, dtype=float)
 
 
 def check_arrays(checks, n):

@@ -80,13 +80,14 @@ Stopping rules (``reason``):
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import kkt, ocp
+from . import compilation, kkt, ocp, trajectory_kernels
 from .ocp import IterationRecord, Regularization
 
 __all__ = ["BOUND_PUSH", "BOUND_RELAX", "CURVATURE_MAX", "DELTA_SWITCH", "ETA_PHI", "FEASIBLE", "GAMMA_PHI",
@@ -599,6 +600,7 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, pro
     if problem.model.second_order is None:
         raise ValueError("method 'sqp' needs a model with second_order (the dynamics' curvature)")
     started = time.perf_counter()
+    _compile_meanwhile(problem)
     if z_init is None:
         z_init = ocp.state_guess(problem.cost, problem.z0, problem.N, model=problem.model)
     out = InteriorPoint(problem, tolerance, progress).run(z_init, u_init, max_iterations)
@@ -619,6 +621,31 @@ def solve(problem, u_init, z_init=None, max_iterations=500, tolerance=1e-10, pro
 
     return ocp.ILQRResult(z, u, gains, J, out.costs, out.iterations, out.converged, out.reason, problem.bounds,
                           elapsed, out.history, "sqp", problem.model)
+
+
+_LOOKED = []  # whether a solve of this process has looked at the cache (once: the check reads files)
+
+
+def _compile_meanwhile(problem):
+    """The first solve after an install, on two cores: when Numba's cache holds neither the Riccati kernels
+    nor the trajectory kernels that a quadrotor's problem needs, the trajectory kernels compile in another
+    process (:func:`compilation.in_background`) while this one compiles the Riccati kernels, which it needs
+    first; the problem's first use of the trajectory kernels waits for them (said:
+    :func:`compilation.first_compilation`).  The solve then takes the longer of the two compilations, not
+    their sum.  Returns the process, or None (nothing to overlap, one core, or a background compilation of
+    them runs already)."""
+    if _LOOKED or (problem.n, problem.m) != kkt.QUADROTOR or \
+            trajectory_kernels.declared_parameters(problem.model) is None:
+        return None
+    _LOOKED.append(True)
+    kernels = trajectory_kernels.KERNELS
+    if ((os.cpu_count() or 1) < 2 or compilation.running(kernels) or compilation.cached(kkt.QUADROTOR_KERNELS)
+            or compilation.cached(kernels)):
+        return None
+    compilation.LOG.warning("compiling the trajectory kernels with Numba in the background while the Riccati "
+                            "kernels compile here (once after an install; then cached)")
+    return compilation.in_background("from planar_quadrotor import trajectory_kernels; trajectory_kernels.warm_up()",
+                                     kernels)
 
 
 def _restart(problem, u_init, failed, max_iterations, tolerance, progress):

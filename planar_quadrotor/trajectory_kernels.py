@@ -35,9 +35,9 @@ from numba import njit
 from . import compilation, quadrotor
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-__all__ = ["KERNELS", "add_curvature", "CostArrays", "cost_arrays", "declared_parameters", "defect", "entry", "euler",
-           "euler_terms", "jacobian_terms", "kernel", "model_parameters", "ModelParameters", "rollout", "stage_qp",
-           "trajectory_qp", "values", "warm_up"]
+__all__ = ["KERNELS", "add_curvature", "as_floats", "CostArrays", "cost_arrays", "declared_parameters", "defect",
+           "entry", "euler", "euler_terms", "jacobian_terms", "kernel", "model_parameters", "ModelParameters",
+           "rollout", "stage_qp", "trajectory_qp", "values", "warm_up"]
 
 #: Kernels called only from other kernels: compiled without the wrappers that would let Python call them
 #: (each would unbox its tuples of arrays, seconds of the first compilation); tests call them through a
@@ -70,7 +70,8 @@ class CostArrays(NamedTuple):
     R: np.ndarray
 
 
-def _floats(x):
+def as_floats(x):
+    """``x`` as the kernels take an array: C-contiguous floats (no copy when it is one already)."""
     return np.ascontiguousarray(x, dtype=float)
 
 
@@ -96,7 +97,7 @@ def model_parameters(model):
 
 def cost_arrays(cost, N):
     """The :class:`CostArrays` of the :class:`ocp.QuadraticCost` ``cost`` over ``N`` steps."""
-    z_ref, Q, u_ref, R = (_floats(x) for x in cost.expanded(N))  # expanded's order
+    z_ref, Q, u_ref, R = (as_floats(x) for x in cost.expanded(N))  # expanded's order
     return CostArrays(z_ref=z_ref, Q=Q, u_ref=u_ref, R=R)
 
 

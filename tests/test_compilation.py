@@ -39,7 +39,7 @@ def fake_kernel(path):
 def background(monkeypatch):
     monkeypatch.setattr(compilation, "_BACKGROUND", [])
     yield compilation._BACKGROUND
-    for process in compilation._BACKGROUND:
+    for process, _ in compilation._BACKGROUND:
         process.wait()
 
 
@@ -80,6 +80,18 @@ def test_nothing_is_waited_for_or_said_when_the_kernels_are_cached(tmp_path, bac
         with compilation.first_compilation("the fake kernels", [fake_kernel(data)]):
             assert compilation.running()  # not waited for
     assert caplog.text == ""
+
+
+def test_a_background_compilation_of_other_kernels_is_not_waited_for(tmp_path, background, caplog):
+    mine, theirs = fake_kernel(tmp_path / "mine.1.nbc"), fake_kernel(tmp_path / "theirs.1.nbc")
+    process = compilation.in_background("import time; time.sleep(2)", [theirs])
+    assert compilation.running([theirs]) == [process] and compilation.running() == [process]
+    assert compilation.running([mine]) == []
+    with caplog.at_level(logging.WARNING, logger="planar_quadrotor"):
+        with compilation.first_compilation("my fake kernels", [mine]):
+            assert compilation.running()  # compiled here at once, the other one still running
+    assert "waiting" not in caplog.text
+    assert "compiling my fake kernels with Numba" in caplog.text
 
 
 def test_an_index_without_its_data_file_is_not_a_cached_kernel(tmp_path):
@@ -128,6 +140,27 @@ def test_the_background_compilation_fills_a_cold_cache_with_every_kernel_a_contr
     """, cache)
     assert "calls: 20" in flown
     assert "compil" not in flown
+
+
+@pytest.mark.slow
+def test_the_first_solve_compiles_its_two_kernel_sets_side_by_side(tmp_path):
+    # a cold cache of its own: the trajectory kernels compile in another process while this one compiles the
+    # Riccati kernels; the solve is the one a warm process makes, and a second process compiles nothing
+    cache = tmp_path / "numba"
+    code = """
+        import numpy as np
+        import ilqr
+        result = ilqr.solve(np.zeros(6), cost=ilqr.flip_cost())
+        print("solved:", result.iterations, repr(result.cost))
+    """
+    cold = run(code, cache)
+    assert "compiling the trajectory kernels with Numba in the background while the Riccati kernels compile here" \
+        in cold
+    assert "compiling the Riccati kernels with Numba (once after an install" in cold
+    assert "compiling the trajectory kernels with Numba (once" not in cold  # the other process did
+    warm = run(code, cache)
+    assert "compil" not in warm and "waiting" not in warm
+    assert cold.split("solved:")[1].split()[:2] == warm.split("solved:")[1].split()[:2]
 
 
 # ---------------------------------------------------------------------------
