@@ -29,6 +29,9 @@ iteration is one factorization of the same banded KKT system as without
 bounds, by the Riccati recursion (:class:`kkt.RiccatiKKT`); a failed
 factorization means the curvature is not positive on the null space of ``C``
 and raises the regularization ``delta`` (by decades from 1e-4, at most 1e10).
+The loops over the bounds (``Sigma``, the barrier gradient, the multipliers' steps,
+the fraction to the boundary) are compiled too (:mod:`trajectory_kernels`, bit for bit
+the NumPy forms they replaced, which ``tests/test_trajectory_kernels.py`` keeps).
 State bounds are moved by 1e-8 (``BOUND_RELAX``, as IPOPT's ``bound_relax_factor``):
 outward where the controls cannot move the state (the dynamics fix the parts of
 ``z_1`` that ``u_0`` does not act on, so a bound touching them would leave no
@@ -89,6 +92,7 @@ import numpy as np
 
 from . import compilation, kkt, ocp, trajectory_kernels
 from .ocp import IterationRecord, Regularization
+from .trajectory_kernels import as_floats
 
 __all__ = ["BOUND_PUSH", "BOUND_RELAX", "CURVATURE_MAX", "DELTA_SWITCH", "ETA_PHI", "FEASIBLE", "GAMMA_PHI",
            "GAMMA_THETA", "KAPPA_EPS", "KAPPA_MU", "KAPPA_SOC", "MAX_RESTORATION", "MAX_SOC", "MIN_STEP_FRACTION",
@@ -196,6 +200,7 @@ class InteriorPoint:
         self.N, self.n, self.m, self.stride = N, n, m, n + m
         self.size = n + N * self.stride
         self.system = kkt.RiccatiKKT(N, n, m)
+        trajectory_kernels.warm_up()  # the bound kernels (any model), said on a cold cache
         lower, upper = self._stacked_bounds()
         self.il, self.iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
         self.lower, self.upper = lower, upper
@@ -300,11 +305,10 @@ class InteriorPoint:
 
     def bound_curvature(self, zl, s_l, zu, s_u):
         """The diagonal ``Sigma = zl / s_l + zu / s_u`` (stacked), capped at ``CURVATURE_MAX``: a slack
-        shrunk to ~1e-300 by many fraction-to-boundary steps overflows the ratio."""
+        shrunk to ~1e-300 by many fraction-to-boundary steps overflows the ratio
+        (:func:`trajectory_kernels.bound_curvature`)."""
         sigma = np.zeros(self.size)
-        with np.errstate(over="ignore", divide="ignore"):
-            sigma[self.il] += np.minimum(zl / s_l, CURVATURE_MAX)
-            sigma[self.iu] += np.minimum(zu / s_u, CURVATURE_MAX)
+        trajectory_kernels.bound_curvature(self.il, self.iu, zl, s_l, zu, s_u, CURVATURE_MAX, sigma)
         return sigma
 
     def linearize(self, point):
@@ -377,14 +381,12 @@ class InteriorPoint:
                 if not self.reg.increase():
                     return None
         mu, il, iu = self.mu, self.il, self.iu
-        g_bar = point.grad.copy()
-        g_bar[il] -= mu / s_l
-        g_bar[iu] += mu / s_u
+        g_bar = np.empty(self.size)  # the barrier problem's gradient: mu / s taken off, added on the bounds
+        trajectory_kernels.barrier_gradient(point.grad, il, iu, s_l, s_u, mu, g_bar)
         W, lam_new = self.system.step(self._stages(g_bar), point.c)
         dx = self._flat(W)
         dlam = lam_new - point.lam
-        dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
-        alpha_max = min(largest_step(s_l, dx[il], self.tau), largest_step(s_u, -dx[iu], self.tau))
+        dzl, dzu, alpha_max, alpha_du = self._bound_steps(point, s_l, s_u, dx)
         phi = self.barrier_value(point.x, point.J, mu)
         # directional derivative of phi (elementwise: a BLAS dot of this length may start threads,
         # which on a busy machine wait for a core longer than the whole iteration takes)
@@ -395,12 +397,13 @@ class InteriorPoint:
         return Direction(dx, dlam, dzl, dzu, alpha_max, alpha_du, g_bar, phi, slope)
 
     def _bound_steps(self, point, s_l, s_u, dx):
-        """The bound multipliers' steps ``dzl``, ``dzu`` for the primal step ``dx`` and their largest
-        fraction-to-boundary step."""
-        mu, zl, zu = self.mu, point.zl, point.zu
-        dzl = mu / s_l - zl - zl / s_l * dx[self.il]
-        dzu = mu / s_u - zu + zu / s_u * dx[self.iu]
-        return dzl, dzu, min(largest_step(zl, dzl, self.tau), largest_step(zu, dzu, self.tau))
+        """``(dzl, dzu, alpha_max, alpha_du)``: the bound multipliers' steps for the primal step ``dx``
+        (``mu / s_l - zl - zl / s_l dx_l``, ``mu / s_u - zu + zu / s_u dx_u``), the primal step's and
+        the multipliers' largest fraction-to-boundary steps (:func:`trajectory_kernels.bound_steps`)."""
+        dzl, dzu = np.empty(self.il.size), np.empty(self.iu.size)
+        alpha_max, alpha_du = trajectory_kernels.bound_steps(dx, self.il, self.iu, s_l, s_u, point.zl, point.zu,
+                                                             self.mu, self.tau, dzl, dzu)
+        return dzl, dzu, alpha_max, alpha_du
 
     def judge(self, point, d, x_trial, alpha, dlam):
         """``(accepted, f_type, trial)`` of the trial point ``x_trial`` reached with step ``alpha``
@@ -448,10 +451,10 @@ class InteriorPoint:
         for _ in range(MAX_SOC):
             W, lam_soc = self.system.step(self._stages(d.g_bar), c_soc)
             dx = self._flat(W)
-            a_soc = min(largest_step(s_l, dx[self.il], self.tau), largest_step(s_u, -dx[self.iu], self.tau))
+            a_soc = trajectory_kernels.primal_step(dx, self.il, self.iu, s_l, s_u, self.tau)
             ok, f_soc, p_soc = self.judge(point, d, point.x + a_soc * dx, alpha, d.dlam)
             if ok:
-                dzl, dzu, alpha_du = self._bound_steps(point, s_l, s_u, dx)
+                dzl, dzu, _, alpha_du = self._bound_steps(point, s_l, s_u, dx)
                 corrected = d._replace(dx=dx, dlam=lam_soc - point.lam, dzl=dzl, dzu=dzu, alpha_du=alpha_du)
                 return corrected, a_soc, p_soc, f_soc
             if p_soc is None or p_soc.theta > KAPPA_SOC * theta_soc:
@@ -478,7 +481,7 @@ class InteriorPoint:
                 return None
             W, _ = self.system.step(np.zeros((self.N + 1, self.stride)), c)
             dx = self._flat(W)
-            alpha = min(largest_step(s_l, dx[self.il], 0.99), largest_step(s_u, -dx[self.iu], 0.99))
+            alpha = trajectory_kernels.primal_step(dx, self.il, self.iu, s_l, s_u, 0.99)
             while alpha > 1e-4:
                 evaluated = self.evaluate(x + alpha * dx)
                 if evaluated is not None and evaluated[2] <= (1 - 1e-4 * alpha) * theta:
@@ -574,9 +577,8 @@ class InteriorPoint:
         barrier = None
         if self.bounded:  # the bounds' curvature and barrier gradient at the last iterate, for the gains
             s_l, s_u = self.slacks(point.x)
-            g = np.zeros(self.size)
-            g[self.il] -= self.mu / s_l
-            g[self.iu] += self.mu / s_u
+            g = np.zeros(self.size)  # the barrier's part of the gradient alone
+            trajectory_kernels.barrier_gradient(g, self.il, self.iu, s_l, s_u, self.mu, g)
             barrier = (self._stages(self.bound_curvature(point.zl, s_l, point.zu, s_u)), self._stages(g))
         return Outcome(u.copy(), costs, history, iteration - offset, converged, reason, barrier)
 
@@ -694,11 +696,9 @@ def _switching(alpha, slope, theta):
 
 
 def largest_step(s, ds, tau):
-    """Largest ``alpha <= 1`` with ``s + alpha ds >= (1 - tau) s`` (fraction to the boundary)."""
-    shrinking = ds < 0
-    if not shrinking.any():
-        return 1.0
-    return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
+    """Largest ``alpha <= 1`` with ``s + alpha ds >= (1 - tau) s`` (fraction to the boundary), for arrays of
+    any one shape (:func:`trajectory_kernels.largest_step` of them flattened)."""
+    return trajectory_kernels.largest_step(np.ravel(as_floats(s)), np.ravel(as_floats(ds)), float(tau))
 
 
 

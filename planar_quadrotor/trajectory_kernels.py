@@ -11,7 +11,11 @@ calls the same :func:`stage_qp` inside its kernel:
   makes the cost's Hessian the Lagrangian's (the exact Newton step);
 * :func:`values`: the defects and the cost ``J`` of a trajectory (the interior point's trial points);
 * :func:`rollout`: the states the model reaches from ``z0`` under open-loop controls or a clipped
-  feedback law (:func:`ocp.model_rollout`).
+  feedback law (:func:`ocp.model_rollout`);
+* :func:`largest_step`, :func:`primal_step`, :func:`bound_steps`, :func:`bound_curvature`,
+  :func:`barrier_gradient`: the interior point's fraction to the boundary, its bound multipliers' steps,
+  the bounds' curvature and the barrier's gradient (:mod:`sqp`, for any model: not the model's terms,
+  but loops over the horizon's bounds, compiled once here).
 
 The dynamics are not written here: the Euler step and the non-constant entries of its Jacobians are
 :func:`quadrotor.euler_terms` and :func:`quadrotor.jacobian_terms`, compiled by Numba.  The NumPy
@@ -35,9 +39,10 @@ from numba import njit
 from . import compilation, quadrotor
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-__all__ = ["KERNELS", "add_curvature", "as_floats", "CostArrays", "cost_arrays", "declared_parameters", "defect",
-           "entry", "euler", "euler_terms", "jacobian_terms", "kernel", "model_parameters", "ModelParameters",
-           "rollout", "stage_qp", "trajectory_qp", "values", "warm_up"]
+__all__ = ["KERNELS", "add_curvature", "as_floats", "barrier_gradient", "bound_curvature", "bound_entry",
+           "bound_steps", "CostArrays", "cost_arrays", "declared_parameters", "defect", "entry", "euler", "euler_terms",
+           "jacobian_terms", "kernel", "largest_step", "model_parameters", "ModelParameters", "primal_step", "rollout",
+           "stage_qp", "trajectory_qp", "values", "warm_up"]
 
 #: Kernels called only from other kernels: compiled without the wrappers that would let Python call them
 #: (each would unbox its tuples of arrays, seconds of the first compilation); tests call them through a
@@ -45,6 +50,9 @@ __all__ = ["KERNELS", "add_curvature", "as_floats", "CostArrays", "cost_arrays",
 kernel = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 #: Kernels called from Python as well.
 entry = njit(cache=True, no_cfunc_wrapper=True)
+#: The interior point's bound kernels: called from Python, with NumPy's division (IEEE: a zero slack gives inf,
+#: as the NumPy forms they replace, not Python's ZeroDivisionError).
+bound_entry = njit(cache=True, no_cfunc_wrapper=True, error_model="numpy")
 
 
 class ModelParameters(NamedTuple):
@@ -293,9 +301,78 @@ def rollout(z0, U, K, Z, lo, hi, model, Zn, Un):
     return True
 
 
+# ---------------------------------------------------------------------------
+# the interior point's bounds (sqp: the stacked vector's finite bounds)
+# ---------------------------------------------------------------------------
+@bound_entry
+def largest_step(s, ds, tau):
+    """The largest ``alpha <= 1`` with ``s + alpha ds >= (1 - tau) s`` for ``s``, ``ds (k,)`` (the fraction to
+    the boundary), as NumPy computes ``min(1.0, (-tau * s[ds < 0] / ds[ds < 0]).min())``: 1.0 when no
+    component shrinks, or when a ratio is NaN (NumPy's ``min`` propagates it, Python's ``min(1.0, nan)``
+    is 1.0)."""
+    best, shrinking = np.inf, False
+    for i in range(s.shape[0]):
+        if ds[i] < 0:
+            ratio = -tau * s[i] / ds[i]
+            if math.isnan(ratio):
+                return 1.0
+            shrinking = True
+            if ratio < best:
+                best = ratio
+    return best if shrinking and best < 1.0 else 1.0
+
+
+@bound_entry
+def primal_step(dx, il, iu, s_l, s_u, tau):
+    """The primal step's fraction to the boundary: ``min(largest_step(s_l, dx[il], tau),
+    largest_step(s_u, -dx[iu], tau))`` for the slacks ``s_l``, ``s_u`` of the bounds at the indices ``il``,
+    ``iu`` of the stacked vector ``dx``."""
+    return min(largest_step(s_l, dx[il], tau), largest_step(s_u, -dx[iu], tau))
+
+
+@bound_entry
+def bound_steps(dx, il, iu, s_l, s_u, zl, zu, mu, tau, dzl, dzu):
+    """The bound multipliers' Newton steps for the primal step ``dx`` into ``dzl``, ``dzu``:
+    ``mu / s_l - zl - zl / s_l * dx[il]`` and ``mu / s_u - zu + zu / s_u * dx[iu]`` (NumPy's order of
+    operations); returns ``(alpha_max, alpha_du)``, the primal step's fraction to the boundary
+    (:func:`primal_step`) and the multipliers' (``min(largest_step(zl, dzl, tau), largest_step(zu, dzu, tau))``)."""
+    for i in range(il.shape[0]):
+        dzl[i] = mu / s_l[i] - zl[i] - zl[i] / s_l[i] * dx[il[i]]
+    for i in range(iu.shape[0]):
+        dzu[i] = mu / s_u[i] - zu[i] + zu[i] / s_u[i] * dx[iu[i]]
+    return primal_step(dx, il, iu, s_l, s_u, tau), min(largest_step(zl, dzl, tau), largest_step(zu, dzu, tau))
+
+
+@bound_entry
+def bound_curvature(il, iu, zl, s_l, zu, s_u, cap, sigma):
+    """The bounds' curvature ``Sigma = zl / s_l + zu / s_u`` added into the stacked ``sigma`` at ``il``, ``iu``,
+    each ratio capped at ``cap`` (NumPy's ``np.minimum``: a NaN stays NaN)."""
+    for i in range(il.shape[0]):
+        sigma[il[i]] += _capped(zl[i] / s_l[i], cap)
+    for i in range(iu.shape[0]):
+        sigma[iu[i]] += _capped(zu[i] / s_u[i], cap)
+
+
+@kernel
+def _capped(ratio, cap):
+    return ratio if ratio <= cap or math.isnan(ratio) else cap
+
+
+@bound_entry
+def barrier_gradient(grad, il, iu, s_l, s_u, mu, out):
+    """The barrier problem's gradient into ``out``: ``grad`` with ``mu / s_l`` taken off at ``il`` and
+    ``mu / s_u`` added at ``iu``."""
+    for i in range(grad.shape[0]):
+        out[i] = grad[i]
+    for i in range(il.shape[0]):
+        out[il[i]] -= mu / s_l[i]
+    for i in range(iu.shape[0]):
+        out[iu[i]] += mu / s_u[i]
+
+
 #: The kernels that :class:`ocp.Problem` calls from Python (:func:`compilation.cached` of these says
 #: whether a first solve compiles them).
-KERNELS = (trajectory_qp, values, rollout)
+KERNELS = (trajectory_qp, values, rollout, largest_step, primal_step, bound_steps, bound_curvature, barrier_gradient)
 
 _WARM = []
 
@@ -316,6 +393,10 @@ def warm_up():
         values(Z, U, cost, model, np.zeros((1, n)))
         rollout(np.zeros(n), U, np.zeros((0, m, n)), np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), model,
                 np.zeros((2, n)), np.zeros((1, m)))
+        index, one = np.zeros(1, dtype=np.int64), np.ones(1)
+        bound_steps(np.zeros(s), index, index, one, one, one, one, 0.1, 0.99, np.zeros(1), np.zeros(1))
+        bound_curvature(index, index, one, one, one, one, 1e20, np.zeros(s))
+        barrier_gradient(np.zeros(s), index, index, one, one, 0.1, np.zeros(s))
 
 
 compilation.stamp_caches(globals(), __name__)

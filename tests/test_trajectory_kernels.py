@@ -4,7 +4,8 @@ Oracle: the same problem on the NumPy form of the model (``numpy_model.numpy_for
 ``step_batch``, ``linearize``, ``second_order``, ``step``, which ``ocp.Problem`` takes for any model
 that does not declare itself a planar quadrotor).  Each kernel on random robots (efficiencies
 included) and random trajectories to 1e-12 (relative where the numbers are large); the solvers on
-both forms: the same iterations, J and controls to rounding.
+both forms: the same iterations, J and controls to rounding.  The interior point's bound kernels
+against the NumPy forms they replace, bit for bit.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import pytest
 import ilqr
 import quadrotor
 from numpy_model import numpy_form
-from planar_quadrotor import ocp, trajectory_kernels
+from planar_quadrotor import ocp, sqp, trajectory_kernels
 from realtime_oracle import from_python
 
 INF = np.inf
@@ -172,3 +173,78 @@ def test_the_course_ilqr_takes_the_same_steps():
     assert [r.alpha for r in compiled.history] == [r.alpha for r in plain.history]
     close(compiled.cost, plain.cost, 1e-10)
     close(compiled.u, plain.u, 1e-6)
+
+
+# ---------------------------------------------------------------------------
+# the interior point's bound kernels, against the NumPy forms they replace (bit for bit: the same
+# operations in the same order, and a min is exact)
+# ---------------------------------------------------------------------------
+def numpy_largest_step(s, ds, tau):
+    """The fraction to the boundary as sqp wrote it in NumPy."""
+    shrinking = ds < 0
+    if not shrinking.any():
+        return 1.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
+
+
+def bound_case(rng, k):
+    """Slacks, multipliers and a step of a stacked vector of ``3k`` entries with ``k`` lower and ``k`` upper
+    bounds, some steps tiny, some large, some zero."""
+    size = 3 * k
+    il, iu = np.sort(rng.choice(size, k, replace=False)), np.sort(rng.choice(size, k, replace=False))
+    dx = rng.normal(size=size) * 10.0 ** rng.integers(-8, 3, size)
+    dx[rng.random(size) < 0.1] = 0.0
+    s_l, s_u = 10.0 ** rng.uniform(-9, 1, k), 10.0 ** rng.uniform(-9, 1, k)
+    zl, zu = 10.0 ** rng.uniform(-6, 2, k), 10.0 ** rng.uniform(-6, 2, k)
+    return dx, il.astype(np.int64), iu.astype(np.int64), s_l, s_u, zl, zu
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_bound_kernels_are_the_numpy_forms_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    for k in (0, 1, 7, 64, 1000):
+        dx, il, iu, s_l, s_u, zl, zu = bound_case(rng, k)
+        mu, tau = 10.0 ** rng.uniform(-9, -1), rng.choice([0.99, 0.995, 1 - 1e-9])
+        want_l = mu / s_l - zl - zl / s_l * dx[il]
+        want_u = mu / s_u - zu + zu / s_u * dx[iu]
+        want_max = min(numpy_largest_step(s_l, dx[il], tau), numpy_largest_step(s_u, -dx[iu], tau))
+        want_du = min(numpy_largest_step(zl, want_l, tau), numpy_largest_step(zu, want_u, tau))
+        dzl, dzu = np.full(k, np.nan), np.full(k, np.nan)
+        got_max, got_du = trajectory_kernels.bound_steps(dx, il, iu, s_l, s_u, zl, zu, mu, tau, dzl, dzu)
+        assert (dzl == want_l).all() and (dzu == want_u).all()
+        assert (got_max, got_du) == (want_max, want_du)
+        assert trajectory_kernels.primal_step(dx, il, iu, s_l, s_u, tau) == want_max
+        sigma, want = np.zeros(dx.size), np.zeros(dx.size)
+        with np.errstate(over="ignore"):
+            want[il] += np.minimum(zl / s_l, 1e6)  # a low cap: some ratios are capped
+            want[iu] += np.minimum(zu / s_u, 1e6)
+        trajectory_kernels.bound_curvature(il, iu, zl, s_l, zu, s_u, 1e6, sigma)
+        assert (sigma == want).all()
+        g_bar, want = np.empty(dx.size), dx.copy()
+        want[il] -= mu / s_l
+        want[iu] += mu / s_u
+        trajectory_kernels.barrier_gradient(dx, il, iu, s_l, s_u, mu, g_bar)
+        assert (g_bar == want).all()
+
+
+def test_largest_step_keeps_numpys_edge_cases():
+    step = trajectory_kernels.largest_step
+    one, tau = np.ones(3), 0.99
+    cases = [np.array([0.5, 2.0, 3.0]),  # nothing shrinks
+             np.array([-0.5, -2.0, 3.0]),  # the second ratio is the smallest
+             np.array([-0.5, np.nan, -4.0]),  # a NaN step is not shrinking
+             np.array([-1e-320, -1.0, 2.0])]  # a ratio that overflows: inf, the other one wins
+    for ds in cases:
+        assert step(one, ds, tau) == numpy_largest_step(one, ds, tau)
+    assert step(np.array([np.nan, 1.0]), np.array([-1.0, -4.0]), tau) == 1.0  # a NaN ratio: NumPy's min(1.0, nan)
+    assert numpy_largest_step(np.array([np.nan, 1.0]), np.array([-1.0, -4.0]), tau) == 1.0
+    assert step(np.zeros(0), np.zeros(0), tau) == 1.0
+    # a zero slack: NumPy's division (inf, capped), not Python's ZeroDivisionError; a NaN ratio stays NaN
+    sigma = np.zeros(2)
+    trajectory_kernels.bound_curvature(np.array([0, 1]), np.zeros(0, dtype=np.int64), np.array([1.0, np.nan]),
+                                       np.array([0.0, 1.0]), np.zeros(0), np.zeros(0), 1e20, sigma)
+    assert sigma[0] == 1e20 and np.isnan(sigma[1])
+    # sqp's name takes any one shape (the real-time oracle's (L, 2) controls)
+    s, ds = np.random.default_rng(1).random((5, 2)), -np.random.default_rng(2).random((5, 2))
+    assert sqp.largest_step(s, ds, 0.995) == numpy_largest_step(s, ds, 0.995)
