@@ -367,7 +367,7 @@ def compile_in_background():
     the first controller run meanwhile on another core, and a solve or controller that needs the kernels
     before they are in the cache waits for them, and says so (:mod:`compilation`).  Returns the process
     (``subprocess.Popen``), or None when the cache holds the kernels or a background compilation runs."""
-    kernels = kkt.QUADROTOR_KERNELS + trajectory_kernels.KERNELS + realtime.KERNELS
+    kernels = kkt.QUADROTOR_KERNELS + trajectory_kernels.KERNELS + trajectory_kernels.BOUND_KERNELS + realtime.KERNELS
     if compilation.cached(kernels) or compilation.running(kernels):
         return None
     compilation.LOG.warning("compiling the solver's and the real-time controller's kernels with Numba in the "

@@ -200,7 +200,7 @@ class InteriorPoint:
         self.N, self.n, self.m, self.stride = N, n, m, n + m
         self.size = n + N * self.stride
         self.system = kkt.RiccatiKKT(N, n, m)
-        trajectory_kernels.warm_up()  # the bound kernels (any model), said on a cold cache
+        trajectory_kernels.warm_up_bounds()  # (any model; said on a cold cache)
         lower, upper = self._stacked_bounds()
         self.il, self.iu = np.nonzero(np.isfinite(lower))[0], np.nonzero(np.isfinite(upper))[0]
         self.lower, self.upper = lower, upper

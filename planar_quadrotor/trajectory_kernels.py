@@ -39,10 +39,10 @@ from numba import njit
 from . import compilation, quadrotor
 from .quadrotor import NUMBER_CONTROLS, NUMBER_STATES
 
-__all__ = ["KERNELS", "add_curvature", "as_floats", "barrier_gradient", "bound_curvature", "bound_entry",
-           "bound_steps", "CostArrays", "cost_arrays", "declared_parameters", "defect", "entry", "euler", "euler_terms",
+__all__ = ["BOUND_KERNELS", "KERNELS", "add_curvature", "as_floats", "barrier_gradient", "bound_curvature",
+           "bound_entry", "bound_steps", "CostArrays", "cost_arrays", "declared_parameters", "defect", "entry", "euler", "euler_terms",
            "jacobian_terms", "kernel", "largest_step", "model_parameters", "ModelParameters", "primal_step", "rollout",
-           "stage_qp", "trajectory_qp", "values", "warm_up"]
+           "stage_qp", "trajectory_qp", "values", "warm_up", "warm_up_bounds"]
 
 #: Kernels called only from other kernels: compiled without the wrappers that would let Python call them
 #: (each would unbox its tuples of arrays, seconds of the first compilation); tests call them through a
@@ -370,19 +370,21 @@ def barrier_gradient(grad, il, iu, s_l, s_u, mu, out):
         out[iu[i]] += mu / s_u[i]
 
 
-#: The kernels that :class:`ocp.Problem` calls from Python (:func:`compilation.cached` of these says
+#: The model's kernels that :class:`ocp.Problem` calls from Python (:func:`compilation.cached` of these says
 #: whether a first solve compiles them).
-KERNELS = (trajectory_qp, values, rollout, largest_step, primal_step, bound_steps, bound_curvature, barrier_gradient)
+KERNELS = (trajectory_qp, values, rollout)
+#: The interior point's bound kernels, which :mod:`sqp` calls from Python for any model.
+BOUND_KERNELS = (largest_step, primal_step, bound_steps, bound_curvature, barrier_gradient)
 
-_WARM = []
+_WARM = set()  # the groups that have run in this process
 
 
 def warm_up():
     """Run every kernel of :data:`KERNELS` once on a one-step problem (compiling them, said, on a cold cache),
     so that the first solve does not pay for it unannounced."""
-    if _WARM:
+    if "model" in _WARM:
         return
-    _WARM.append(True)
+    _WARM.add("model")
     n, m, s = NUMBER_STATES, NUMBER_CONTROLS, NUMBER_STATES + NUMBER_CONTROLS
     with compilation.first_compilation("the trajectory kernels", KERNELS):
         model = model_parameters(quadrotor.model())
@@ -393,10 +395,20 @@ def warm_up():
         values(Z, U, cost, model, np.zeros((1, n)))
         rollout(np.zeros(n), U, np.zeros((0, m, n)), np.zeros((0, n)), np.zeros((0, m)), np.zeros((0, m)), model,
                 np.zeros((2, n)), np.zeros((1, m)))
-        index, one = np.zeros(1, dtype=np.int64), np.ones(1)
-        bound_steps(np.zeros(s), index, index, one, one, one, one, 0.1, 0.99, np.zeros(1), np.zeros(1))
-        bound_curvature(index, index, one, one, one, one, 1e20, np.zeros(s))
-        barrier_gradient(np.zeros(s), index, index, one, one, 0.1, np.zeros(s))
+
+
+def warm_up_bounds():
+    """:func:`warm_up` of :data:`BOUND_KERNELS` (the interior point's, for any model: :class:`sqp.InteriorPoint`
+    runs it; the first solve after an install compiles them beside the Riccati kernels, while the trajectory
+    kernels compile in another process)."""
+    if "bounds" in _WARM:
+        return
+    _WARM.add("bounds")
+    with compilation.first_compilation("the interior point's bound kernels", BOUND_KERNELS):
+        index, one, x = np.zeros(1, dtype=np.int64), np.ones(1), np.zeros(NUMBER_STATES + NUMBER_CONTROLS)
+        bound_steps(x, index, index, one, one, one, one, 0.1, 0.99, np.zeros(1), np.zeros(1))
+        bound_curvature(index, index, one, one, one, one, 1e20, np.zeros(x.size))
+        barrier_gradient(x, index, index, one, one, 0.1, np.zeros(x.size))
 
 
 compilation.stamp_caches(globals(), __name__)
