@@ -653,7 +653,7 @@ class Problem:
             s = n + self.m
             H, AB, g, c = np.empty((N + 1, s, s)), np.empty((N, n, s)), np.empty((N + 1, s)), np.empty((N, n))
             exact = lam is not None
-            multipliers = np.ascontiguousarray(lam, dtype=float) if exact else _NO_ROWS  # (N, n): stage-first
+            multipliers = trajectory_kernels.as_floats(lam) if exact else _NO_ROWS  # (N, n): stage-first
             if not trajectory_kernels.trajectory_qp(_stage_first(z), _stage_first(u), multipliers, exact, 0, cost,
                                                     parameters, H, AB, g, c):
                 raise ValueError("model.linearize returned non-finite Jacobians along the trajectory")
@@ -729,7 +729,7 @@ def compiled_parameters(model, n, m):
 
 def _stage_first(x):
     """A state-first trajectory ``(k, T)`` as the kernels take it: stage-first ``(T, k)``, C-contiguous floats."""
-    return np.ascontiguousarray(x.T, dtype=float)
+    return trajectory_kernels.as_floats(x.T)
 
 
 # empty arrays where a kernel's optional argument is absent
@@ -755,8 +755,8 @@ def model_rollout(model, z0, u, K=None, k=None, alpha=1.0, z=None, u_min=None, u
         Zn, Un = np.empty((N + 1, n)), np.empty((N, u.shape[0]))
         clipped = K is not None and u_min is not None
         finite = trajectory_kernels.rollout(
-            np.ascontiguousarray(z0, dtype=float), np.ascontiguousarray(U, dtype=float),
-            _NO_GAINS if K is None else np.ascontiguousarray(K, dtype=float),
+            trajectory_kernels.as_floats(z0), trajectory_kernels.as_floats(U),
+            _NO_GAINS if K is None else trajectory_kernels.as_floats(K),
             _NO_ROWS if K is None else _stage_first(z), _stage_first(u_min) if clipped else _NO_CONTROLS,
             _stage_first(u_max) if clipped else _NO_CONTROLS, parameters, Zn, Un)
         return (Zn.T.copy(), Un.T.copy()) if finite else (None, None)

@@ -3,7 +3,7 @@
 :class:`RealTimeController` is the algorithm of :class:`realtime.RealTimeController` written with
 NumPy, call for call: the filter's methods (:class:`estimator.ExtendedKalmanFilter`), the window's
 Gauss-Newton step (:class:`WindowStep`: :meth:`ocp.Problem.stage_qp` of the window, on the NumPy form
-of the model (:func:`numpy_model.numpy_form`), :class:`kkt.RiccatiKKT`, :func:`sqp.largest_step`), the
+of the model (:func:`numpy_model.numpy_form`), :class:`kkt.RiccatiKKT`, :func:`numpy_model.largest_step`), the
 barriers' terms (:func:`constraint_terms`, :func:`check_terms`).  It takes the same arguments as the
 compiled controller and has the same records, so a test builds both from one case (:func:`controllers`)
 and compares them kernel by kernel and flight by flight (``tests/test_realtime_kernels.py``,
@@ -18,11 +18,11 @@ import time
 import numba
 import numpy as np
 
-from planar_quadrotor import estimator, kkt, mpc, realtime, sqp
+from planar_quadrotor import estimator, kkt, mpc, realtime
 from planar_quadrotor.checks import as_array
 from planar_quadrotor.ocp import Problem
 
-from numpy_model import numpy_form
+from numpy_model import largest_step, numpy_form
 
 __all__ = ["check_terms", "constraint_terms", "controllers", "from_python", "polish", "RealTimeController",
            "WindowStep"]
@@ -137,8 +137,8 @@ class WindowStep:
         self.largest_control_step = np.abs(dU).max()  # the full step's (before the fraction to the boundary)
         alpha = 1.0
         if c.u_min is not None:  # fraction to the boundary: the controls stay strictly inside their bounds
-            alpha = min(sqp.largest_step(U - c.u_min[:, start:stop].T, dU, 0.995),
-                        sqp.largest_step(c.u_max[:, start:stop].T - U, -dU, 0.995))
+            alpha = min(largest_step(U - c.u_min[:, start:stop].T, dU, 0.995),
+                        largest_step(c.u_max[:, start:stop].T - U, -dU, 0.995))
         return Z + alpha * dZ, U + alpha * dU
 
 

@@ -1,8 +1,8 @@
 """The compiled real-time controller (``planar_quadrotor.realtime``) against its NumPy oracle.
 
 Oracles: every kernel against the NumPy code it stands for (the window's stage QP is
-``tests/test_trajectory_kernels.py``'s; ``realtime_oracle.constraint_terms``, ``check_terms``, ``sqp.largest_step``, ``WindowStep.step``,
-the reference's polish, the filter's ``predict``, ``update`` and ``forecast_through``,
+``tests/test_trajectory_kernels.py``'s; ``realtime_oracle.constraint_terms``, ``check_terms``,
+``numpy_model.largest_step``, ``WindowStep.step``, the reference's polish, the filter's ``predict``, ``update`` and ``forecast_through``,
 ``kkt.RiccatiKKT``) on random data, to 1e-12 (relative where the numbers are large); and the
 compiled controller against ``realtime_oracle.RealTimeController`` (the readable NumPy controller,
 ``tests/realtime_oracle.py``) on every seed of a range of recorded flights: the same outcome, and
@@ -18,7 +18,8 @@ import pytest
 
 import ilqr
 import quadrotor
-from planar_quadrotor import estimator, kkt, mpc, ocp, realtime, sqp, study
+from planar_quadrotor import estimator, kkt, mpc, ocp, realtime, study
+from numpy_model import largest_step
 from realtime_oracle import WindowStep, check_terms, constraint_terms, controllers, from_python, polish
 
 INF = np.inf
@@ -109,8 +110,7 @@ def test_fraction_to_boundary_is_two_largest_steps(seed):
     lo, hi = np.zeros((N, 2)), np.full((N, 2), 10.0)
     U = rng.uniform(0.1, 9.9, size=(L, 2))
     dU = rng.normal(size=(L, 2)) * rng.choice([0.1, 10.0])
-    want = min(sqp.largest_step(U - lo[start:start + L], dU, 0.995), sqp.largest_step(hi[start:start + L] - U, -dU,
-                                                                                       0.995))
+    want = min(largest_step(U - lo[start:start + L], dU, 0.995), largest_step(hi[start:start + L] - U, -dU, 0.995))
     bounds = realtime.bound_arrays(mpc.Constraints(lo.T, hi.T, None, None, 1e-2, 0.3, 0.01), N, 6, 2)
     assert fraction_to_boundary(start, L, U, dU, bounds, 0.995) == pytest.approx(want, rel=1e-14)
 

@@ -14,6 +14,7 @@ import pytest
 
 import ilqr
 import quadrotor
+from numpy_model import largest_step as numpy_largest_step
 from numpy_model import numpy_form
 from planar_quadrotor import ocp, sqp, trajectory_kernels
 from realtime_oracle import from_python
@@ -179,15 +180,6 @@ def test_the_course_ilqr_takes_the_same_steps():
 # the interior point's bound kernels, against the NumPy forms they replace (bit for bit: the same
 # operations in the same order, and a min is exact)
 # ---------------------------------------------------------------------------
-def numpy_largest_step(s, ds, tau):
-    """The fraction to the boundary as sqp wrote it in NumPy."""
-    shrinking = ds < 0
-    if not shrinking.any():
-        return 1.0
-    with np.errstate(over="ignore", invalid="ignore"):
-        return float(min(1.0, (-tau * s[shrinking] / ds[shrinking]).min()))
-
-
 def bound_case(rng, k):
     """Slacks, multipliers and a step of a stacked vector of ``3k`` entries with ``k`` lower and ``k`` upper
     bounds, some steps tiny, some large, some zero."""
